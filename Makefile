@@ -1,0 +1,26 @@
+# Two entry points for a fresh machine with only Python 3.11+:
+#   make demo   sets up .venv and flies the paper's scenario, ending with a report
+#   make test   sets up .venv with the test extra and runs the test suite
+PYTHON ?= python3
+VENV   ?= .venv
+BIN    := $(VENV)/bin
+
+.PHONY: demo test compare clean
+
+$(BIN)/mavctl: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q -e '.[test]'
+	touch $@
+
+demo: $(BIN)/mavctl
+	$(BIN)/mavctl demo --out out/demo
+
+compare: $(BIN)/mavctl
+	$(BIN)/mavctl compare --params params/paper.toml --trajectory infinity --duration 60 --seed 1 --out out/compare
+
+test: $(BIN)/mavctl
+	$(BIN)/python -m pytest -q
+
+clean:
+	rm -rf $(VENV) out

@@ -1,0 +1,246 @@
+"""The four controllers of section 4 as compositions of the laws.
+
+  c1  SMC inner law       + both disturbance observers + delay observer
+  c2  FTSMC inner law     + both disturbance observers + delay observer
+  c3  NFTSMC inner law    + delay observer, no disturbance observers
+  c4  NFTSMC inner law    + both disturbance observers + delay observer (the paper's)
+
+Outer and inner loops are separate objects, so the inner loop can run inside
+the vehicle (attitude setpoints) or in the client (torque setpoints).
+Every gain the controllers share comes from the same ControllerConfig.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .attitude import AttitudeGains, AttitudeLaw, AttitudeOutput, Surface
+from .filters import CommandFilter
+from .mixer import Mixer
+from .observers import DelayObserver, DelayObserverState, DisturbanceObserver
+from .position import PositionLaw, PositionOutput, attitude_to_virtual
+from .reference import RefPoint
+from .util import wrap_pi
+from .vehicle import VehicleParams
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    position: PositionGains
+    attitude: AttitudeGains
+    pos_dob_L: np.ndarray
+    att_dob_L: np.ndarray
+    delay_k1: np.ndarray
+    delay_k2: np.ndarray
+    delay_history_s: float
+    filter_omega: np.ndarray
+    filter_zeta: float
+    max_tilt_rad: float
+    uz_min: float
+    max_dt_s: float = 0.1
+
+
+@dataclass(frozen=True)
+class ControllerKind:
+    name: str
+    surface: Surface
+    disturbance_observers: bool
+    delay_observer: bool = True
+
+
+KINDS = {
+    "c1": ControllerKind("c1", Surface.SMC, True),
+    "c2": ControllerKind("c2", Surface.FTSMC, True),
+    "c3": ControllerKind("c3", Surface.NFTSMC, False),
+    "c4": ControllerKind("c4", Surface.NFTSMC, True),
+}
+
+
+def kind(name: str) -> ControllerKind:
+    try:
+        return KINDS[name]
+    except KeyError:
+        raise ValueError(f"unknown controller {name!r}; choose one of {', '.join(KINDS)}") from None
+
+
+@dataclass(frozen=True)
+class OuterOutput:
+    attitude_sp: np.ndarray     # phi_d, theta_d, psi_d (rad)
+    thrust_n: float             # U4
+    law: PositionOutput
+    observer: DelayObserverState
+    d_hat: np.ndarray           # position disturbance estimate (m/s^2)
+
+
+class OuterLoop:
+    """Delay observer (eq. 17/18) + position disturbance observer (eq. 8) +
+    position law (eq. 41) + eq. 4.
+
+    The disturbance observer needs the current velocity (SPEC 5): pass it to
+    update(); without it (delayed positions only) that observer is bypassed.
+    The virtual input u_j fed to eq. 8 and eq. 18 is eq. 3 evaluated with the
+    measured attitude and the thrust that was commanded: the acceleration the
+    vehicle really got, not the one the law asked for.  With the commanded
+    one, the observer would take the inner loop's lag for a disturbance and
+    close a second, poorly damped loop around it.
+    With delay_observer False, the raw newest position sample and the given
+    velocity go straight into the law (the "no compensation" baseline).
+    """
+
+    def __init__(self, cfg: ControllerConfig, vehicle: VehicleParams, kind: ControllerKind):
+        self.cfg, self.v, self.kind = cfg, vehicle, kind
+        self.m = vehicle.mass_kg
+        self.c = np.asarray(vehicle.drag_lin) / self.m
+        self.gvec = np.array([0.0, 0.0, vehicle.gravity_m_s2])
+        self.law = PositionLaw(cfg.position, self.m, vehicle.gravity_m_s2, vehicle.drag_lin,
+                               vehicle.thrust_max_n, cfg.max_tilt_rad, cfg.uz_min)
+        self.dob = DisturbanceObserver(cfg.pos_dob_L)
+        self.obs = DelayObserver(cfg.delay_k1, cfg.delay_k2, self.c, self.gvec,
+                                 cfg.delay_history_s)
+        self.t = None
+        self.raw_pos = None
+        self.samples = 0
+
+    def reset(self, t: float, pos, vel=None, attitude=(0.0, 0.0, 0.0)) -> None:
+        vel = np.zeros(3) if vel is None else np.asarray(vel, dtype=float)
+        self.t = float(t)
+        self.obs.reset(t, pos, vel)
+        self.dob.reset(vel)
+        self.v_prev = vel.copy()
+        self.raw_pos = np.asarray(pos, dtype=float).copy()
+        self._att = tuple(float(a) for a in attitude)
+        self.commit(self.m * self.gvec[2])           # as if hovering until the first command
+        self._state = DelayObserverState(self.obs.pos.copy(), self.obs.vel.copy(), np.zeros(3), math.nan)
+
+    def commit(self, thrust_n: float) -> None:
+        """Record the thrust U4 that is really applied until the next update
+        (default: the one update() returned)."""
+        self.thrust = float(thrust_n)
+        self.u_start = attitude_to_virtual(*self._att, self.thrust, self.m)      # eq. 3
+
+    def add_position_sample(self, t_sample: float, pos) -> bool:
+        self.samples += 1
+        if not self.kind.delay_observer:
+            self.raw_pos = np.asarray(pos, dtype=float).copy()
+            return True
+        return self.obs.add_sample(t_sample, pos)
+
+    def update(self, t: float, ref: RefPoint, attitude, velocity=None) -> OuterOutput:
+        """attitude: measured phi, theta, psi (rad); velocity: current velocity (m/s) or None."""
+        if self.t is None:
+            raise RuntimeError("OuterLoop.update before reset")
+        dt = min(t - self.t, self.cfg.max_dt_s)
+        use_dob = self.kind.disturbance_observers and velocity is not None
+        att = tuple(float(a) for a in attitude)
+        if dt > 1e-9:
+            # eq. 3 over the interval: the held thrust, the attitude averaged
+            u_held = 0.5 * (self.u_start + attitude_to_virtual(*att, self.thrust, self.m))
+            if use_dob:
+                a_known = -self.c * self.v_prev + u_held - self.gvec          # eq. 6 without d
+                self.dob.update(dt, velocity, a_known)                       # eq. 8
+            d_for_obs = self.dob.d_hat if use_dob else np.zeros(3)
+            self._state = self.obs.update(dt, u_held, d_for_obs)              # eq. 18
+            self.t = t
+        d_hat = self.dob.d_hat if use_dob else np.zeros(3)
+        if self.kind.delay_observer:
+            pos_hat, vel_hat = self._state.pos, self._state.vel
+        else:
+            pos_hat = self.raw_pos
+            vel_hat = np.asarray(velocity) if velocity is not None else self._state.vel
+        out = self.law.update(pos_hat, vel_hat, ref.pos, ref.vel, ref.acc, d_hat, att[2])
+        self.v_prev = np.asarray(velocity, dtype=float) if velocity is not None else self._state.vel
+        self._att = att
+        self.commit(out.thrust_n)
+        sp = np.array([out.phi_d, out.theta_d, ref.yaw])
+        return OuterOutput(sp, out.thrust_n, out, self._state, d_hat.copy())
+
+
+@dataclass(frozen=True)
+class InnerOutput:
+    law: AttitudeOutput
+    ref: np.ndarray          # filtered desired angles
+    ref_dot: np.ndarray
+    d_hat: np.ndarray        # attitude disturbance estimate (rad/s^2)
+
+    @property
+    def torque_nm(self) -> np.ndarray:
+        return self.law.torque_nm
+
+
+class InnerLoop:
+    """Command filter on the desired angles + attitude disturbance observer
+    (eq. 7) + the sliding attitude law (eq. 28-31)."""
+
+    def __init__(self, cfg: ControllerConfig, vehicle: VehicleParams, kind: ControllerKind):
+        self.cfg, self.kind = cfg, kind
+        I = vehicle.inertia
+        self.b = 1.0 / I
+        self.c = np.asarray(vehicle.drag_rot) * vehicle.arm_m / I
+        self.law = AttitudeLaw(kind.surface, cfg.attitude, I, vehicle.drag_rot, vehicle.arm_m,
+                               vehicle.torque_max_nm)
+        self.filter = CommandFilter(cfg.filter_omega, cfg.filter_zeta)
+        self.dob = DisturbanceObserver(cfg.att_dob_L)
+        self.t = None
+        self.u_prev = np.zeros(3)
+        self.rates_prev = np.zeros(3)
+        self._ref = (np.zeros(3), np.zeros(3), np.zeros(3))
+
+    def reset(self, t: float, angles, rates=None) -> None:
+        rates = np.zeros(3) if rates is None else np.asarray(rates, dtype=float)
+        self.t = float(t)
+        self.filter.reset(angles)
+        self.dob.reset(rates)
+        self.u_prev = np.zeros(3)
+        self.rates_prev = rates.copy()
+        self._ref = (np.asarray(angles, dtype=float).copy(), np.zeros(3), np.zeros(3))
+
+    def update(self, t: float, angles, rates, attitude_sp) -> InnerOutput:
+        if self.t is None:
+            raise RuntimeError("InnerLoop.update before reset")
+        dt = min(t - self.t, self.cfg.max_dt_s)
+        rates = np.asarray(rates, dtype=float)
+        if dt > 1e-9:
+            if self.kind.disturbance_observers:
+                a_known = -self.c * self.rates_prev + self.b * self.u_prev   # f(X) + b u
+                self.dob.update(dt, rates, a_known)                          # eq. 7
+            sp = np.asarray(attitude_sp, dtype=float).copy()
+            sp[2] = self.filter.r[2] + wrap_pi(sp[2] - self.filter.r[2])     # no yaw wrap jumps
+            self._ref = self.filter.update(dt, sp)
+            self.t = t
+        d_hat = self.dob.d_hat if self.kind.disturbance_observers else np.zeros(3)
+        r, rd, rdd = self._ref
+        out = self.law.update(angles, rates, r, rd, rdd, d_hat)
+        self.commit(out.torque_nm)
+        self.rates_prev = rates
+        return InnerOutput(out, r, rd, d_hat.copy())
+
+    def commit(self, torque_nm) -> None:
+        """Record the torques U1..U3 really applied until the next update
+        (default: the law's output within the torque box)."""
+        self.u_prev = np.asarray(torque_nm, dtype=float)[:3].copy()
+
+
+class Cascade:
+    """Outer loop, inner loop and the rotor allocation, for a client that
+    produces torques itself (in-process runs, torque setpoints)."""
+
+    def __init__(self, cfg: ControllerConfig, vehicle: VehicleParams, kind: ControllerKind):
+        self.outer = OuterLoop(cfg, vehicle, kind)
+        self.inner = InnerLoop(cfg, vehicle, kind)
+        self.mixer = Mixer(vehicle)
+
+    def reset(self, t: float, pos, attitude, vel=None, rates=None) -> None:
+        self.outer.reset(t, pos, vel, attitude)
+        self.inner.reset(t, attitude, rates)
+
+    def update(self, t: float, ref: RefPoint, attitude, rates, velocity=None):
+        """Returns (U1..U4 that the rotors can deliver, OuterOutput, InnerOutput)."""
+        o = self.outer.update(t, ref, attitude, velocity)
+        i = self.inner.update(t, attitude, rates, o.attitude_sp)
+        U = self.mixer.feasible(np.append(i.torque_nm, o.thrust_n))
+        self.inner.commit(U[:3])
+        self.outer.commit(U[3])
+        return U, o, i

@@ -1,0 +1,52 @@
+"""Second-order command filter giving a reference and its two derivatives.
+
+Eq. 31 needs the first and second derivatives of the desired angles, which
+eq. 4 produces only as values (SPEC 5).  The filter
+    r'' = w^2 (u - r) - 2 zeta w r'
+is discretised exactly for a held input (zero-order hold), so it is stable at
+any step; r'' is the mean acceleration over the step.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.linalg import expm
+
+from .util import check_dt
+
+
+class CommandFilter:
+    def __init__(self, omega_rad_s, zeta: float = 1.0):
+        self.w = np.asarray(omega_rad_s, dtype=float) * np.ones(3)
+        self.zeta = float(zeta)
+        self.r = np.zeros(3)
+        self.rd = np.zeros(3)
+        self._dt = None
+        self._phi = None
+
+    def reset(self, value, rate=None) -> None:
+        self.r = np.asarray(value, dtype=float).copy()
+        self.rd = np.zeros(3) if rate is None else np.asarray(rate, dtype=float).copy()
+
+    def _matrices(self, dt: float):
+        if self._dt != dt:
+            mats = []
+            for w in self.w:
+                a = np.array([[0.0, 1.0, 0.0], [-w * w, -2.0 * self.zeta * w, w * w], [0.0, 0.0, 0.0]])
+                mats.append(expm(a * dt))
+            self._phi = np.array(mats)          # (3 axes, 3, 3) on [r, r', u]
+            self._dt = dt
+        return self._phi
+
+    def update(self, dt: float, u):
+        """Advance by dt toward the held input u; returns (r, r', r'')."""
+        check_dt(dt)
+        u = np.asarray(u, dtype=float)
+        phi = self._matrices(dt)
+        r = phi[:, 0, 0] * self.r + phi[:, 0, 1] * self.rd + phi[:, 0, 2] * u
+        rd = phi[:, 1, 0] * self.r + phi[:, 1, 1] * self.rd + phi[:, 1, 2] * u
+        # r'' as the mean over the step: the instantaneous w^2 (u - r) would
+        # turn every small step of a held input into a spike of w^2 times it
+        rdd = (rd - self.rd) / dt
+        self.r, self.rd = r, rd
+        return r.copy(), rd.copy(), rdd

@@ -1,0 +1,87 @@
+"""Outer loop: sliding-mode position law (eq. 37-41) and the attitude
+extraction of eq. 4.
+
+Eq. 41 names eta_j but has no switching term; we follow the equation as
+printed (no switching term).  Eq. 4 is written with psi_d; we use the
+measured yaw instead, so that the thrust direction is right while the yaw is
+still converging (the two agree once it has).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class PositionGains:
+    lam: np.ndarray    # lambda_j > 0
+    K: np.ndarray      # K_j > 0
+
+
+def virtual_to_attitude(u_xyz, psi: float, mass_kg: float):
+    """Eq. 4: (U_x, U_y, U_z) and yaw -> (phi_d, theta_d, U4).  Needs U_z > 0."""
+    ux, uy, uz = (float(v) for v in u_xyz)
+    if not uz > 0.0:
+        raise ValueError(f"eq. 4 needs U_z > 0, got {uz}")
+    c, s = math.cos(psi), math.sin(psi)
+    theta = math.atan((ux * c + uy * s) / uz)                       # eq. 4, theta_d
+    phi = math.atan(math.cos(theta) * (ux * s - uy * c) / uz)       # eq. 4, phi_d
+    u4 = uz * mass_kg / (math.cos(theta) * math.cos(phi))           # eq. 4, U4
+    return phi, theta, u4
+
+
+def attitude_to_virtual(phi: float, theta: float, psi: float, u4: float, mass_kg: float):
+    """Eq. 3: the accelerations U_x, U_y, U_z that thrust U4 at this attitude gives."""
+    cf, sf = math.cos(phi), math.sin(phi)
+    ct, st = math.cos(theta), math.sin(theta)
+    cp, sp = math.cos(psi), math.sin(psi)
+    a = u4 / mass_kg
+    return np.array([a * (cf * st * cp + sf * sp),
+                     a * (cf * st * sp - sf * cp),
+                     a * (cf * ct)])
+
+
+@dataclass(frozen=True)
+class PositionOutput:
+    u_virtual: np.ndarray      # U_x, U_y, U_z after limits (eq. 3 of the command)
+    u_raw: np.ndarray          # eq. 41 before limits
+    phi_d: float
+    theta_d: float
+    thrust_n: float            # U4
+    e_hat: np.ndarray          # e_hat_j, m
+    e_hat_dot: np.ndarray
+    S_hat: np.ndarray
+
+
+class PositionLaw:
+    """Eq. 41 with output limits: U_z >= uz_min, tilt <= max_tilt, U4 <= thrust_max."""
+
+    def __init__(self, gains: PositionGains, mass_kg: float, gravity: float, drag_lin,
+                 thrust_max_n: float, max_tilt_rad: float, uz_min: float):
+        self.g = gains
+        self.m = mass_kg
+        self.gvec = np.array([0.0, 0.0, gravity])
+        self.c = np.asarray(drag_lin, dtype=float) / mass_kg     # f(X_hat) = -c x_hat_2j
+        self.thrust_max = thrust_max_n
+        self.max_tilt = max_tilt_rad
+        self.uz_min = uz_min
+
+    def update(self, pos_hat, vel_hat, p_d, v_d, a_d, d_hat, psi: float) -> PositionOutput:
+        e = np.asarray(pos_hat) - p_d                 # e_hat_j
+        e_dot = np.asarray(vel_hat) - v_d             # e_hat_j'
+        S = e_dot + self.g.lam * e                    # eq. 39 on the estimates
+        f = -self.c * np.asarray(vel_hat)
+        u = a_d - f - self.g.lam * e_dot + self.gvec - d_hat - self.g.K * S   # eq. 41
+        uz = max(float(u[2]), self.uz_min)
+        phi, theta, u4 = virtual_to_attitude((u[0], u[1], uz), psi, self.m)
+        # tilt limit on the thrust axis, then the thrust limit
+        tilt = math.acos(min(1.0, math.cos(phi) * math.cos(theta)))
+        if tilt > self.max_tilt:
+            k = math.tan(self.max_tilt) / math.tan(tilt)
+            phi, theta, u4 = virtual_to_attitude((u[0] * k, u[1] * k, uz), psi, self.m)
+        u4 = min(u4, self.thrust_max)
+        u_lim = attitude_to_virtual(phi, theta, psi, u4, self.m)
+        return PositionOutput(u_lim, u, phi, theta, u4, e, e_dot, S)

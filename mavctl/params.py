@@ -1,0 +1,285 @@
+"""Parameter files: one schema, checked on load.
+
+Every key of a `params/*.toml` file is described once here: its section and
+key, a PX4-style name of at most 16 characters (what a ground station will see
+over the parameter protocol), its unit, its range and its meaning.  Values are
+stored in SI units.  Loading checks everything and raises ParamError with a
+one-line message naming the file, the key and the rule that was broken.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .control.attitude import AttitudeGains
+from .control.cascade import ControllerConfig
+from .control.observers import delay_margin_s
+from .control.position import PositionGains
+from .control.vehicle import VehicleParams
+
+
+class ParamError(ValueError):
+    """A parameter file is wrong; str() is the one line to show the user."""
+
+
+@dataclass(frozen=True)
+class Spec:
+    key: str            # "section.key"
+    name: str           # PX4-style name (per-axis names add _R/_P/_Y or _X/_Y/_Z)
+    unit: str
+    kind: str           # "float", "int", "str", "vec3", "bool"
+    lo: float | None = None         # bounds; lo_open/hi_open make them strict
+    hi: float | None = None
+    lo_open: bool = False
+    hi_open: bool = False
+    desc: str = ""
+    default: Any = None             # None: required
+    choices: tuple = ()
+
+
+POS = dict(lo=0.0, lo_open=True)     # strictly positive
+NONNEG = dict(lo=0.0)
+
+SCHEMA: tuple[Spec, ...] = (
+    # vehicle: eq. 1 and eq. 2
+    Spec("vehicle.mass", "VEH_MASS", "kg", "float", **POS, desc="total mass m"),
+    Spec("vehicle.gravity", "VEH_GRAVITY", "m/s^2", "float", **POS, desc="gravity g"),
+    Spec("vehicle.arm_length", "VEH_ARM", "m", "float", **POS, desc="rotor-to-centre distance l"),
+    Spec("vehicle.inertia", "VEH_INERTIA", "kg*m^2", "vec3", **POS, desc="I1, I2, I3"),
+    Spec("vehicle.drag_rot", "VEH_DRAG_ROT", "N*s/rad", "vec3", **NONNEG, desc="k1..k3 (eq. 1 uses k*l)"),
+    Spec("vehicle.drag_lin", "VEH_DRAG_LIN", "N*s/m", "vec3", **NONNEG, desc="k4..k6"),
+    Spec("vehicle.k_thrust", "VEH_KT", "N/(rad/s)^2", "float", **POS, desc="thrust coefficient kT (eq. 2)"),
+    Spec("vehicle.k_torque", "VEH_KM", "N*m/(rad/s)^2", "float", **POS, desc="rotor drag torque coefficient kM (eq. 2)"),
+    Spec("vehicle.omega_max", "VEH_W_MAX", "rad/s", "float", **POS, desc="rotor speed limit"),
+    # outer loop: eq. 39-41
+    Spec("position.lambda", "PSMC_LAM", "1/s", "vec3", **POS, desc="sliding surface slope lambda_j (eq. 39)"),
+    Spec("position.K", "PSMC_K", "1/s", "vec3", **POS, desc="reaching gain K_j (eq. 41)"),
+    Spec("position.max_tilt", "PSMC_TILT_MAX", "rad", "float", lo=0.0, hi=math.pi / 2, lo_open=True, hi_open=True,
+         desc="largest tilt the position law may ask for"),
+    Spec("position.uz_min", "PSMC_UZ_MIN", "m/s^2", "float", **POS, desc="lower bound on U_z (eq. 4 needs U_z > 0)"),
+    Spec("position_dob.L", "PDOB_L", "1/s", "vec3", **POS, desc="position disturbance observer gain L_j (eq. 8)"),
+    # delay observer: eq. 17-20
+    Spec("delay_observer.kn", "DOBS_KN", "1/s", "vec3", **POS, default="derived",
+         desc="pole kn of eq. 20: k1 = 2 kn, k2 = kn^2"),
+    Spec("delay_observer.k1", "DOBS_K1", "1/s", "vec3", default="derived", desc="k_1j of eq. 18 (instead of kn)"),
+    Spec("delay_observer.k2", "DOBS_K2", "1/s^2", "vec3", default="derived", desc="k_2j of eq. 18 (instead of kn)"),
+    Spec("delay_observer.max_delay", "DOBS_DLY_MAX", "s", "float", **NONNEG,
+         desc="largest measurement age the observer must handle (nabla of eq. 16)"),
+    # inner loop: eq. 28-31
+    Spec("attitude.lambda", "ASMC_LAM", "1/s", "vec3", **POS, desc="surface gain lambda_i (eq. 28)"),
+    Spec("attitude.K", "ASMC_K", "1/s", "vec3", **POS, desc="reaching gain K_i (eq. 31)"),
+    Spec("attitude.eta", "ASMC_ETA", "rad/s^2", "vec3", **POS, desc="switching gain eta_i (eq. 31)"),
+    Spec("attitude.p", "ASMC_P", "", "int", desc="numerator p of p/q (eq. 30), positive odd, p < q"),
+    Spec("attitude.q", "ASMC_Q", "", "int", desc="denominator q of p/q (eq. 30), positive odd"),
+    Spec("attitude.varsigma", "ASMC_VSIG", "rad", "float", lo=0.0, hi=1.0, lo_open=True, hi_open=True,
+         desc="exponent switch threshold varsigma (eq. 30)"),
+    Spec("attitude.delta", "ASMC_DELTA", "rad/s", "float", **POS, desc="tanh boundary layer Delta"),
+    Spec("attitude_dob.L", "ADOB_L", "1/s", "vec3", **POS, desc="attitude disturbance observer gain L_i (eq. 7)"),
+    Spec("command_filter.omega", "ACF_OMEGA", "rad/s", "vec3", **POS,
+         desc="bandwidth of the filter giving the desired angles' derivatives"),
+    Spec("command_filter.zeta", "ACF_ZETA", "", "float", **POS, desc="damping of that filter"),
+    # scenario of section 4
+    Spec("scenario.trajectory", "SCN_TRAJ", "", "str", default="infinity",
+         choices=("circle", "infinity", "hover", "step"), desc="reference"),
+    Spec("scenario.duration", "SCN_DURATION", "s", "float", **POS, default=60.0, desc="flight time"),
+    Spec("scenario.yaw", "SCN_YAW", "rad", "float", lo=-math.pi, hi=math.pi, default=math.pi / 3, desc="psi_d"),
+    Spec("scenario.dist_att", "SCN_DIST_ATT", "rad/s^2", "float", **NONNEG, default=0.1,
+         desc="amplitude of d1..d3 = A sin t"),
+    Spec("scenario.dist_pos", "SCN_DIST_POS", "m/s^2", "float", **NONNEG, default=0.1,
+         desc="amplitude of d4..d6 = B cos t"),
+    Spec("scenario.delay_min", "SCN_DLY_MIN", "s", "float", **NONNEG, default=0.0, desc="smallest GPS delay"),
+    Spec("scenario.delay_max", "SCN_DLY_MAX", "s", "float", **NONNEG, default=1.0, desc="largest GPS delay"),
+    Spec("scenario.delay_model", "SCN_DLY_MODEL", "", "str", default="uniform",
+         choices=("none", "uniform", "constant", "random_walk"), desc="how sigma(t) is drawn"),
+    Spec("scenario.gps_rate", "SCN_GPS_RATE", "Hz", "float", **POS, default=30.0, desc="position sample rate"),
+    Spec("scenario.gps_noise", "SCN_GPS_NOISE", "m", "float", **NONNEG, default=0.0, desc="position noise std"),
+    Spec("scenario.vel_noise", "SCN_VEL_NOISE", "m/s", "float", **NONNEG, default=0.0, desc="velocity noise std"),
+    Spec("scenario.physics_rate", "SCN_PHYS_RATE", "Hz", "float", lo=10.0, hi=20000.0, default=1000.0,
+         desc="RK4 integration rate"),
+    Spec("scenario.control_rate", "SCN_CTRL_RATE", "Hz", "float", lo=1.0, hi=2000.0, default=100.0,
+         desc="controller rate (outer and inner loop) in process"),
+    Spec("scenario.settle", "SCN_SETTLE", "s", "float", **NONNEG, default=5.0,
+         desc="time left out of max_abs_error_settled"),
+)
+
+SPECS = {s.key: s for s in SCHEMA}
+SECTIONS = sorted({s.key.split(".")[0] for s in SCHEMA})
+
+
+@dataclass(frozen=True)
+class Scenario:
+    trajectory: str
+    duration: float
+    yaw: float
+    dist_att: float
+    dist_pos: float
+    delay_min: float
+    delay_max: float
+    delay_model: str
+    gps_rate: float
+    gps_noise: float
+    vel_noise: float
+    physics_rate: float
+    control_rate: float
+    settle: float
+
+
+@dataclass(frozen=True)
+class Params:
+    path: str
+    vehicle: VehicleParams
+    controller: ControllerConfig
+    scenario: Scenario
+    values: dict          # flat "section.key" -> value, as loaded
+
+
+def _fail(path, key, rule, value=None) -> ParamError:
+    got = "" if value is None else f" (got {value!r})"
+    return ParamError(f"{path}: {key}: {rule}{got}")
+
+
+def _check_value(path, spec: Spec, value):
+    k = spec.key
+    if spec.kind == "vec3":
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            value = [value] * 3
+        if not (isinstance(value, list) and len(value) == 3
+                and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)):
+            raise _fail(path, k, "must be a number or a list of 3 numbers", value)
+        items = [float(v) for v in value]
+    elif spec.kind == "float":
+        if not isinstance(value, (int, float)) or isinstance(value, bool):
+            raise _fail(path, k, "must be a number", value)
+        items = [float(value)]
+    elif spec.kind == "int":
+        if not isinstance(value, int) or isinstance(value, bool):
+            raise _fail(path, k, "must be an integer", value)
+        items = [value]
+    else:
+        if not isinstance(value, str):
+            raise _fail(path, k, "must be a string", value)
+        if spec.choices and value not in spec.choices:
+            raise _fail(path, k, f"must be one of {', '.join(spec.choices)}", value)
+        return value
+    for v in items:
+        if not math.isfinite(v):
+            raise _fail(path, k, "must be finite", value)
+        if spec.lo is not None and (v < spec.lo or (spec.lo_open and v == spec.lo)):
+            rule = "must be positive" if spec.lo == 0.0 and spec.lo_open else \
+                f"must be {'>' if spec.lo_open else '>='} {spec.lo:g}"
+            raise _fail(path, k, rule + (f" {spec.unit}" if spec.unit and spec.lo != 0.0 else ""), value)
+        if spec.hi is not None and (v > spec.hi or (spec.hi_open and v == spec.hi)):
+            raise _fail(path, k, f"must be {'<' if spec.hi_open else '<='} {spec.hi:g}", value)
+    return np.array(items) if spec.kind == "vec3" else (items[0] if spec.kind == "float" else value)
+
+
+def load(path) -> Params:
+    """Read and check a parameter file.  Raises ParamError."""
+    path = str(path)
+    try:
+        raw = tomllib.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise ParamError(f"{path}: no such parameter file") from None
+    except OSError as e:
+        raise ParamError(f"{path}: cannot read: {e.strerror}") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ParamError(f"{path}: not valid TOML: {e}") from None
+    return from_dict(raw, path)
+
+
+def from_dict(raw: dict, path: str = "<params>") -> Params:
+    flat: dict[str, Any] = {}
+    for section, body in raw.items():
+        if section not in SECTIONS:
+            raise _fail(path, section, f"unknown section; known: {', '.join(SECTIONS)}")
+        if not isinstance(body, dict):
+            raise _fail(path, section, "must be a table")
+        for key, value in body.items():
+            full = f"{section}.{key}"
+            if full not in SPECS:
+                known = ", ".join(s.key.split(".")[1] for s in SCHEMA if s.key.startswith(section + "."))
+                raise _fail(path, full, f"unknown key; known in [{section}]: {known}")
+            flat[full] = _check_value(path, SPECS[full], value)
+    for spec in SCHEMA:
+        if spec.key not in flat:
+            if spec.default is None:
+                raise _fail(path, spec.key, f"missing ({spec.desc}, {spec.unit or 'no unit'})")
+            if spec.default != "derived":
+                flat[spec.key] = _check_value(path, spec, spec.default)
+    return _build(flat, path)
+
+
+def _odd_positive(x) -> bool:
+    return isinstance(x, int) and x > 0 and x % 2 == 1
+
+
+def _build(f: dict, path: str) -> Params:
+    p, q = f["attitude.p"], f["attitude.q"]
+    if not _odd_positive(p):
+        raise _fail(path, "attitude.p", "must be a positive odd integer", p)
+    if not _odd_positive(q):
+        raise _fail(path, "attitude.q", "must be a positive odd integer", q)
+    if not p < q:
+        raise _fail(path, "attitude.p", f"must be less than attitude.q = {q} (eq. 30 needs 0 < p/q < 1)", p)
+
+    # delay observer gains: kn, or k1 and k2 together
+    has_kn = "delay_observer.kn" in f
+    has_k = "delay_observer.k1" in f or "delay_observer.k2" in f
+    if has_kn and has_k:
+        raise _fail(path, "delay_observer.kn", "give either kn or k1 and k2, not both")
+    if has_kn:
+        kn = f["delay_observer.kn"]
+        k1, k2 = 2.0 * kn, kn ** 2                              # eq. 20
+    elif "delay_observer.k1" in f and "delay_observer.k2" in f:
+        k1, k2 = f["delay_observer.k1"], f["delay_observer.k2"]
+    else:
+        raise _fail(path, "delay_observer.kn", "missing (give kn, or k1 and k2)")
+    for axis, a, b in zip("xyz", k1, k2):
+        # F - KC of eq. 19 has characteristic polynomial s^2 + k1 s + k2 (eq. 20)
+        if not (a > 0.0 and b > 0.0):
+            raise _fail(path, "delay_observer.k1" if not has_kn else "delay_observer.kn",
+                        f"F - KC is not Hurwitz on {axis} (eq. 20 needs k1 > 0 and k2 > 0)", [a, b])
+    sigma_max = f["delay_observer.max_delay"] + 1.0 / f["scenario.gps_rate"]
+    for axis, a, b in zip("xyz", k1, k2):
+        margin = delay_margin_s(a, b)
+        if margin <= sigma_max:
+            raise _fail(path, "delay_observer.kn" if has_kn else "delay_observer.k1",
+                        f"eq. 18 is unstable on {axis} for delays up to {sigma_max:.3f} s "
+                        f"(max_delay + one GPS period): its delay margin is {margin:.3f} s; "
+                        f"lower the gain (kn < {0.6475 / sigma_max:.3f})", [round(a, 4), round(b, 4)])
+    if f["scenario.delay_max"] < f["scenario.delay_min"]:
+        raise _fail(path, "scenario.delay_max", f"must be >= scenario.delay_min = {f['scenario.delay_min']}",
+                    f["scenario.delay_max"])
+    if f["scenario.delay_max"] > f["delay_observer.max_delay"]:
+        raise _fail(path, "scenario.delay_max",
+                    f"exceeds delay_observer.max_delay = {f['delay_observer.max_delay']}", f["scenario.delay_max"])
+
+    veh = VehicleParams(
+        mass_kg=f["vehicle.mass"], gravity_m_s2=f["vehicle.gravity"], arm_m=f["vehicle.arm_length"],
+        inertia_kg_m2=tuple(f["vehicle.inertia"]), drag_rot=tuple(f["vehicle.drag_rot"]),
+        drag_lin=tuple(f["vehicle.drag_lin"]), k_thrust=f["vehicle.k_thrust"],
+        k_torque=f["vehicle.k_torque"], omega_max_rad_s=f["vehicle.omega_max"])
+    if veh.thrust_max_n <= veh.mass_kg * veh.gravity_m_s2:
+        raise _fail(path, "vehicle.omega_max",
+                    f"the rotors cannot lift the vehicle: 4 kT w_max^2 = {veh.thrust_max_n:.2f} N "
+                    f"<= m g = {veh.mass_kg * veh.gravity_m_s2:.2f} N", f["vehicle.omega_max"])
+    if f["position.uz_min"] >= veh.gravity_m_s2:
+        raise _fail(path, "position.uz_min", f"must be below gravity ({veh.gravity_m_s2})", f["position.uz_min"])
+
+    ctl = ControllerConfig(
+        position=PositionGains(f["position.lambda"], f["position.K"]),
+        attitude=AttitudeGains(f["attitude.lambda"], f["attitude.K"], f["attitude.eta"], p, q,
+                               f["attitude.varsigma"], f["attitude.delta"]),
+        pos_dob_L=f["position_dob.L"], att_dob_L=f["attitude_dob.L"],
+        delay_k1=np.asarray(k1), delay_k2=np.asarray(k2),
+        delay_history_s=sigma_max + 0.5,
+        filter_omega=f["command_filter.omega"], filter_zeta=f["command_filter.zeta"],
+        max_tilt_rad=f["position.max_tilt"], uz_min=f["position.uz_min"])
+    scn = Scenario(**{k.split(".")[1]: v for k, v in f.items() if k.startswith("scenario.")})
+    return Params(path, veh, ctl, scn, dict(f))
