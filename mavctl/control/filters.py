@@ -29,6 +29,7 @@ class CommandFilter:
         self.rd = np.zeros(3) if rate is None else np.asarray(rate, dtype=float).copy()
 
     def _matrices(self, dt: float):
+        dt = round(dt, 9)                      # steps of one rate compare equal
         if self._dt != dt:
             mats = []
             for w in self.w:

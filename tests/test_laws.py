@@ -1,0 +1,114 @@
+"""Eq. 4 / eq. 3, the sliding laws (eq. 28-31, 39-41), the command filter."""
+
+import math
+
+import numpy as np
+import pytest
+
+from mavctl.control.attitude import AttitudeGains, AttitudeLaw, Surface, nftsmc_gamma, surface
+from mavctl.control.filters import CommandFilter
+from mavctl.control.position import PositionGains, PositionLaw, attitude_to_virtual, virtual_to_attitude
+from mavctl.control.util import sig
+
+GAINS = AttitudeGains(np.full(3, 2.0), np.full(3, 10.0), np.full(3, 0.2), 7, 9, 0.01, 0.05)
+
+
+def test_eq4_then_eq3_returns_the_virtual_inputs():
+    rng = np.random.default_rng(0)
+    for _ in range(500):
+        u = np.array([rng.uniform(-5, 5), rng.uniform(-5, 5), rng.uniform(0.5, 20)])
+        psi = rng.uniform(-math.pi, math.pi)
+        phi, theta, u4 = virtual_to_attitude(u, psi, 2.0)       # eq. 4
+        np.testing.assert_allclose(attitude_to_virtual(phi, theta, psi, u4, 2.0), u, atol=1e-9)  # eq. 3
+
+
+def test_eq4_refuses_a_non_positive_uz():
+    with pytest.raises(ValueError, match="U_z > 0"):
+        virtual_to_attitude((0.0, 0.0, 0.0), 0.0, 2.0)
+
+
+def test_sig_is_odd_and_finite_for_negative_bases():
+    x = np.linspace(-2, 2, 41)
+    np.testing.assert_allclose(sig(x, 7 / 9), -sig(-x, 7 / 9))
+    assert np.all(np.isfinite(sig(x, 0.3)))
+    assert sig(0.0, 0.5) == 0.0
+
+
+def test_eq30_switches_the_exponent_between_varsigma_and_one():
+    e = np.array([0.0, 0.005, 0.01, 0.011, 0.5, 0.999, 1.0, 2.0, -0.5])
+    np.testing.assert_allclose(nftsmc_gamma(e, 7, 9, 0.01), [1, 1, 1, 7 / 9, 7 / 9, 7 / 9, 1, 1, 7 / 9])
+    # the jump of S where |e| crosses varsigma is lambda (varsigma^(p/q) - varsigma) (SPEC 5)
+    below, _ = surface(Surface.NFTSMC, np.full(3, 0.01), np.zeros(3), GAINS)
+    above, _ = surface(Surface.NFTSMC, np.full(3, 0.01 + 1e-12), np.zeros(3), GAINS)
+    np.testing.assert_allclose(above - below, 2.0 * (0.01 ** (7 / 9) - 0.01), rtol=1e-6)
+
+
+@pytest.mark.parametrize("kind", list(Surface))
+def test_attitude_law_stays_finite_as_e_goes_to_zero_with_nonzero_e_dot(kind):
+    law = AttitudeLaw(kind, GAINS, [1.25, 1.25, 2.5], [0.012] * 3, 0.2, [1e9] * 3)
+    outs = []
+    for e in [1e-1, 1e-3, 1e-6, 1e-12, 0.0, -1e-12, -1e-6]:
+        o = law.update([e, e, e], [0.5, -0.5, 0.3], np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3))
+        assert np.all(np.isfinite(o.torque_raw_nm)), (kind, e)
+        outs.append(o.torque_raw_nm)
+    if kind is Surface.NFTSMC:
+        # below varsigma the NFTSMC is the linear SMC exactly (SPEC 5)
+        smc = AttitudeLaw(Surface.SMC, GAINS, [1.25, 1.25, 2.5], [0.012] * 3, 0.2, [1e9] * 3)
+        o = smc.update([1e-6] * 3, [0.5, -0.5, 0.3], np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3))
+        np.testing.assert_allclose(outs[2], o.torque_raw_nm)
+
+
+@pytest.mark.parametrize("kind", list(Surface))
+def test_attitude_law_makes_S_decay_at_rate_K_on_the_nominal_plant(kind):
+    # With eta = 0 and a perfect model, eq. 31 gives S' = -K S (eq. 35 without d~).
+    g = AttitudeGains(np.full(3, 2.0), np.full(3, 4.0), np.full(3, 1e-9), 7, 9, 0.01, 0.05)
+    I, c = np.array([1.25, 1.25, 2.5]), np.array([0.012] * 3) * 0.2
+    law = AttitudeLaw(kind, g, I, c / 0.2, 0.2, [1e9] * 3)
+    x, xd, dt = np.array([0.3, -0.2, 0.4]), np.zeros(3), 1e-4
+    S0 = None
+    for k in range(int(0.25 / dt)):
+        o = law.update(x, xd, np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3))
+        if S0 is None:
+            S0 = o.S.copy()
+        xdd = o.torque_raw_nm / I - c / I * xd
+        x, xd = x + dt * xd, xd + dt * xdd
+    o = law.update(x, xd, np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3))
+    np.testing.assert_allclose(o.S / S0, math.exp(-4.0 * 0.25), rtol=0.03)
+
+
+def test_position_law_cancels_the_model_and_respects_its_limits():
+    law = PositionLaw(PositionGains(np.ones(3), np.full(3, 2.0)), 2.0, 9.8, [0.01] * 3, 39.2, 0.35, 2.0)
+    # on the reference with no disturbance: hover thrust, level attitude
+    o = law.update(np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3), 0.3)
+    assert o.thrust_n == pytest.approx(2.0 * 9.8)
+    assert abs(o.phi_d) < 1e-12 and abs(o.theta_d) < 1e-12
+    # far from it: the tilt and thrust limits hold and nothing is NaN
+    o = law.update(np.array([50.0, -40.0, -30.0]), np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3),
+                   np.zeros(3), 1.0)
+    tilt = math.acos(math.cos(o.phi_d) * math.cos(o.theta_d))
+    assert tilt <= 0.35 + 1e-9 and o.thrust_n <= 39.2 + 1e-9
+    # the sign: a vehicle north of its reference is sent south (theta_d < 0 at psi = 0)
+    o = law.update(np.array([0.1, 0.0, 0.0]), np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3), 0.0)
+    assert o.theta_d < 0.0 and o.u_virtual[0] < 0.0
+
+
+def test_command_filter_derivatives_of_a_ramp_converge_to_its_slope():
+    f = CommandFilter([40.0, 40.0, 40.0])
+    f.reset(np.zeros(3))
+    for k in range(1, 201):
+        r, rd, rdd = f.update(0.01, np.array([0.1, -0.2, 0.3]) * k * 0.01)
+    # the input is a held staircase, so r' ripples within each step about the slope
+    np.testing.assert_allclose(rd, [0.1, -0.2, 0.3], rtol=0.02)
+    np.testing.assert_allclose(rdd, 0.0, atol=1e-6)
+    # lag behind the ramp: 2 zeta / w, less half a step (update() holds the new
+    # input over the step that leads to it)
+    slope = np.array([0.1, -0.2, 0.3])
+    np.testing.assert_allclose(slope * 2.0 - r, slope * (2 / 40 - 0.01 / 2), rtol=0.02)
+
+
+def test_command_filter_is_stable_at_any_step():
+    f = CommandFilter([400.0] * 3)
+    f.reset(np.zeros(3))
+    for _ in range(100):
+        r, rd, _ = f.update(0.05, np.ones(3))
+    np.testing.assert_allclose(r, 1.0, atol=1e-9)

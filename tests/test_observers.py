@@ -1,0 +1,101 @@
+"""Eq. 7/8 (disturbance observers) and eq. 17-20 (delay observer), each
+checked against a property that can be computed."""
+
+import math
+
+import numpy as np
+import pytest
+
+from mavctl.control.observers import DelayObserver, DisturbanceObserver, delay_margin_s
+
+
+def test_disturbance_observer_error_decays_like_exp_minus_L_t():
+    # given x2' = a_known + d with a constant, unknown d (eq. 9), sampled every dt
+    L, d, dt = np.array([5.0, 10.0, 20.0]), np.array([0.3, -0.2, 0.1]), 1e-4
+    dob = DisturbanceObserver(L)
+    x2 = np.zeros(3)
+    dob.reset(x2)
+    a_known = np.array([1.0, -2.0, 0.5])
+    err = [np.abs(d - dob.d_hat)]
+    for _ in range(int(0.5 / dt)):
+        x2 = x2 + dt * (a_known + d)          # exact for a held input
+        dob.update(dt, x2, a_known)
+        err.append(np.abs(d - dob.d_hat))
+    err = np.array(err)
+    for t in (0.05, 0.1, 0.2):
+        k = int(round(t / dt))
+        # eq. 13/14: d~(t) = d~(t0) e^(-L (t - t0)); Euler at L dt <= 2e-3 is within 1 %
+        np.testing.assert_allclose(err[k] / err[0], np.exp(-L * t), rtol=0.01, atol=1e-12)
+
+
+def test_disturbance_observer_is_exact_on_a_slow_sine_up_to_its_lag():
+    # d = 0.1 cos t: a first-order observer leaves |d~| = 0.1 / sqrt(1 + L^2)
+    L, dt = 30.0, 1e-3
+    dob = DisturbanceObserver([L] * 3)
+    dob.reset(np.zeros(3))
+    v, errs = 0.0, []
+    for k in range(int(20 / dt)):
+        t = k * dt
+        v += 0.1 * (math.sin(t + dt) - math.sin(t))            # x2' = d exactly
+        dob.update(dt, [v] * 3, np.zeros(3))
+        if t > 10:
+            errs.append(abs(dob.d_hat[0] - 0.1 * math.cos(t + dt)))
+    assert max(errs) == pytest.approx(0.1 / math.sqrt(1 + L * L), rel=0.05)
+
+
+def _run_delay_observer(kn, delay_fn, T=40.0, dt=0.01, gps_period=1 / 30, seed=3, init_err=0.5):
+    """Plant p'' = u (known), p(t) = sin(0.3 t) on each axis; the observer
+    gets p(t_k) at t_k + sigma_k.  Returns times and |p - p_hat| (max over axes)."""
+    rng = np.random.default_rng(seed)
+    p = lambda t: np.sin(0.3 * t) * np.array([1.0, 0.5, 0.2])
+    v = lambda t: 0.3 * np.cos(0.3 * t) * np.array([1.0, 0.5, 0.2])
+    a = lambda t: -0.09 * np.sin(0.3 * t) * np.array([1.0, 0.5, 0.2])
+    obs = DelayObserver([2 * kn] * 3, [kn * kn] * 3, [0.0] * 3, [0.0] * 3, history_s=2.5)
+    obs.reset(0.0, p(0.0) + init_err, v(0.0))
+    pending, next_sample, errs, ts = [], 0.0, [], []
+    for k in range(int(T / dt)):
+        t = k * dt
+        while next_sample <= t + 1e-12:
+            pending.append((next_sample + delay_fn(rng), next_sample))
+            next_sample += gps_period
+        for rel, ts_ in sorted([q for q in pending if q[0] <= t + 1e-12]):
+            obs.add_sample(ts_, p(ts_))
+        pending = [q for q in pending if q[0] > t + 1e-12]
+        obs.update(dt, a(t), np.zeros(3))
+        ts.append(t + dt)
+        errs.append(np.max(np.abs(obs.pos - p(t + dt))))
+    return np.array(ts), np.array(errs), obs
+
+
+def test_delay_observer_error_goes_to_zero_with_random_delay_in_0_1():
+    t, e, obs = _run_delay_observer(0.6, lambda rng: rng.uniform(0.0, 1.0))
+    assert e[0] > 0.4
+    assert np.max(e[t > 30]) < 2e-3 * e[0] / 0.5 + 1e-3
+    assert np.max(e[t > 30]) < np.max(e[(t > 5) & (t < 10)])   # still shrinking
+    assert obs.superseded > 0            # samples did arrive out of order
+
+
+def test_delay_observer_with_constant_delay_beyond_its_margin_diverges():
+    kn = 1.0
+    tau = delay_margin_s(2 * kn, kn * kn)
+    assert tau == pytest.approx(0.6475 / kn, rel=1e-3)            # closed form of eq. 18's margin
+    _, e_in, _ = _run_delay_observer(kn, lambda rng: 0.75 * tau, T=60.0, gps_period=0.01)
+    _, e_out, _ = _run_delay_observer(kn, lambda rng: 1.3 * tau, T=60.0, gps_period=0.01)
+    assert e_in[-1] < 1e-3
+    assert e_out[-1] > 1.0
+
+
+def test_delay_observer_reads_its_own_history_at_any_sample_time():
+    obs = DelayObserver([1.2] * 3, [0.36] * 3, [0.0] * 3, [0.0] * 3, history_s=1.5)
+    obs.reset(0.0, [0.0, 0.0, 0.0], [1.0, 2.0, 3.0])
+    for _ in range(100):
+        obs.update(0.01, np.zeros(3), np.zeros(3))
+    # no measurement: p_hat = v t, so the history at 0.555 s is v * 0.555
+    np.testing.assert_allclose(obs.estimate_at(0.555), [0.555, 1.11, 1.665], rtol=1e-9)
+    assert obs.estimate_at(1.5) is None                           # the future
+    assert obs.add_sample(0.9, [0.9, 1.8, 2.7])
+    assert not obs.add_sample(0.8, [0.0, 0.0, 0.0])               # older than the one held
+    assert not obs.add_sample(-1.0, [0.0, 0.0, 0.0])              # older than the history
+    st = obs.update(0.01, np.zeros(3), np.zeros(3))
+    np.testing.assert_allclose(st.innovation, 0.0, atol=1e-12)    # the sample agrees with history
+    assert st.sigma_s == pytest.approx(0.1)
