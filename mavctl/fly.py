@@ -1,0 +1,738 @@
+"""`mavctl fly`: the paper's controller flown over MAVLink.
+
+The session steps (MAVSDK's order): heartbeat, our heartbeat, TIMESYNC,
+message rates, then, with setpoints streaming at every control step: a
+health and position check, at least --prestream seconds of setpoints,
+OFFBOARD, arm, a climb to the trajectory's first point, the trajectory, and
+the ending: Hold, Land, disarm.
+
+The control loop runs on the vehicle's clock.  Each step reads until the
+ATTITUDE whose time is at or after the step's scheduled time, takes every
+message that came with it, computes, and sends exactly one setpoint.  Against
+a lockstep simulator that setpoint is what advances time; in real time the
+vehicle streams ATTITUDE at --rate and the same code paces itself on it.
+Commands are sent without blocking the loop; their answers arrive as messages.
+
+A stop request (Ctrl-C, SIGTERM), a controller fault, a refused command or a
+lost link ends the flight: Hold, then Land and disarm where the link allows,
+and the reason is reported.
+"""
+
+from __future__ import annotations
+
+import csv
+import enum
+import json
+import logging
+import math
+import time
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from .control.cascade import Cascade, OuterLoop, kind as controller_kind
+from .control.reference import BUILTIN, RefPoint, Reference, Table, make as make_reference
+from .inprocess import COLUMNS
+from .mavlink import codec, connstr
+from .mavlink.errors import ControllerFault, DecodeError, LinkLost, MavlinkError, SessionError
+from .mavlink.session import Command, Session
+from .mavlink.timesync import SampleClock, TimeBase
+from .mavlink.tlog import TlogWriter
+from .params import Params, load as load_params
+
+log = logging.getLogger("mavctl.fly")
+
+MSG_ATTITUDE = 30
+MSG_ODOMETRY = 331
+LANDED_ON_GROUND = 1
+
+
+class Phase(enum.IntEnum):          # the "phase" column of flight.csv
+    PRESTREAM = 0
+    OFFBOARD = 1
+    ARM = 2
+    CLIMB = 3
+    FLY = 4
+    HOLD = 5
+    LAND = 6
+    DISARM = 7
+    DONE = 8
+
+
+class SetpointKind(enum.Enum):
+    ATTITUDE = "attitude"
+    TORQUE = "torque"
+
+
+EXTRA_COLUMNS = ("t_vehicle", "phase", "phi_meas", "theta_meas", "psi_meas",
+                 "vx_meas", "vy_meas", "vz_meas", "late_s", "compute_s")
+CSV_COLUMNS = COLUMNS + EXTRA_COLUMNS
+
+
+class FlightConfigError(ValueError):
+    """A flight argument that cannot be used; str() names it."""
+
+
+@dataclass(frozen=True)
+class FlightConfig:
+    connect: str
+    params_path: str = "params/paper.toml"
+    trajectory: str = "infinity"          # a built-in name or a CSV of t, x, y, z, psi (paper frame)
+    controller: str = "c4"
+    duration_s: float = 60.0
+    rate_hz: float = 100.0
+    setpoint: SetpointKind = SetpointKind.ATTITUDE
+    delay_observer: bool = True
+    out: str | None = None
+    timeout_s: float = 10.0               # wall: first heartbeat
+    target: tuple | None = None           # (system, component) or from the heartbeat
+    link_timeout_s: float = 3.0           # wall: no heartbeat for this long = link lost
+    prestream_s: float = 1.0              # vehicle time of setpoints before OFFBOARD
+    climb_speed_m_s: float = 1.0
+    hover_s: float = 3.0                  # at the first point before the trajectory starts
+    hold_s: float = 1.0                   # in Hold before Land
+    land_timeout_s: float = 60.0          # vehicle time
+    position_timeout_s: float = 10.0      # vehicle time without a position sample before giving up
+    settle_s: float | None = None         # default: the params file's scenario.settle
+    seed: int | None = None               # the simulator's seed, recorded only
+    report: bool = True
+
+
+@dataclass
+class LoopStats:
+    steps: int = 0
+    overruns: int = 0              # scheduled steps that had no step of their own
+    late: list = field(default_factory=list)          # ATTITUDE time - scheduled time (s)
+    compute: list = field(default_factory=list)       # wall s from the ATTITUDE to our setpoint
+    send_wall: list = field(default_factory=list)     # wall time of each setpoint
+    kicks: int = 0                 # setpoints resent because nothing came back
+
+    def summary(self, rate_hz: float) -> dict:
+        def st(a):
+            a = np.asarray(a, dtype=float)
+            if a.size == 0:
+                return {"mean": math.nan, "p99": math.nan, "max": math.nan}
+            return {"mean": float(a.mean()), "p99": float(np.percentile(a, 99)), "max": float(a.max())}
+        w = np.diff(np.asarray(self.send_wall, dtype=float))
+        period = 1.0 / rate_hz
+        return {
+            "rate_hz": rate_hz, "steps": self.steps,
+            "overruns": self.overruns,
+            "overrun_pct": 100.0 * self.overruns / max(1, self.steps + self.overruns),
+            "late_s": st(self.late),
+            "compute_s": st(self.compute),
+            "compute_over_period": int(np.sum(np.asarray(self.compute) > period)),
+            "wall_interval_s": {**st(w), "std": float(w.std()) if w.size else math.nan},
+            "wall_rate_hz": float(1.0 / w.mean()) if w.size and w.mean() > 0 else math.nan,
+            "kicks": self.kicks,
+        }
+
+
+@dataclass
+class Ending:
+    reason: str = ""               # completed / interrupted / terminated / link lost / refused / fault / ...
+    detail: str = ""
+    actions: list = field(default_factory=list)      # what we did about it
+    refused: list = field(default_factory=list)      # {"command", "result", "reason"}
+    final_mode: str = ""
+
+    @property
+    def ok(self) -> bool:
+        return self.reason == "completed"
+
+
+@dataclass
+class FlightResult:
+    out: Path | None
+    ending: Ending
+    loop: dict
+    wall_s: float
+    fly_wall_s: float
+    exit_code: int
+
+
+def load_trajectory(spec: str, yaw: float) -> Reference:
+    if spec in BUILTIN:
+        return make_reference(spec, yaw)
+    path = Path(spec)
+    if not path.exists():
+        raise FlightConfigError(f"--trajectory {spec!r}: not one of {', '.join(BUILTIN)} and no such file")
+    rows = []
+    try:
+        with open(path, newline="") as f:
+            for n, row in enumerate(csv.reader(f), 1):
+                if not row or row[0].lstrip().startswith("#"):
+                    continue
+                try:
+                    vals = [float(v) for v in row]
+                except ValueError:
+                    if not rows and n == 1:
+                        continue              # a header line
+                    raise FlightConfigError(f"--trajectory {spec}: line {n}: not numbers: {row}") from None
+                if len(vals) != 5 or not all(math.isfinite(v) for v in vals):
+                    raise FlightConfigError(f"--trajectory {spec}: line {n}: need 5 finite numbers "
+                                            f"(t, x, y, z, psi), got {row}")
+                rows.append(vals)
+    except OSError as e:
+        raise FlightConfigError(f"--trajectory {spec}: cannot read: {e.strerror}") from None
+    a = np.asarray(rows)
+    if len(a) < 2:
+        raise FlightConfigError(f"--trajectory {spec}: need at least two rows of t, x, y, z, psi")
+    try:
+        return Table(a[:, 0], a[:, 1:4], a[:, 4])
+    except ValueError as e:
+        raise FlightConfigError(f"--trajectory {spec}: {e}") from None
+
+
+class Climb(Reference):
+    """Minimum-jerk path from where the vehicle is to the trajectory's first
+    point, then a hover there; yaw held at the start yaw, so the trajectory
+    begins from rest with the paper's yaw step, as the in-process flight does."""
+    name = "climb"
+
+    def __init__(self, start, end, yaw: float, speed: float, hover_s: float, t0: float):
+        super().__init__(yaw)
+        self.a, self.b = np.asarray(start, float), np.asarray(end, float)
+        dist = float(np.linalg.norm(self.b - self.a))
+        self.T = max(1.0, 1.875 * dist / speed)        # peak speed of min-jerk = 1.875 * mean
+        self.t0, self.end_t = t0, t0 + self.T + hover_s
+
+    def at(self, t: float) -> RefPoint:
+        s = min(max((t - self.t0) / self.T, 0.0), 1.0)
+        d = self.b - self.a
+        p = 10 * s ** 3 - 15 * s ** 4 + 6 * s ** 5
+        dp = (30 * s ** 2 - 60 * s ** 3 + 30 * s ** 4) / self.T
+        ddp = (60 * s - 180 * s ** 2 + 120 * s ** 3) / self.T ** 2
+        return RefPoint(self.a + p * d, dp * d, ddp * d, self.yaw)
+
+
+def _nan3():
+    return (math.nan,) * 3
+
+
+class Flight:
+    def __init__(self, cfg: FlightConfig, params: Params | None = None):
+        if not cfg.rate_hz > 0 or cfg.rate_hz > 1000:
+            raise FlightConfigError(f"--rate {cfg.rate_hz}: must be in (0, 1000] Hz")
+        if not cfg.duration_s > 0:
+            raise FlightConfigError(f"--duration {cfg.duration_s}: must be positive")
+        self.cfg = cfg
+        self.endpoint = connstr.parse(cfg.connect)          # ConnectionStringError: exit 2
+        self.params = params or load_params(cfg.params_path)
+        self.veh = self.params.vehicle
+        try:
+            kd = controller_kind(cfg.controller)
+        except ValueError as e:
+            raise FlightConfigError(f"--controller: {e}") from None
+        if not cfg.delay_observer:
+            kd = replace(kd, delay_observer=False)
+        self.kind = kd
+        self.traj = load_trajectory(cfg.trajectory, self.params.scenario.yaw)
+        self.settle = self.params.scenario.settle if cfg.settle_s is None else cfg.settle_s
+        self.period = 1.0 / cfg.rate_hz
+        self.out = Path(cfg.out) if cfg.out else None
+        self._stop: str | None = None
+        self.clock = SampleClock(TimeBase.VEHICLE)            # control runs on vehicle time
+        # latest telemetry (paper frame)
+        self.att: codec.Attitude | None = None
+        self.vel: np.ndarray | None = None
+        self.truth: dict = {}
+        self.sigma_true: dict = {}          # sample time (ms) -> true delay (s)
+        self.pending: list = []             # position samples not yet given to the observer
+        self.newest_sample_t = -math.inf
+        self.latest_sample: codec.PositionSample | None = None
+        self.meas = _nan3()
+        self.meas_t = math.nan
+        self.sig_true = math.nan
+        self.counts = {"position_samples": 0, "superseded": 0, "bad_messages": 0}
+        self.stats = LoopStats()
+        self.ending = Ending()
+        self.rows: list = []
+        self._last_sp = None
+        self.phase = Phase.PRESTREAM
+
+    # ------------------------------------------------------------ control
+    def request_stop(self, reason: str) -> None:
+        """Ask the flight to end safely at its next step (signal-safe)."""
+        if self._stop is None:
+            self._stop = reason
+
+    def _make_controller(self):
+        if self.cfg.setpoint is SetpointKind.TORQUE:
+            self.cascade = Cascade(self.params.controller, self.veh, self.kind)
+            self.outer = self.cascade.outer
+        else:
+            self.cascade = None
+            self.outer = OuterLoop(self.params.controller, self.veh, self.kind)
+
+    def _reset_controller(self, t: float) -> None:
+        pos = self.latest_sample.pos
+        vel = self.vel if self.vel is not None else np.zeros(3)
+        self._make_controller()
+        if self.cascade is not None:
+            self.cascade.reset(t, pos, self.att.euler, vel, self.att.euler_rates)
+        else:
+            self.outer.reset(t, pos, vel, self.att.euler)
+        self.newest_sample_t = -math.inf
+        self.pending = [self.latest_sample] + [s for s in self.pending if s.t_s > self.latest_sample.t_s]
+
+    def _feed_samples(self) -> None:
+        """Give the observer every waiting sample taken at or before its own time."""
+        t_obs = self.outer.t
+        ready = sorted((s for s in self.pending if s.t_s <= t_obs + 1e-9), key=lambda s: s.t_s)
+        self.pending = [s for s in self.pending if s.t_s > t_obs + 1e-9]
+        for s in ready:
+            if s.t_s <= self.newest_sample_t:
+                self.counts["superseded"] += 1
+                continue
+            if self.outer.add_position_sample(s.t_s, s.pos):
+                self.newest_sample_t = s.t_s
+                self.meas, self.meas_t = tuple(s.pos), s.t_s
+                self.sig_true = self.sigma_true.get(int(round(s.t_s * 1000)), math.nan)
+            else:
+                self.counts["superseded"] += 1
+
+    def _control(self, t: float, ref: RefPoint):
+        """One step of the laws; returns (setpoint, outer output, inner output or None)."""
+        self._feed_samples()
+        tgt = self.session.target
+        try:
+            if self.cascade is None:
+                o = self.outer.update(t, ref, self.att.euler, self.vel)
+                sp = codec.attitude_target(o.attitude_sp, o.thrust_n, self.veh.thrust_max_n,
+                                           int(round(t * 1000)), *tgt)
+                self.outer.commit(sp.thrust_n)             # the thrust really sent
+                return sp, o, None
+            U, o, i = self.cascade.update(t, ref, self.att.euler, self.att.euler_rates, self.vel)
+            sp = codec.actuator_target(U[:3], U[3], self.veh.torque_max_nm, self.veh.thrust_max_n,
+                                       int(round(t * 1e6)), *tgt)
+            self.cascade.inner.commit(sp.torque_nm)
+            self.cascade.outer.commit(sp.thrust_n)
+            return sp, o, i
+        except ControllerFault:
+            raise
+        except (ValueError, FloatingPointError, ArithmeticError) as e:
+            raise ControllerFault(f"{type(e).__name__}: {e}") from None
+
+    def _neutral(self, t: float, thrust_norm: float = 0.0):
+        """Level attitude at the measured yaw (or zero torques) and a fixed thrust."""
+        tgt = self.session.target
+        thrust = thrust_norm * self.veh.thrust_max_n
+        if self.cfg.setpoint is SetpointKind.TORQUE:
+            return codec.actuator_target(np.zeros(3), thrust, self.veh.torque_max_nm, self.veh.thrust_max_n,
+                                         int(round(t * 1e6)), *tgt)
+        yaw = float(self.att.euler[2]) if self.att is not None else 0.0
+        return codec.attitude_target((0.0, 0.0, yaw), thrust, self.veh.thrust_max_n, int(round(t * 1000)), *tgt)
+
+    # ------------------------------------------------------------ messages
+    def _handle(self, m) -> bool:
+        """Take one message; True if it is an ATTITUDE."""
+        t = m.get_type()
+        try:
+            if t == "ATTITUDE":
+                if self.session.target and (m.get_srcSystem(), m.get_srcComponent()) != self.session.target:
+                    return False
+                self.att = codec.decode_attitude(m)
+                return True
+            if t == "LOCAL_POSITION_NED":
+                s = codec.decode_local_position(m)
+                s = codec.PositionSample(self.clock.to_control(s.t_s), s.pos, s.vel)
+                self.counts["position_samples"] += 1
+                if self.latest_sample is None or s.t_s > self.latest_sample.t_s:
+                    self.latest_sample = s
+                self.pending.append(s)
+                if len(self.pending) > 200:            # samples far older than any use
+                    self.pending = self.pending[-200:]
+            elif t == "ODOMETRY":
+                self.vel = codec.decode_odometry(m).vel
+            elif t in ("DEBUG_VECT", "NAMED_VALUE_FLOAT"):
+                tr = codec.decode_truth(m)
+                if tr is not None:
+                    if tr.name == "GT_SIGMA":
+                        self.sigma_true[int(round(tr.t_s * 1000))] = float(tr.value[0])
+                        if len(self.sigma_true) > 500:
+                            for k in sorted(self.sigma_true)[:250]:
+                                del self.sigma_true[k]
+                    else:
+                        self.truth[tr.name] = tr.value
+        except DecodeError as e:
+            self.counts["bad_messages"] += 1
+            if self.counts["bad_messages"] <= 5:
+                log.warning("ignored a message: %s", e)
+        return False
+
+    def _wait_attitude(self, t_next: float | None) -> None:
+        """Read until an ATTITUDE at or after t_next (vehicle time), then take
+        whatever else is already waiting.  Raises LinkLost."""
+        s = self.session
+        eps = 0.25 * self.period
+        kick_at = s.wall() + 0.25
+        while True:
+            got = False
+            for m in s.recv(0.02):
+                if self._handle(m) and (t_next is None or self.att.t_s >= t_next - eps):
+                    got = True
+            s.service()
+            if got:
+                while True:                          # drain what is already queued
+                    msgs = s.recv(0.0)
+                    if not msgs:
+                        break
+                    for m in msgs:
+                        self._handle(m)
+                return
+            if s.link_age_s() > self.cfg.link_timeout_s:
+                raise LinkLost(f"no HEARTBEAT from the vehicle for {s.link_age_s():.1f} s")
+            if s.wall() >= kick_at:
+                kick_at = s.wall() + 0.25
+                if self._last_sp is not None:        # a lockstep vehicle waits for a tick
+                    self.stats.kicks += 1
+                    s.send(self._last_sp.msg)
+                if self._stop is not None and self.phase in (Phase.PRESTREAM, Phase.OFFBOARD, Phase.ARM):
+                    return
+
+    # ------------------------------------------------------------ flight
+    def run(self) -> FlightResult:
+        wall0 = time.monotonic()
+        tlog = None
+        if self.out is not None:
+            self.out.mkdir(parents=True, exist_ok=True)
+            tlog = TlogWriter(self.out / "flight.tlog")
+        self.session = Session(self.endpoint, self.cfg.target, tlog)
+        fly_wall = [math.nan, math.nan]
+        try:
+            self.session.open()
+            tgt = self.session.wait_heartbeat(self.cfg.timeout_s)    # NoHeartbeat: exit 2
+            log.info("connected to system %d component %d (%s)", tgt[0], tgt[1],
+                     self.session.state.status.mode_name)
+            self._rates()
+            self._loop(fly_wall)
+        except LinkLost as e:
+            self._end("link lost", str(e))
+            self._blind_land()
+        finally:
+            self.session.close()
+            if tlog is not None:
+                tlog.close()
+        wall = time.monotonic() - wall0
+        loop = self.stats.summary(self.cfg.rate_hz)
+        code = 0 if self.ending.ok else 1
+        res = FlightResult(self.out, self.ending, loop, wall, fly_wall[1] - fly_wall[0], code)
+        if self.out is not None:
+            self._write(res)
+        return res
+
+    def _rates(self) -> None:
+        s = self.session
+        for mid, name in ((MSG_ATTITUDE, "ATTITUDE"), (MSG_ODOMETRY, "ODOMETRY")):
+            try:
+                s.command(511, (mid, 1e6 / self.cfg.rate_hz), f"SET_MESSAGE_INTERVAL {name} {self.cfg.rate_hz:g} Hz")
+            except MavlinkError as e:
+                self.ending.refused.append({"command": f"SET_MESSAGE_INTERVAL {name}", "result": str(e)})
+                log.warning("%s; continuing with the vehicle's default rate", e)
+
+    def _end(self, reason: str, detail: str) -> None:
+        if not self.ending.reason:
+            self.ending.reason, self.ending.detail = reason, detail
+            (log.info if reason == "completed" else log.warning)("ending the flight: %s%s", reason,
+                                                                  f" ({detail})" if detail else "")
+
+    def _refused(self, c: Command) -> None:
+        r = c.refusal()
+        self.ending.refused.append({"command": r.command, "result": r.result, "reason": r.reason})
+        self._end("refused", str(r))
+
+    def _blind_land(self) -> None:
+        """The link is gone: ask for Land a few times, without waiting for answers."""
+        s = self.session
+        if s.conn is None or s.target is None:
+            return
+        main, sub = codec.MODES["land"]
+        for k in range(3):
+            s.send(codec.set_mode(*s.target, main, sub, confirmation=k))
+        self.ending.actions.append("sent Land (no answer expected: link lost)")
+
+    def _loop(self, fly_wall) -> None:
+        cfg = self.cfg
+        s = self.session
+        t_sched = None
+        t_stream0 = t_phase = None
+        t0 = None
+        cmd: Command | None = None
+        climb = hold_ref = None
+        offboard_seen = False
+        wall_loop = time.monotonic()
+        while self.phase is not Phase.DONE:
+            self._wait_attitude(None if t_sched is None else t_sched + self.period)
+            if self.att is None:                 # stopped before the vehicle said anything
+                self._end(*self._stop_reason())
+                return
+            wall_att = s.wall()
+            tv = self.att.t_s
+            # schedule: one step per period of vehicle time
+            if t_sched is None:
+                t_sched = tv
+            else:
+                t_sched += self.period
+                late = tv - t_sched
+                if late >= self.period * 0.75:
+                    missed = int((late + 0.25 * self.period) // self.period)
+                    self.stats.overruns += missed
+                    t_sched += missed * self.period
+                self.stats.late.append(tv - t_sched)
+            if t_stream0 is None:
+                t_stream0 = tv
+
+            st = s.state.status
+            if self._stop is not None and self.phase < Phase.HOLD:
+                self._end(*self._stop_reason())
+                if self.phase <= Phase.ARM:
+                    self._abort_before_flight()
+                    return
+                self.phase, t_phase, cmd = Phase.HOLD, tv, s.set_mode_command("hold")
+                self.ending.actions.append("asked for Hold")
+                hold_ref = self._hold_ref()
+
+            sp = o = i = None
+            ph = self.phase
+            try:
+                if ph is Phase.PRESTREAM:
+                    sp = self._neutral(tv)
+                    if self._ready(tv, t_stream0):
+                        cmd = s.set_mode_command("offboard")
+                        self.phase = Phase.OFFBOARD
+                elif ph is Phase.OFFBOARD:
+                    sp = self._neutral(tv)
+                    if cmd.done:
+                        if not cmd.accepted:
+                            self._refused(cmd)
+                            self._abort_before_flight()
+                            return
+                        cmd = s.arm_command(True)
+                        self.phase = Phase.ARM
+                elif ph is Phase.ARM:
+                    sp = self._neutral(tv)
+                    if cmd.done:
+                        if not cmd.accepted:
+                            self._refused(cmd)
+                            self._abort_before_flight()
+                            return
+                        self._reset_controller(tv)
+                        r0 = self.traj.at(0.0)
+                        climb = Climb(self.latest_sample.pos, r0.pos, float(self.att.euler[2]),
+                                      cfg.climb_speed_m_s, cfg.hover_s, tv)
+                        log.info("armed; climbing to (%.2f, %.2f, %.2f) m in %.1f s", *r0.pos, climb.T)
+                        self.phase = Phase.CLIMB
+                        sp, o, i = self._control(tv, climb.at(tv))
+                elif ph is Phase.CLIMB:
+                    sp, o, i = self._control(tv, climb.at(tv))
+                    if tv >= climb.end_t - 1e-9:
+                        t0 = tv
+                        fly_wall[0] = time.monotonic()
+                        log.info("flying %s with %s (%s setpoints) for %g s", self.traj.name,
+                                 self.kind.name, cfg.setpoint.value, cfg.duration_s)
+                        self.phase = Phase.FLY
+                elif ph is Phase.FLY:
+                    sp, o, i = self._control(tv, self.traj.at(tv - t0))
+                    if tv - t0 >= cfg.duration_s - 1e-9:
+                        fly_wall[1] = time.monotonic()
+                        self._end("completed", f"{cfg.duration_s:g} s of {self.traj.name}")
+                        self.phase, t_phase, cmd = Phase.HOLD, tv, s.set_mode_command("hold")
+                        self.ending.actions.append("asked for Hold")
+                        hold_ref = self._hold_ref()
+                elif ph is Phase.HOLD:
+                    sp, o, i = self._control_or_hover(tv, hold_ref)
+                    if cmd.done and tv - t_phase >= cfg.hold_s:
+                        if not cmd.accepted:
+                            self._note_refusal(cmd)
+                        cmd = s.set_mode_command("land")
+                        self.ending.actions.append("asked for Land")
+                        self.phase, t_phase = Phase.LAND, tv
+                elif ph is Phase.LAND:
+                    sp, o, i = self._control_or_hover(tv, hold_ref)
+                    if cmd.done and not cmd.accepted:
+                        self._note_refusal(cmd)
+                        self.ending.actions.append("Land refused: leaving the vehicle to its own failsafe")
+                        self.phase = Phase.DONE
+                    elif self._landed():
+                        self.ending.actions.append("landed")
+                        if st is not None and st.armed:
+                            cmd = s.arm_command(False)
+                            self.phase = Phase.DISARM
+                        else:
+                            self.phase = Phase.DONE
+                    elif tv - t_phase > cfg.land_timeout_s:
+                        self.ending.actions.append(f"not landed after {cfg.land_timeout_s:g} s; left in Land")
+                        self.phase = Phase.DONE
+                elif ph is Phase.DISARM:
+                    sp, o, i = self._control_or_hover(tv, hold_ref)
+                    if cmd.done or (st is not None and not st.armed):
+                        if cmd.done and not cmd.accepted and st is not None and st.armed:
+                            self._note_refusal(cmd)
+                        else:
+                            self.ending.actions.append("disarmed")
+                        self.phase = Phase.DONE
+            except ControllerFault as e:
+                self._end("controller fault", str(e))
+                sp = self._neutral(tv, self.veh.hover_thrust_norm)
+                if self.phase < Phase.HOLD:
+                    self.phase, t_phase, cmd = Phase.HOLD, tv, s.set_mode_command("hold")
+                    self.ending.actions.append("asked for Hold")
+                    hold_ref = None
+            # the vehicle left OFFBOARD on its own (failsafe, pilot)
+            if st is not None and ph in (Phase.CLIMB, Phase.FLY):
+                if st.offboard:
+                    offboard_seen = True
+                elif offboard_seen:
+                    self._end("vehicle left OFFBOARD", f"now in {st.mode_name}")
+                    self.ending.actions.append("left the vehicle in its own mode")
+                    self.phase = Phase.DONE
+            if sp is None:
+                sp = self._neutral(tv)
+            s.send(sp.msg)
+            self._last_sp = sp
+            now = s.wall()
+            self.stats.steps += 1
+            self.stats.compute.append(now - wall_att)
+            self.stats.send_wall.append(now)
+            if o is not None:
+                self._row(tv, tv - t0 if t0 is not None else tv - climb.end_t, ph, sp, o, i, now - wall_att)
+        self.ending.final_mode = s.state.status.mode_name if s.state.status else ""
+        log.info("flight loop done after %.1f s wall", time.monotonic() - wall_loop)
+
+    def _stop_reason(self):
+        r = self._stop or "stopped"
+        return ("interrupted" if "SIGINT" in r or "Ctrl-C" in r else
+                "terminated" if "SIGTERM" in r else "stopped"), r
+
+    def _abort_before_flight(self) -> None:
+        """Not flying yet: make sure the vehicle is not left in OFFBOARD, armed."""
+        s = self.session
+        st = s.state.status
+        if st is not None and st.armed:
+            s.start_command(400, (0.0, 0.0), "disarm")
+            self.ending.actions.append("asked to disarm")
+        s.set_mode_command("hold")
+        self.ending.actions.append("asked for Hold")
+        t_end = s.wall() + 1.0
+        while s.wall() < t_end and any(not c.done for c in s.commands):
+            s.recv(0.02)
+            s.service()
+            if self._last_sp is not None:
+                s.send(self._last_sp.msg)           # keep a lockstep vehicle answering
+        self.ending.final_mode = s.state.status.mode_name if s.state.status else ""
+
+    def _note_refusal(self, c: Command) -> None:
+        r = c.refusal()
+        self.ending.refused.append({"command": r.command, "result": r.result, "reason": r.reason})
+
+    def _hold_ref(self):
+        p = self.outer.obs.pos.copy() if self.kind.delay_observer else np.asarray(self.outer.raw_pos)
+        if not np.all(np.isfinite(p)):
+            return None
+        return RefPoint(p, np.zeros(3), np.zeros(3), float(self.att.euler[2]))
+
+    def _control_or_hover(self, tv, ref):
+        if ref is None:
+            return self._neutral(tv, self.veh.hover_thrust_norm), None, None
+        return self._control(tv, ref)
+
+    def _landed(self) -> bool:
+        st = self.session.state
+        if st.status is not None and not st.status.armed:
+            return True
+        if st.landed_state is not None:
+            return st.landed_state == LANDED_ON_GROUND
+        gt = self.truth.get("GT_POS")
+        z = gt[2] if gt is not None else (self.latest_sample.pos[2] if self.latest_sample else math.nan)
+        return z < 0.05 and (self.vel is None or abs(self.vel[2]) < 0.1)
+
+    def _ready(self, tv: float, t_stream0: float) -> bool:
+        """Health and position check, and enough setpoints streamed."""
+        if tv - t_stream0 < self.cfg.prestream_s:
+            return False
+        st = self.session.state
+        missing = []
+        if self.latest_sample is None:
+            missing.append("a position (LOCAL_POSITION_NED)")
+        if st.sensors_present is not None and st.sensors_health is not None:
+            bad = st.sensors_present & ~st.sensors_health & (1 | 2 | 32)   # gyro, accel, GPS
+            if bad:
+                missing.append(f"healthy sensors (SYS_STATUS health bits 0x{bad:x} clear)")
+        if not missing:
+            return True
+        if tv - t_stream0 > self.cfg.position_timeout_s:
+            raise SessionError(f"the vehicle has no {' and no '.join(missing)} after "
+                               f"{self.cfg.position_timeout_s:g} s")
+        return False
+
+    # ------------------------------------------------------------ logs
+    def _row(self, tv, t, ph, sp, o, i, compute_s) -> None:
+        tr = self.truth
+        g = lambda k: tuple(tr[k]) if k in tr else _nan3()   # noqa: E731
+        att = self.att
+        vel = tuple(self.vel) if self.vel is not None else _nan3()
+        if self.kind.delay_observer:
+            sig = o.observer.sigma_s
+        else:
+            sig = tv - self.meas_t if math.isfinite(self.meas_t) else math.nan
+        if i is not None:
+            d_att, S_att = tuple(i.d_hat), tuple(i.law.S)
+            U = (*sp.torque_nm, sp.thrust_n)
+        else:
+            d_att, S_att = _nan3(), _nan3()
+            U = (math.nan, math.nan, math.nan, sp.thrust_n)
+        ref = (self.traj.at(t) if ph is Phase.FLY else None)
+        rp = (*ref.pos, ref.yaw) if ref is not None else (math.nan,) * 4
+        self.rows.append((
+            t, *g("GT_POS"), *g("GT_ATT"), *g("GT_VEL"),
+            *rp, *o.attitude_sp, o.thrust_n,
+            *self.meas, sig, self.sig_true,
+            *o.observer.pos, *o.observer.vel,
+            *g("GT_DATT"), *g("GT_DPOS"), *d_att, *o.d_hat,
+            *S_att, *o.law.S_hat, *U,
+            tv, int(ph), *att.euler, *vel, float(self.stats.late[-1]) if self.stats.late else 0.0, compute_s))
+
+    def _write(self, res: FlightResult) -> None:
+        out = self.out
+        with open(out / "flight.csv", "w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(CSV_COLUMNS)
+            for r in self.rows:
+                w.writerow([f"{v:.9g}" if isinstance(v, float) else v for v in r])
+        info = {
+            "config": {k: (v.value if isinstance(v, enum.Enum) else v) for k, v in asdict(self.cfg).items()},
+            "controller": self.kind.name, "delay_observer": self.kind.delay_observer,
+            "trajectory": self.traj.name, "settle_s": self.settle,
+            "vehicle": {"system": self.session.target[0] if self.session.target else None,
+                        "component": self.session.target[1] if self.session.target else None},
+            "ending": asdict(self.ending), "loop": res.loop,
+            "wall_s": res.wall_s, "fly_wall_s": res.fly_wall_s,
+            "timesync": {"offset_s": self.session.sync.offset_s,
+                         "rtt_s": (self.session.sync.rtt_ns or math.nan) * 1e-9,
+                         "samples": self.session.sync.samples, "time_base": self.clock.base.value},
+            "messages": {"rx": self.session.rx, "tx": self.session.tx, "bad": self.session.bad,
+                         **self.counts},
+        }
+        (out / "flight.json").write_text(json.dumps(info, indent=2, default=_json_default) + "\n")
+
+
+def _json_default(v):
+    if isinstance(v, (np.floating, np.integer)):
+        return v.item()
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    if isinstance(v, Path):
+        return str(v)
+    return str(v)
+
+
+def fly(cfg: FlightConfig) -> FlightResult:
+    """Fly, then (if cfg.report and there is an output directory) write the report."""
+    flight = Flight(cfg)
+    res = flight.run()
+    if cfg.report and res.out is not None and flight.rows:
+        from . import report
+        report.build(res.out)
+    return res

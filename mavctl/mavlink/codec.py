@@ -1,0 +1,268 @@
+"""MAVLink messages <-> paper-frame numbers, as pure functions.
+
+Encoders return pymavlink message objects (not yet packed); decoders take a
+received message and return frozen dataclasses in the paper's frame
+(x north, y west, z up; body forward-left-up) and seconds.  Frames are
+converted only through mavctl.frames.  A decoder raises DecodeError naming the
+message and field when a value is unusable; an encoder raises ControllerFault
+when asked to send a non-finite number.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mav
+
+from .. import frames
+from .errors import ControllerFault, DecodeError
+
+# identity (docs/link.md)
+CLIENT_SYSID = 245
+CLIENT_COMPID = mav.MAV_COMP_ID_ONBOARD_COMPUTER      # 191
+
+# PX4 custom modes (SPEC.md section 3)
+MAIN_MANUAL, MAIN_ALTCTL, MAIN_POSCTL, MAIN_AUTO, MAIN_ACRO, MAIN_OFFBOARD, MAIN_STABILIZED = 1, 2, 3, 4, 5, 6, 7
+SUB_TAKEOFF, SUB_LOITER, SUB_MISSION, SUB_RTL, SUB_LAND = 2, 3, 4, 5, 6
+MODE_NAMES = {(1, 0): "MANUAL", (2, 0): "ALTCTL", (3, 0): "POSCTL", (5, 0): "ACRO", (6, 0): "OFFBOARD",
+              (7, 0): "STABILIZED", (4, 2): "AUTO.TAKEOFF", (4, 3): "AUTO.LOITER (Hold)",
+              (4, 4): "AUTO.MISSION", (4, 5): "AUTO.RTL", (4, 6): "AUTO.LAND"}
+MODES = {"offboard": (MAIN_OFFBOARD, 0), "hold": (MAIN_AUTO, SUB_LOITER), "land": (MAIN_AUTO, SUB_LAND)}
+
+ACK_RESULTS = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED", 4: "FAILED",
+               5: "IN_PROGRESS", 6: "CANCELLED"}
+COMMAND_NAMES = {176: "DO_SET_MODE", 400: "COMPONENT_ARM_DISARM", 511: "SET_MESSAGE_INTERVAL",
+                 512: "REQUEST_MESSAGE", 21: "NAV_LAND"}
+
+# SET_ATTITUDE_TARGET type_mask: ignore the three body rates, use attitude and thrust
+ATT_IGNORE_RATES = 1 | 2 | 4
+FORCE_ARM_MAGIC = 21196
+
+
+def _finite(name: str, values) -> np.ndarray:
+    a = np.asarray(values, dtype=float)
+    if not np.all(np.isfinite(a)):
+        raise ControllerFault(f"{name} is not finite: {a.tolist()}")
+    return a
+
+
+def _field(msg, name: str) -> float:
+    v = float(getattr(msg, name))
+    if not math.isfinite(v):
+        raise DecodeError(f"{msg.get_type()}.{name} is not finite ({v})")
+    return v
+
+
+# ---------------------------------------------------------------- setpoints
+
+@dataclass(frozen=True)
+class AttitudeSetpoint:
+    msg: object
+    q_wxyz: tuple           # NED -> FRD
+    thrust_norm: float      # 0..1 of thrust_max_n
+    thrust_n: float         # what that thrust is in newtons (commit this)
+
+
+def attitude_target(attitude_paper_rad, thrust_n: float, thrust_max_n: float, time_boot_ms: int,
+                    target_system: int, target_component: int) -> AttitudeSetpoint:
+    """SET_ATTITUDE_TARGET for eq. 4's attitude (phi_d, theta_d, psi_d in the
+    paper's frame) and thrust U4 (N), normalised by the vehicle's thrust_max_n."""
+    att = _finite("attitude setpoint", attitude_paper_rad)
+    thrust = float(_finite("thrust setpoint", [thrust_n])[0])
+    roll, pitch, yaw = frames.flip(att)                      # paper -> NED/FRD angles
+    q = frames.euler_to_quat(roll, pitch, yaw)
+    norm = min(max(thrust / thrust_max_n, 0.0), 1.0)
+    msg = mav.MAVLink_set_attitude_target_message(
+        int(time_boot_ms) & 0xFFFFFFFF, target_system, target_component, ATT_IGNORE_RATES,
+        [float(c) for c in q], 0.0, 0.0, 0.0, norm)
+    return AttitudeSetpoint(msg, tuple(q), norm, norm * thrust_max_n)
+
+
+@dataclass(frozen=True)
+class TorqueSetpoint:
+    msg: object
+    controls: tuple         # roll, pitch, yaw torque (FRD, -1..1), thrust (0..1)
+    torque_nm: np.ndarray   # paper frame torques that were sent (commit these)
+    thrust_n: float
+
+
+def actuator_target(torque_paper_nm, thrust_n: float, torque_max_nm, thrust_max_n: float, time_usec: int,
+                    target_system: int, target_component: int) -> TorqueSetpoint:
+    """SET_ACTUATOR_CONTROL_TARGET group 0 for torques U1..U3 (paper frame, N m)
+    and thrust U4 (N), normalised by the vehicle's torque_max_nm and thrust_max_n."""
+    tq = _finite("torque setpoint", torque_paper_nm)
+    thrust = float(_finite("thrust setpoint", [thrust_n])[0])
+    tmax = np.asarray(torque_max_nm, dtype=float)
+    norm = np.clip(frames.flip(tq) / tmax, -1.0, 1.0)        # paper body FLU -> FRD
+    tn = min(max(thrust / thrust_max_n, 0.0), 1.0)
+    controls = [float(norm[0]), float(norm[1]), float(norm[2]), tn, 0.0, 0.0, 0.0, 0.0]
+    msg = mav.MAVLink_set_actuator_control_target_message(
+        int(time_usec), 0, target_system, target_component, controls)
+    return TorqueSetpoint(msg, tuple(controls[:4]), frames.flip(norm * tmax), tn * thrust_max_n)
+
+
+# ---------------------------------------------------------------- commands
+
+def command_long(target_system: int, target_component: int, command: int, params=(), confirmation: int = 0):
+    p = [float(v) for v in params] + [0.0] * (7 - len(params))
+    return mav.MAVLink_command_long_message(target_system, target_component, command, confirmation, *p)
+
+
+def set_mode(target_system: int, target_component: int, main_mode: int, sub_mode: int = 0, confirmation=0):
+    base = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    return command_long(target_system, target_component, mav.MAV_CMD_DO_SET_MODE,
+                        (base, main_mode, sub_mode), confirmation)
+
+
+def arm(target_system: int, target_component: int, armed: bool, force: bool = False, confirmation=0):
+    return command_long(target_system, target_component, mav.MAV_CMD_COMPONENT_ARM_DISARM,
+                        (1.0 if armed else 0.0, FORCE_ARM_MAGIC if force else 0.0), confirmation)
+
+
+def message_interval(target_system: int, target_component: int, message_id: int, rate_hz: float,
+                     confirmation=0):
+    interval_us = -1.0 if rate_hz <= 0 else 1e6 / rate_hz
+    return command_long(target_system, target_component, mav.MAV_CMD_SET_MESSAGE_INTERVAL,
+                        (message_id, interval_us), confirmation)
+
+
+def heartbeat_onboard():
+    """Our HEARTBEAT: an onboard controller, no autopilot (docs/link.md)."""
+    return mav.MAVLink_heartbeat_message(mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_AUTOPILOT_INVALID,
+                                         0, 0, mav.MAV_STATE_ACTIVE, 3)
+
+
+def timesync(tc1: int, ts1: int):
+    return mav.MAVLink_timesync_message(int(tc1), int(ts1))
+
+
+def command_name(command: int) -> str:
+    return COMMAND_NAMES.get(int(command), f"command {int(command)}")
+
+
+def ack_result_name(result: int) -> str:
+    return ACK_RESULTS.get(int(result), f"result {int(result)}")
+
+
+# ---------------------------------------------------------------- telemetry
+
+@dataclass(frozen=True)
+class VehicleStatus:
+    armed: bool
+    main_mode: int
+    sub_mode: int
+    system_status: int
+    autopilot: int
+    vtype: int
+
+    @property
+    def mode_name(self) -> str:
+        return mode_name(self.main_mode, self.sub_mode)
+
+    @property
+    def offboard(self) -> bool:
+        return self.main_mode == MAIN_OFFBOARD
+
+
+def mode_name(main_mode: int, sub_mode: int) -> str:
+    return MODE_NAMES.get((main_mode, sub_mode if main_mode == MAIN_AUTO else 0),
+                          f"mode {main_mode}.{sub_mode}")
+
+
+def custom_mode(main_mode: int, sub_mode: int = 0) -> int:
+    return (main_mode << 16) | (sub_mode << 24)
+
+
+def is_autopilot_heartbeat(msg) -> bool:
+    return (msg.get_type() == "HEARTBEAT" and msg.autopilot != mav.MAV_AUTOPILOT_INVALID
+            and msg.type not in (mav.MAV_TYPE_GCS, mav.MAV_TYPE_ONBOARD_CONTROLLER))
+
+
+def decode_heartbeat(msg) -> VehicleStatus:
+    cm = int(msg.custom_mode)
+    return VehicleStatus(bool(msg.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED), (cm >> 16) & 0xFF,
+                         (cm >> 24) & 0xFF, int(msg.system_status), int(msg.autopilot), int(msg.type))
+
+
+@dataclass(frozen=True)
+class Attitude:
+    t_s: float                 # vehicle time
+    euler: np.ndarray          # phi, theta, psi, paper frame (rad)
+    euler_rates: np.ndarray    # their derivatives (rad/s)
+
+
+def decode_attitude(msg) -> Attitude:
+    """ATTITUDE (NED/FRD, body rates) -> paper-frame angles and Euler-angle rates."""
+    r, p, y = (_field(msg, f) for f in ("roll", "pitch", "yaw"))
+    body = [_field(msg, f) for f in ("rollspeed", "pitchspeed", "yawspeed")]
+    rates_ned = frames.body_to_euler_rates(r, p, body)
+    return Attitude(msg.time_boot_ms * 1e-3, frames.flip([r, p, y]), frames.flip(rates_ned))
+
+
+@dataclass(frozen=True)
+class PositionSample:
+    t_s: float                 # when the position was true (vehicle time)
+    pos: np.ndarray            # paper frame (m)
+    vel: np.ndarray            # paper frame (m/s)
+
+
+def decode_local_position(msg) -> PositionSample:
+    pos = [_field(msg, f) for f in ("x", "y", "z")]
+    vel = [float(getattr(msg, f)) for f in ("vx", "vy", "vz")]
+    return PositionSample(msg.time_boot_ms * 1e-3, frames.flip(pos), frames.flip(vel))
+
+
+@dataclass(frozen=True)
+class Velocity:
+    t_s: float
+    vel: np.ndarray            # paper frame (m/s)
+
+
+def decode_odometry(msg) -> Velocity:
+    """ODOMETRY in MAV_FRAME_LOCAL_NED: the current velocity (docs/link.md)."""
+    if msg.frame_id != mav.MAV_FRAME_LOCAL_NED:
+        raise DecodeError(f"ODOMETRY.frame_id is {msg.frame_id}, expected MAV_FRAME_LOCAL_NED (1)")
+    if msg.child_frame_id not in (mav.MAV_FRAME_LOCAL_NED, mav.MAV_FRAME_BODY_FRD):
+        raise DecodeError(f"ODOMETRY.child_frame_id is {msg.child_frame_id}, expected 1 (LOCAL_NED)")
+    if msg.child_frame_id == mav.MAV_FRAME_BODY_FRD:
+        raise DecodeError("ODOMETRY velocity in MAV_FRAME_BODY_FRD is not supported; expected LOCAL_NED")
+    vel = [_field(msg, f) for f in ("vx", "vy", "vz")]
+    return Velocity(msg.time_usec * 1e-6, frames.flip(vel))
+
+
+GT_VECTORS = ("GT_POS", "GT_VEL", "GT_ATT", "GT_DATT", "GT_DPOS")
+
+
+@dataclass(frozen=True)
+class Truth:
+    name: str                  # one of GT_VECTORS, or GT_SIGMA
+    t_s: float
+    value: np.ndarray          # paper frame (GT_*), or the delay (s) as a 1-vector
+
+
+def _name(msg) -> str:
+    n = msg.name
+    if isinstance(n, bytes):
+        n = n.decode("ascii", "replace")
+    return n.rstrip("\x00")
+
+
+def decode_truth(msg) -> Truth | None:
+    """DEBUG_VECT GT_* / NAMED_VALUE_FLOAT GT_SIGMA -> paper frame; None for other names."""
+    name = _name(msg)
+    if msg.get_type() == "DEBUG_VECT" and name in GT_VECTORS:
+        v = [_field(msg, f) for f in ("x", "y", "z")]
+        # every GT_* vector is NED/FRD (GT_DATT already flipped by the vehicle)
+        return Truth(name, msg.time_usec * 1e-6, frames.flip(v))
+    if msg.get_type() == "NAMED_VALUE_FLOAT" and name == "GT_SIGMA":
+        return Truth(name, msg.time_boot_ms * 1e-3, np.array([_field(msg, "value")]))
+    return None
+
+
+def statustext(msg) -> str:
+    t = msg.text
+    if isinstance(t, bytes):
+        t = t.decode("utf-8", "replace")
+    return t.rstrip("\x00")

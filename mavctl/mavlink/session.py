@@ -1,0 +1,268 @@
+"""A MAVLink session with one autopilot, as MAVSDK users know it.
+
+The session owns the transport, the .tlog, our HEARTBEAT, TIMESYNC, command
+retries and acknowledgements, and what the vehicle last said about itself
+(mode, armed, landed state, STATUSTEXT).  It never blocks for long: the flight
+calls poll() between control steps, so commands can be in flight while
+setpoints keep streaming.  Deadlines (acks, heartbeats, link loss) are on the
+wall clock; the control loop's time is the vehicle's and lives in fly.py.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections import deque
+from dataclasses import dataclass, field
+
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as mav
+
+from . import codec
+from .connstr import Endpoint
+from .errors import CommandRefused, LinkError, NoHeartbeat
+from .timesync import TimeSync
+from .tlog import TlogWriter
+
+log = logging.getLogger("mavctl.session")
+
+
+@dataclass
+class Command:
+    """One COMMAND_LONG in flight: resent with confirmation + 1 until acked."""
+    command: int
+    params: tuple
+    label: str
+    timeout_s: float = 0.5
+    retries: int = 3
+    sent: int = 0
+    t_sent: float = -1.0
+    result: int | None = None        # COMMAND_ACK result, once known
+    reason: str = ""                 # the vehicle's STATUSTEXT near the refusal
+    done: bool = False
+
+    @property
+    def accepted(self) -> bool:
+        return self.result == 0
+
+    def refusal(self) -> CommandRefused:
+        res = "no answer" if self.result is None else codec.ack_result_name(self.result)
+        return CommandRefused(self.label, res, self.reason)
+
+
+@dataclass
+class VehicleState:
+    status: codec.VehicleStatus | None = None
+    t_heartbeat: float = -1.0          # wall time of the last autopilot HEARTBEAT
+    landed_state: int | None = None    # EXTENDED_SYS_STATE
+    sensors_present: int | None = None
+    sensors_health: int | None = None
+    statustexts: deque = field(default_factory=lambda: deque(maxlen=50))   # (wall, severity, text)
+
+
+class Session:
+    def __init__(self, endpoint: Endpoint, target: tuple[int, int] | None = None,
+                 tlog: TlogWriter | None = None, wall=time.monotonic,
+                 heartbeat_period_s: float = 1.0, timesync_period_s: float = 0.5):
+        self.endpoint = endpoint
+        self.want_target = target
+        self.target: tuple[int, int] | None = None
+        self.tlog = tlog
+        self.wall = wall
+        self.hb_period = heartbeat_period_s
+        self.ts_period = timesync_period_s
+        self.conn = None
+        self.mav = None
+        self.state = VehicleState()
+        self.sync = TimeSync()
+        self.commands: list[Command] = []
+        self._t_hb = -1e9
+        self._t_ts = -1e9
+        self.rx = 0
+        self.tx = 0
+        self.bad = 0
+
+    # ------------------------------------------------------------ transport
+    def open(self) -> None:
+        try:
+            kw = {"baud": self.endpoint.baud} if self.endpoint.baud else {}
+            self.conn = mavutil.mavlink_connection(
+                self.endpoint.pymavlink, source_system=codec.CLIENT_SYSID,
+                source_component=codec.CLIENT_COMPID, dialect="common", **kw)
+        except Exception as e:            # OSError, serial.SerialException, socket.gaierror
+            raise LinkError(f"cannot open {self.endpoint}: {e}") from None
+        # our own MAVLink 2 parser/packer, whatever pymavlink's global dialect is
+        self.mav = mav.MAVLink(self.conn, srcSystem=codec.CLIENT_SYSID, srcComponent=codec.CLIENT_COMPID)
+        self.mav.robust_parsing = True
+        log.info("opened %s", self.endpoint)
+
+    def close(self) -> None:
+        if self.conn is not None:
+            try:
+                self.conn.close()
+            except OSError:
+                pass
+            self.conn = None
+
+    def send(self, msg) -> None:
+        self.mav.send(msg)
+        self.tx += 1
+        if self.tlog is not None:
+            self.tlog.write(msg.get_msgbuf())
+
+    def recv(self, timeout_s: float) -> list:
+        """Messages that arrived within timeout_s (all of them, once data is there)."""
+        out = []
+        conn = self.conn
+        if not conn.select(max(timeout_s, 0.0)):
+            return out
+        while True:
+            data = conn.recv()
+            if not data:
+                break
+            msgs = self.mav.parse_buffer(data)
+            if msgs:
+                for m in msgs:
+                    if m.get_type() == "BAD_DATA":
+                        self.bad += 1
+                        continue
+                    self.rx += 1
+                    if self.tlog is not None:
+                        self.tlog.write(m.get_msgbuf())
+                    self._on_message(m)
+                    out.append(m)
+            if not isinstance(conn, mavutil.mavudp):
+                break                  # a stream transport: one read per call is enough
+        return out
+
+    # ------------------------------------------------------------ bookkeeping
+    def _from_target(self, m) -> bool:
+        return self.target is not None and (m.get_srcSystem(), m.get_srcComponent()) == self.target
+
+    def _on_message(self, m) -> None:
+        t = m.get_type()
+        if t == "HEARTBEAT":
+            if self.target is None and codec.is_autopilot_heartbeat(m):
+                src = (m.get_srcSystem(), m.get_srcComponent())
+                if self.want_target is None or self.want_target == src:
+                    self.target = src
+                    log.info("autopilot is system %d component %d", *src)
+            if self._from_target(m):
+                st = codec.decode_heartbeat(m)
+                old = self.state.status
+                if old is None or (old.main_mode, old.sub_mode, old.armed) != (st.main_mode, st.sub_mode, st.armed):
+                    log.info("vehicle: %s, %s", st.mode_name, "armed" if st.armed else "disarmed")
+                self.state.status = st
+                self.state.t_heartbeat = self.wall()
+        elif t == "TIMESYNC":
+            now = time.monotonic_ns()
+            reply = TimeSync.reply_to(m.tc1, m.ts1, now)
+            if reply is not None:
+                self.send(codec.timesync(*reply))
+            else:
+                self.sync.on_reply(m.tc1, m.ts1, now)
+        elif t == "COMMAND_ACK":
+            if m.target_system not in (0, codec.CLIENT_SYSID):
+                return
+            for c in self.commands:
+                if not c.done and c.command == m.command:
+                    if m.result == 5:                 # IN_PROGRESS: wait for the final answer
+                        c.t_sent = self.wall()
+                        continue
+                    c.result = int(m.result)
+                    c.done = True
+                    if c.result != 0:
+                        c.reason = self.recent_statustext()
+                        log.warning("%s refused: %s%s", c.label, codec.ack_result_name(c.result),
+                                    f" ({c.reason})" if c.reason else "")
+                    break
+        elif t == "STATUSTEXT":
+            text = codec.statustext(m)
+            self.state.statustexts.append((self.wall(), int(m.severity), text))
+            (log.warning if m.severity <= 4 else log.info)("vehicle says: %s", text)
+            # a STATUSTEXT right after a refusal is its reason
+            for c in self.commands:
+                if c.done and c.result not in (None, 0) and not c.reason:
+                    c.reason = text
+        elif t == "EXTENDED_SYS_STATE":
+            self.state.landed_state = int(m.landed_state)
+        elif t == "SYS_STATUS":
+            self.state.sensors_present = int(m.onboard_control_sensors_present)
+            self.state.sensors_health = int(m.onboard_control_sensors_health)
+
+    def recent_statustext(self, within_s: float = 1.0) -> str:
+        now = self.wall()
+        texts = [txt for (tw, sev, txt) in self.state.statustexts if now - tw <= within_s and sev <= 4]
+        return texts[-1] if texts else ""
+
+    # ------------------------------------------------------------ periodic
+    def service(self) -> None:
+        """Our HEARTBEAT (1 Hz) and TIMESYNC requests; resend unanswered commands."""
+        now = self.wall()
+        if now - self._t_hb >= self.hb_period:
+            self._t_hb = now
+            self.send(codec.heartbeat_onboard())
+        if now - self._t_ts >= self.ts_period and self.target is not None:
+            self._t_ts = now
+            self.send(codec.timesync(*self.sync.request(time.monotonic_ns())))
+        for c in self.commands:
+            if not c.done and now - c.t_sent >= c.timeout_s:
+                if c.sent > c.retries:
+                    c.done = True
+                    c.reason = c.reason or f"no COMMAND_ACK after {c.sent} tries"
+                    log.warning("%s: no answer from the vehicle", c.label)
+                else:
+                    self._send_command(c, now)
+        self.commands = [c for c in self.commands if not c.done or now - c.t_sent < 5.0]
+
+    def _send_command(self, c: Command, now: float) -> None:
+        tgt = self.target or (1, 1)
+        self.send(codec.command_long(tgt[0], tgt[1], c.command, c.params, confirmation=c.sent))
+        c.sent += 1
+        c.t_sent = now
+
+    def start_command(self, command: int, params, label: str | None = None,
+                      timeout_s: float = 0.5, retries: int = 3) -> Command:
+        c = Command(int(command), tuple(params), label or codec.command_name(command), timeout_s, retries)
+        self.commands.append(c)
+        self._send_command(c, self.wall())
+        return c
+
+    def command(self, command: int, params, label: str | None = None, timeout_s: float = 0.5,
+                retries: int = 3) -> Command:
+        """Send and wait for the answer (use only where no setpoints must flow).
+        Raises CommandRefused."""
+        c = self.start_command(command, params, label, timeout_s, retries)
+        while not c.done:
+            self.recv(0.05)
+            self.service()
+        if not c.accepted:
+            raise c.refusal()
+        return c
+
+    def set_mode_command(self, mode: str) -> Command:
+        main, sub = codec.MODES[mode]
+        return self.start_command(mav.MAV_CMD_DO_SET_MODE,
+                                  (mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub),
+                                  f"switch to {codec.mode_name(main, sub)}")
+
+    def arm_command(self, armed: bool, force: bool = False) -> Command:
+        return self.start_command(mav.MAV_CMD_COMPONENT_ARM_DISARM,
+                                  (1.0 if armed else 0.0, codec.FORCE_ARM_MAGIC if force else 0.0),
+                                  "arm" if armed else "disarm")
+
+    # ------------------------------------------------------------ connect
+    def wait_heartbeat(self, timeout_s: float) -> tuple[int, int]:
+        t0 = self.wall()
+        while self.target is None or self.state.status is None:
+            left = timeout_s - (self.wall() - t0)
+            if left <= 0:
+                who = (f"system {self.want_target[0]} component {self.want_target[1]}"
+                       if self.want_target else "an autopilot")
+                raise NoHeartbeat(f"no HEARTBEAT from {who} on {self.endpoint} within {timeout_s:g} s")
+            self.recv(min(left, 0.1))
+            self.service()
+        return self.target
+
+    def link_age_s(self) -> float:
+        return self.wall() - self.state.t_heartbeat
