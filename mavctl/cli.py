@@ -46,14 +46,24 @@ def build_parser() -> argparse.ArgumentParser:
                    help="fly them one after another against the built-in simulator in lockstep")
     c.set_defaults(func=_compare)
 
+    from . import fly_cli
+    fly_cli.add_commands(sub)
     return p
+
+
+def _edge_errors() -> tuple:
+    """The MAVLink edge's user-facing errors (bad --connect, no heartbeat, ...)."""
+    from .fly import FlightConfigError
+    from .mavlink.errors import ConnectionStringError, LinkError, NoHeartbeat
+    from .report import ReportError
+    return (ConnectionStringError, LinkError, NoHeartbeat, FlightConfigError, ReportError)
 
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (ParamError, UsageError) as e:
+    except (ParamError, UsageError, *_edge_errors()) as e:
         print(f"mavctl: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

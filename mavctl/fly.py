@@ -411,6 +411,9 @@ class Flight:
         except LinkLost as e:
             self._end("link lost", str(e))
             self._blind_land()
+        except SessionError as e:
+            self._end("vehicle not ready", str(e))
+            self._abort_before_flight()
         finally:
             self.session.close()
             if tlog is not None:
