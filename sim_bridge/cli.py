@@ -1,0 +1,183 @@
+"""`sim-bridge`: a MAVLink vehicle that behaves like PX4 SITL.
+
+    sim-bridge --params params/paper.toml [--lockstep] [--seed N] ...
+
+Bad arguments or a bad params file give one line and exit status 2.
+Ctrl-C and SIGTERM end the run cleanly with a summary line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+
+from mavctl import params as mparams
+
+from .bridge import Bridge
+from .clock import Clock
+from .link import Link, LinkError
+from .params import DELAY_MODES, INNER_NFTSMC, INNER_PX4, ParamRefused, ParamTable, overrides_from_params
+
+log = logging.getLogger("sim_bridge")
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):          # one line, status 2
+        self.exit(2, f"sim-bridge: error: {message}\n")
+
+
+def _hostport(text: str) -> tuple[str, int]:
+    host, sep, port = text.rpartition(":")
+    if not sep:
+        host, port = "127.0.0.1", text
+    try:
+        p = int(port)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not HOST:PORT: {text!r}") from None
+    if not 0 <= p <= 65535:
+        raise argparse.ArgumentTypeError(f"port out of range: {p}")
+    return host or "127.0.0.1", p
+
+
+def _port(text: str) -> int:
+    try:
+        p = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a port number: {text!r}") from None
+    if not 1 <= p <= 65535:
+        raise argparse.ArgumentTypeError(f"port out of range: {p}")
+    return p
+
+
+def _api_port(text: str):
+    return None if text.lower() == "off" else _port(text)
+
+
+def _positive(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not v > 0 or v != v or v == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be positive and finite: {text!r}")
+    return v
+
+
+def _nonneg(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not v >= 0 or v == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be >= 0 and finite: {text!r}")
+    return v
+
+
+def _assignment(text: str):
+    name, sep, value = text.partition("=")
+    if not sep or not name:
+        raise argparse.ArgumentTypeError(f"not NAME=VALUE: {text!r}")
+    try:
+        return name.strip().upper(), float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{name}: not a number: {value!r}") from None
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = _Parser(prog="sim-bridge", description="A MAVLink quadrotor (eq. 1) that behaves like PX4 SITL.")
+    ap.add_argument("--params", default="params/paper.toml", help="vehicle and scenario file (default %(default)s)")
+    ap.add_argument("--bind", type=_hostport, default=("127.0.0.1", 18570), metavar="HOST:PORT",
+                    help="ground-station link: own address (default 127.0.0.1:18570; port 0 = any free)")
+    ap.add_argument("--gcs-port", type=_port, default=14550, metavar="PORT",
+                    help="ground-station link: send to 127.0.0.1:PORT until a peer talks (default 14550)")
+    ap.add_argument("--api-bind", type=_hostport, default=("127.0.0.1", 14580), metavar="HOST:PORT",
+                    help="offboard-API link: own address (default 127.0.0.1:14580)")
+    ap.add_argument("--api-port", type=_api_port, default=14540, metavar="PORT|off",
+                    help="offboard-API link: send to 127.0.0.1:PORT until a peer talks (default 14540), or off")
+    ap.add_argument("--seed", type=int, default=1, help="seed of the one random generator (default 1)")
+    ap.add_argument("--lockstep", action="store_true",
+                    help="advance one ATTITUDE interval per setpoint received (docs/link.md)")
+    ap.add_argument("--lockstep-timeout", type=_positive, default=0.5, metavar="S",
+                    help="lockstep: run in real time after S wall seconds without a setpoint (default 0.5)")
+    ap.add_argument("--speed", type=_positive, default=1.0, metavar="N", help="real time x N (default 1)")
+    ap.add_argument("--duration", type=_positive, default=None, metavar="S",
+                    help="stop after S seconds of simulated time (default: run until stopped)")
+    ap.add_argument("--gps-delay", choices=sorted(DELAY_MODES), default=None,
+                    help="GPS delay model (default: the params file's scenario.delay_model)")
+    ap.add_argument("--gps-delay-min", type=_nonneg, default=None, metavar="S")
+    ap.add_argument("--gps-delay-max", type=_nonneg, default=None, metavar="S", help="bound of the delay")
+    ap.add_argument("--gps-noise", type=_nonneg, default=None, metavar="M", help="position noise std (m)")
+    ap.add_argument("--vel-noise", type=_nonneg, default=None, metavar="M/S", help="velocity noise std (m/s)")
+    ap.add_argument("--dist-att", type=_nonneg, default=None, help="amplitude of d1..d3 (rad/s^2)")
+    ap.add_argument("--dist-pos", type=_nonneg, default=None, help="amplitude of d4..d6 (m/s^2)")
+    ap.add_argument("--inner-loop", choices=("nftsmc", "px4"), default=None,
+                    help="inner loop for attitude/rate setpoints (default nftsmc: the paper's c4)")
+    ap.add_argument("--param", type=_assignment, action="append", default=[], metavar="NAME=VALUE",
+                    help="set a vehicle PARAM at start (repeatable)")
+    ap.add_argument("-v", "--verbose", action="store_true", help="debug log output")
+    ap.add_argument("-q", "--quiet", action="store_true", help="warnings and errors only")
+    return ap
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING if args.quiet else logging.INFO,
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    try:
+        params = mparams.load(args.params)
+    except mparams.ParamError as e:
+        print(f"sim-bridge: error: {e}", file=sys.stderr)
+        return 2
+    over = overrides_from_params(params)
+    flag_params = {"SIM_GPS_DLY_MODE": None if args.gps_delay is None else DELAY_MODES[args.gps_delay],
+                   "SIM_GPS_DLY_MAX": args.gps_delay_max, "SIM_GPS_DLY_MIN": args.gps_delay_min,
+                   "SIM_GPS_NOISE": args.gps_noise, "SIM_VEL_NOISE": args.vel_noise,
+                   "SIM_DIST_ATT": args.dist_att, "SIM_DIST_POS": args.dist_pos,
+                   "SIM_INNER_LOOP": None if args.inner_loop is None else
+                   (INNER_PX4 if args.inner_loop == "px4" else INNER_NFTSMC)}
+    over.update({k: v for k, v in flag_params.items() if v is not None})
+    over.update(dict(args.param))
+    try:
+        table = ParamTable()
+        # max before min so that min <= max holds on the way
+        for name in sorted(over, key=lambda n: n != "SIM_GPS_DLY_MAX"):
+            table.set(name, over[name])
+        clock = Clock(lockstep=args.lockstep, speed=args.speed, timeout_s=args.lockstep_timeout)
+    except (ParamRefused, ValueError) as e:
+        print(f"sim-bridge: error: {e}", file=sys.stderr)
+        return 2
+    links = []
+    try:
+        links.append(Link("gcs", args.bind, ("127.0.0.1", args.gcs_port)))
+        if args.api_port is not None:
+            links.append(Link("api", args.api_bind, ("127.0.0.1", args.api_port)))
+    except LinkError as e:
+        for lk in links:
+            lk.close()
+        print(f"sim-bridge: error: {e}", file=sys.stderr)
+        return 1
+    try:
+        bridge = Bridge(params, links, clock, seed=args.seed, table=table, duration_s=args.duration)
+    except ValueError as e:
+        print(f"sim-bridge: error: {e}", file=sys.stderr)
+        return 2
+
+    def _stop(signum, frame):
+        bridge.stop = True
+    signal.signal(signal.SIGINT, _stop)
+    signal.signal(signal.SIGTERM, _stop)
+    for lk in links:
+        log.info("%s link on %s:%d, sending to %s:%d", lk.name, *lk.local, *lk.peer)
+    try:
+        bridge.run()
+    finally:
+        for lk in links:
+            lk.close()
+    print(bridge.summary(), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,85 @@
+"""UDP endpoints as PX4 SITL has them: bind a local port, send to a default
+peer port until someone talks, then reply to whoever talked last
+(SPEC.md 3).  One MAVLink 2 codec per link, system 1, component 1.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import socket
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+from .streams import StreamSet  # noqa: E402
+
+log = logging.getLogger("sim_bridge.link")
+
+SYSTEM_ID, COMPONENT_ID = 1, 1      # MAV_COMP_ID_AUTOPILOT1
+
+
+class LinkError(OSError):
+    """A link cannot be opened; str() is one line."""
+
+
+class Link:
+    def __init__(self, name: str, bind: tuple[str, int], default_peer: tuple[str, int]):
+        self.name = name
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self.sock.bind(bind)
+        except OSError as e:
+            self.sock.close()
+            raise LinkError(f"{name} link: cannot bind {bind[0]}:{bind[1]}: {e.strerror}") from None
+        self.sock.setblocking(False)
+        self.local = self.sock.getsockname()
+        self.peer = default_peer
+        self.talked = False
+        self.mav = mavlink.MAVLink(self, srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)
+        self.mav.robust_parsing = True
+        self.streams = StreamSet()
+        self.sent = 0
+        self.received = 0
+        self.bad = 0
+
+    # file-like for pymavlink: MAVLink.send() writes the packed bytes here
+    def write(self, buf: bytes) -> None:
+        try:
+            self.sock.sendto(buf, self.peer)
+            self.sent += 1
+        except OSError as e:          # nobody listening yet (ICMP refused) or no route
+            log.debug("%s: send to %s failed: %s", self.name, self.peer, e)
+
+    def send(self, msg) -> None:
+        self.mav.send(msg)
+
+    def fileno(self) -> int:
+        return self.sock.fileno()
+
+    def receive(self) -> list:
+        """Every message waiting on the socket, in arrival order."""
+        out = []
+        while True:
+            try:
+                data, addr = self.sock.recvfrom(65536)
+            except (BlockingIOError, InterruptedError):
+                break
+            except ConnectionRefusedError:
+                continue                 # an earlier send got ICMP port unreachable
+            if addr != self.peer or not self.talked:
+                if addr != self.peer:
+                    log.info("%s link: peer is now %s:%d", self.name, addr[0], addr[1])
+                self.peer = addr
+                self.talked = True
+            msgs = self.mav.parse_buffer(data) or []
+            for m in msgs:
+                if m.get_type() == "BAD_DATA":
+                    self.bad += 1
+                    continue
+                self.received += 1
+                out.append(m)
+        return out
+
+    def close(self) -> None:
+        self.sock.close()

@@ -1,0 +1,262 @@
+"""What the vehicle sends: message builders (pure functions of the vehicle's
+state) and the per-link stream schedule, with PX4's onboard-link rates
+(SPEC.md 3) changeable by SET_MESSAGE_INTERVAL.
+
+Every builder converts with mavctl.frames only and stamps with the vehicle's
+boot clock.  Position messages are built from a released GPS sample and carry
+its sample time t_k (docs/link.md).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+from mavctl import frames  # noqa: E402
+
+from .vehicle import Mode  # noqa: E402
+
+M = mavlink
+# message ids
+HEARTBEAT, SYS_STATUS, SYSTEM_TIME = 0, 1, 2
+GPS_RAW_INT, ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED = 24, 30, 31, 32
+HIGHRES_IMU, TIMESYNC, AUTOPILOT_VERSION, HOME_POSITION = 105, 111, 148, 242
+EXTENDED_SYS_STATE, DEBUG_VECT, NAMED_VALUE_FLOAT, ODOMETRY = 245, 250, 251, 331
+
+# Hz on PX4's onboard link (SPEC.md 3); 0 = sent as it comes (with its source)
+DEFAULT_RATES_HZ = {
+    HEARTBEAT: 1.0, SYS_STATUS: 5.0, SYSTEM_TIME: 1.0, ATTITUDE: 100.0,
+    ATTITUDE_QUATERNION: 50.0, HIGHRES_IMU: 50.0, TIMESYNC: 10.0,
+    EXTENDED_SYS_STATE: 5.0, HOME_POSITION: 0.5, ODOMETRY: 30.0,
+}
+EVENT_STREAMS = {LOCAL_POSITION_NED: 30.0, GPS_RAW_INT: 0.0, DEBUG_VECT: 0.0, NAMED_VALUE_FLOAT: 0.0}
+ON_REQUEST = {AUTOPILOT_VERSION}
+
+HOME_LAT_DEG, HOME_LON_DEG = 47.397742, 8.545594         # PX4 SITL's default home
+EARTH_R_M = 6378137.0
+
+# SYS_STATUS sensor bits (MAV_SYS_STATUS_SENSOR)
+SENSORS = (1 | 2 | 4 | 8 | 32 | 1024 | 2048 | 4096 | 8192 | 16384 | 32768 | (1 << 21) | (1 << 28))
+MOTORS = 32768
+# AUTOPILOT_VERSION capabilities: PARAM_FLOAT, COMMAND_INT, SET_ATTITUDE_TARGET,
+# SET_POSITION_TARGET_LOCAL_NED, MAVLINK2, PARAM_ENCODE_C_CAST
+CAPABILITIES = 2 | 8 | 128 | 256 | 8192 | 131072
+PX4_VERSION = (1 << 24) | (14 << 16) | (0 << 8) | 255       # v1.14.0, official
+
+
+class StreamSet:
+    """Intervals (us, -1 disabled) and the next due time of each periodic
+    stream on one link, in vehicle time."""
+
+    def __init__(self):
+        self.interval_us: dict[int, int] = {k: int(round(1e6 / hz)) for k, hz in DEFAULT_RATES_HZ.items()}
+        self.enabled_events = {k: True for k in EVENT_STREAMS}
+        self.next_us: dict[int, int] = {k: 0 for k in self.interval_us}
+
+    def known(self, msg_id: int) -> bool:
+        return msg_id in self.interval_us or msg_id in EVENT_STREAMS
+
+    def set_interval(self, msg_id: int, interval_us: float, now_us: int) -> int:
+        """MAV_CMD_SET_MESSAGE_INTERVAL: -1 disables, 0 restores the default.
+        Returns the interval now in force (us, -1 disabled, 0 as it comes)."""
+        iv = int(round(interval_us))
+        if msg_id in EVENT_STREAMS:
+            self.enabled_events[msg_id] = iv != -1
+            if msg_id == LOCAL_POSITION_NED and iv > 0:
+                return iv
+            return -1 if iv == -1 else 0
+        if iv == 0:
+            iv = int(round(1e6 / DEFAULT_RATES_HZ[msg_id]))
+        self.interval_us[msg_id] = -1 if iv < 0 else iv
+        self.next_us[msg_id] = now_us
+        return self.interval_us[msg_id]
+
+    def attitude_interval_us(self) -> int:
+        return self.interval_us[ATTITUDE]
+
+    def due(self, now_us: int) -> list[int]:
+        """Streams due at now_us, ATTITUDE last; advances their schedule."""
+        out = []
+        for k, iv in self.interval_us.items():
+            if iv > 0 and self.next_us[k] <= now_us:
+                nxt = self.next_us[k] + iv
+                self.next_us[k] = nxt if nxt > now_us else now_us + iv
+                out.append(k)
+        if ATTITUDE in out and out[-1] != ATTITUDE:
+            out.remove(ATTITUDE)
+            out.append(ATTITUDE)
+        return out
+
+    def next_due_us(self) -> int:
+        return min((self.next_us[k] for k, iv in self.interval_us.items() if iv > 0), default=1 << 62)
+
+
+def _ms(t_us: int) -> int:
+    return int(t_us // 1000) & 0xFFFFFFFF
+
+
+def _ned_att(v):
+    """Vehicle state -> (roll, pitch, yaw) NED/FRD and body rates FRD."""
+    ned = frames.flip(v.angles)
+    ned_rates = frames.flip(v.euler_rates)
+    body = frames.euler_rates_to_body(ned[0], ned[1], ned_rates)
+    return ned, body
+
+
+def heartbeat(v):
+    base = 1 | (128 if v.armed else 0)     # CUSTOM_MODE_ENABLED | SAFETY_ARMED
+    if v.failsafe:
+        status = 5                          # CRITICAL
+    else:
+        status = 4 if v.armed else 3        # ACTIVE / STANDBY
+    return M.MAVLink_heartbeat_message(2, 12, base, v.mode.custom_mode, status, 3)
+
+
+def sys_status(v):
+    enabled = SENSORS if v.armed else SENSORS & ~MOTORS
+    return M.MAVLink_sys_status_message(SENSORS, enabled, SENSORS, 100, 16200, 500, 100,
+                                        0, 0, 0, 0, 0, 0)
+
+
+def system_time(v, unix0_us: int):
+    return M.MAVLink_system_time_message(unix0_us + v.t_us, _ms(v.t_us))
+
+
+def attitude(v):
+    ned, body = _ned_att(v)
+    return M.MAVLink_attitude_message(_ms(v.t_us), *ned, *body)
+
+
+def attitude_quaternion(v):
+    ned, body = _ned_att(v)
+    q = frames.euler_to_quat(*ned)
+    return M.MAVLink_attitude_quaternion_message(_ms(v.t_us), *q, *body, (0.0, 0.0, 0.0, 0.0))
+
+
+def highres_imu(v):
+    """Gyro = body rates (FRD).  Accelerometer = specific force of the rotor
+    thrust alone, U4/m along -z body (the drag and d4..d6 of eq. 1 are left
+    out of it); on the ground the ground's reaction, g along -z."""
+    _, body = _ned_att(v)
+    f = v.g if v.contact else v.U[3] / v.m
+    alt = v.pos[2]
+    pressure = 1013.25 * (1.0 - 2.25577e-5 * (v.home_alt_amsl + alt)) ** 5.25588      # hPa, ISA
+    return M.MAVLink_highres_imu_message(v.t_us, 0.0, 0.0, -f, *body, 0.21, 0.0, 0.42,
+                                         pressure, 0.0, alt, 20.0, 0x1FFF, 0)
+
+
+def timesync_request(v):
+    return M.MAVLink_timesync_message(0, v.t_us * 1000)
+
+
+def extended_sys_state(v):
+    return M.MAVLink_extended_sys_state_message(0, v.landed_state())
+
+
+def home_position(v):
+    return M.MAVLink_home_position_message(int(HOME_LAT_DEG * 1e7), int(HOME_LON_DEG * 1e7),
+                                           int(v.home_alt_amsl * 1000), 0.0, 0.0, 0.0,
+                                           (1.0, 0.0, 0.0, 0.0), 0.0, 0.0, 0.0, v.t_us)
+
+
+def odometry(v, vel_noise: float = 0.0, rng=None):
+    """The current velocity (docs/link.md): NED, time now, position NaN."""
+    vel = v.vel
+    if vel_noise > 0.0 and rng is not None:
+        vel = vel + rng.normal(0.0, vel_noise, 3)
+    vn = frames.flip(vel)
+    ned, body = _ned_att(v)
+    q = frames.euler_to_quat(*ned)
+    nan = math.nan
+    vcov = [nan] + [0.0] * 20
+    if vel_noise > 0.0:
+        vcov = [0.0] * 21
+        for i in (0, 6, 11):
+            vcov[i] = vel_noise ** 2
+    return M.MAVLink_odometry_message(v.t_us, 1, 1, nan, nan, nan, q, *vn, *body,
+                                      [nan] + [0.0] * 20, vcov, 0, 0, 100)
+
+
+def _pos_ned(sample, vel):
+    return frames.flip(sample.pos), frames.flip(vel)
+
+
+def local_position_ned(sample, vel):
+    p, vv = _pos_ned(sample, vel)
+    return M.MAVLink_local_position_ned_message(int(round(sample.t_sample * 1000)), *p, *vv)
+
+
+def gps_raw_int(sample, vel, home_alt_amsl: float):
+    p, vv = _pos_ned(sample, vel)
+    lat = HOME_LAT_DEG + math.degrees(p[0] / EARTH_R_M)          # flat earth about home
+    lon = HOME_LON_DEG + math.degrees(p[1] / (EARTH_R_M * math.cos(math.radians(HOME_LAT_DEG))))
+    alt_mm = int(round((home_alt_amsl - p[2]) * 1000))
+    speed = math.hypot(vv[0], vv[1]) if all(math.isfinite(x) for x in vv) else 0.0
+    cog = int(round(math.degrees(math.atan2(vv[1], vv[0])) % 360 * 100)) if speed > 0.01 else 65535
+    return M.MAVLink_gps_raw_int_message(int(round(sample.t_sample * 1e6)), 3, int(round(lat * 1e7)),
+                                         int(round(lon * 1e7)), alt_mm, 100, 100, int(round(speed * 100)),
+                                         cog, 10, alt_mm, 500, 500, 100, 0, 0)
+
+
+def gt_sigma(sample):
+    return M.MAVLink_named_value_float_message(int(round(sample.t_sample * 1000)), b"GT_SIGMA",
+                                               float(sample.sigma_s))
+
+
+def ground_truth(v) -> list:
+    """DEBUG_VECT GT_POS, GT_VEL, GT_ATT, GT_DATT, GT_DPOS (docs/link.md)."""
+    d = v.disturbance()
+    att, _ = _ned_att(v)
+    items = ((b"GT_POS", frames.flip(v.pos)), (b"GT_VEL", frames.flip(v.vel)), (b"GT_ATT", att),
+             (b"GT_DATT", frames.flip(d[:3])), (b"GT_DPOS", frames.flip(d[3:])))
+    return [M.MAVLink_debug_vect_message(name, v.t_us, *map(float, x)) for name, x in items]
+
+
+def autopilot_version(v):
+    return M.MAVLink_autopilot_version_message(CAPABILITIES, PX4_VERSION, PX4_VERSION, 0, 0,
+                                               [0] * 8, [0] * 8, [0] * 8, 0, 0, 1, [0] * 18)
+
+
+def statustext(severity: int, text: str):
+    return M.MAVLink_statustext_message(severity, text.encode("ascii", "replace")[:50], 0, 0)
+
+
+def build(msg_id: int, v, ctx) -> list:
+    """Messages of a periodic or requested stream (ctx: the bridge, for
+    the wall-clock origin, the noise and the generator)."""
+    if msg_id == HEARTBEAT:
+        return [heartbeat(v)]
+    if msg_id == SYS_STATUS:
+        return [sys_status(v)]
+    if msg_id == SYSTEM_TIME:
+        return [system_time(v, ctx.unix0_us)]
+    if msg_id == ATTITUDE:
+        return [attitude(v)]
+    if msg_id == ATTITUDE_QUATERNION:
+        return [attitude_quaternion(v)]
+    if msg_id == HIGHRES_IMU:
+        return [highres_imu(v)]
+    if msg_id == TIMESYNC:
+        return [timesync_request(v)]
+    if msg_id == EXTENDED_SYS_STATE:
+        return [extended_sys_state(v)]
+    if msg_id == HOME_POSITION:
+        return [home_position(v)]
+    if msg_id == ODOMETRY:
+        return [odometry(v, v.p["SIM_VEL_NOISE"], v.rng)]
+    if msg_id == AUTOPILOT_VERSION:
+        return [autopilot_version(v)]
+    return []
+
+
+REQUESTABLE = set(DEFAULT_RATES_HZ) | ON_REQUEST
+
+
+def mode_name(custom_mode: int) -> str:
+    for m in Mode:
+        if m.custom_mode == custom_mode:
+            return m.label
+    return f"custom_mode {custom_mode}"
