@@ -386,6 +386,8 @@ class Flight:
                 raise LinkLost(f"no HEARTBEAT from the vehicle for {s.link_age_s():.1f} s")
             if s.wall() >= kick_at:
                 kick_at = s.wall() + 0.25
+                if self._last_sp is None and self.phase is Phase.PRESTREAM:
+                    self._last_sp = self._neutral(0.0)  # disarmed: a level, zero-thrust first tick
                 if self._last_sp is not None:        # a lockstep vehicle waits for a tick
                     self.stats.kicks += 1
                     s.send(self._last_sp.msg)

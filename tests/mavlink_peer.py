@@ -34,7 +34,7 @@ class Peer(threading.Thread):
         self.conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{client_port}", source_system=1,
                                                source_component=1, dialect="common")
         self.mav = mav.MAVLink(self.conn, srcSystem=1, srcComponent=1)
-        self.refuse = refuse or {}          # command id -> (result, statustext)
+        self.refuse = refuse or {}          # command id or (id, param2) -> (result, statustext)
         self.heartbeat = heartbeat
         self.silent_after_s = silent_after_s
         self.custom_mode = 0
@@ -64,7 +64,7 @@ class Peer(threading.Thread):
             t = m.get_type()
             if t == "COMMAND_LONG":
                 self.commands.append((m.command, m.param1, m.param2, m.param3))
-                result, text = self.refuse.get(m.command, (0, ""))
+                result, text = self.refuse.get((m.command, int(m.param2)), self.refuse.get(m.command, (0, "")))
                 if result == 0 and m.command == mav.MAV_CMD_DO_SET_MODE:
                     self.custom_mode = (int(m.param2) << 16) | (int(m.param3) << 24)
                 if result == 0 and m.command == mav.MAV_CMD_COMPONENT_ARM_DISARM:

@@ -1,0 +1,73 @@
+"""The flight's session steps against a small real-UDP peer (no dynamics):
+setpoints stream before OFFBOARD is asked for, and a refusal ends the flight
+in Hold with the vehicle's reason."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from mavctl.fly import Flight, FlightConfig, Phase
+
+from mavlink_peer import Peer, free_port
+
+pytestmark = pytest.mark.network
+
+
+def test_given_offboard_refused_then_the_flight_ends_in_hold_saying_why(tmp_path):
+    port = free_port()
+    peer = Peer(port, refuse={(176, 6): (2, "Offboard rejected: setpoints too slow")})
+    cfg = FlightConfig(connect=f"udpin:127.0.0.1:{port}", duration_s=1.0, prestream_s=0.5, out=str(tmp_path),
+                       timeout_s=3.0, report=False)
+    flight = Flight(cfg)
+    peer.start()
+    try:
+        res = flight.run()
+    finally:
+        peer.stop()
+    e = res.ending
+    assert e.reason == "refused" and res.exit_code == 1
+    assert e.refused[0]["result"] == "DENIED" and "setpoints too slow" in e.refused[0]["reason"]
+    assert "asked for Hold" in e.actions
+    # setpoints streamed for >= 0.5 s of vehicle time (10 ms per step) before OFFBOARD was asked for
+    modes = [c for c in peer.commands if c[0] == 176]
+    assert modes[0][2] == 6 and (176, 1.0, 4.0, 3.0) in modes
+    assert peer.setpoints >= 50
+    assert e.final_mode.startswith("AUTO.LOITER")
+    info = json.loads((tmp_path / "flight.json").read_text())
+    assert info["ending"]["reason"] == "refused" and (tmp_path / "flight.tlog").stat().st_size > 1000
+    assert flight.phase is Phase.OFFBOARD
+
+
+def test_given_arming_refused_then_no_controller_output_is_sent_and_hold_is_asked(tmp_path):
+    port = free_port()
+    peer = Peer(port, refuse={400: (1, "Arming denied: not ready")})
+    cfg = FlightConfig(connect=f"udpin:127.0.0.1:{port}", duration_s=1.0, prestream_s=0.2, out=str(tmp_path),
+                       timeout_s=3.0, report=False)
+    flight = Flight(cfg)
+    peer.start()
+    try:
+        res = flight.run()
+    finally:
+        peer.stop()
+    assert res.ending.reason == "refused"
+    assert res.ending.refused[0]["command"] == "arm" and res.ending.refused[0]["result"] == "TEMPORARILY_REJECTED"
+    assert "not ready" in res.ending.refused[0]["reason"]
+    assert flight.rows == []                       # the laws never ran
+    assert (176, 1.0, 4.0, 3.0) in peer.commands
+
+
+def test_given_the_heartbeat_stops_then_the_link_is_lost_and_land_is_sent(tmp_path):
+    port = free_port()
+    peer = Peer(port, silent_after_s=0.8)
+    cfg = FlightConfig(connect=f"udpin:127.0.0.1:{port}", duration_s=30.0, prestream_s=20.0, out=str(tmp_path),
+                       timeout_s=3.0, link_timeout_s=0.5, report=False)
+    flight = Flight(cfg)
+    peer.start()
+    try:
+        res = flight.run()
+    finally:
+        peer.stop()
+    assert res.ending.reason == "link lost" and "no HEARTBEAT" in res.ending.detail
+    assert any("Land" in a for a in res.ending.actions)
