@@ -102,6 +102,11 @@ class Bridge:
                 self._send_due()
         if self.duration_us is not None and v.t_us >= self.duration_us:
             self.stop = True
+        self.flush()
+
+    def flush(self) -> None:
+        for link in self.links:
+            link.flush()
 
     def _send_due(self) -> None:
         v = self.v
@@ -299,7 +304,9 @@ class Bridge:
                         self.handle(link, msg, time.monotonic())
                         if self.stop:
                             break
+                self.flush()
         finally:
+            self.flush()
             sel.close()
 
     def summary(self) -> str:

@@ -17,6 +17,7 @@ from .streams import StreamSet  # noqa: E402
 log = logging.getLogger("sim_bridge.link")
 
 SYSTEM_ID, COMPONENT_ID = 1, 1      # MAV_COMP_ID_AUTOPILOT1
+DATAGRAM_MAX = 1400                 # bytes of MAVLink packets in one UDP datagram
 
 
 class LinkError(OSError):
@@ -39,17 +40,28 @@ class Link:
         self.mav = mavlink.MAVLink(self, srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)
         self.mav.robust_parsing = True
         self.streams = StreamSet()
+        self._out = bytearray()
         self.sent = 0
         self.received = 0
         self.bad = 0
 
-    # file-like for pymavlink: MAVLink.send() writes the packed bytes here
+    # file-like for pymavlink: MAVLink.send() writes the packed bytes here.
+    # Messages are queued and sent several to a datagram, as PX4 does; the
+    # bridge flushes at the end of every quantum and after every command.
     def write(self, buf: bytes) -> None:
+        if len(self._out) + len(buf) > DATAGRAM_MAX:
+            self.flush()
+        self._out += buf
+        self.sent += 1
+
+    def flush(self) -> None:
+        if not self._out:
+            return
         try:
-            self.sock.sendto(buf, self.peer)
-            self.sent += 1
+            self.sock.sendto(self._out, self.peer)
         except OSError as e:          # nobody listening yet (ICMP refused) or no route
             log.debug("%s: send to %s failed: %s", self.name, self.peer, e)
+        self._out = bytearray()
 
     def send(self, msg) -> None:
         self.mav.send(msg)
@@ -82,4 +94,5 @@ class Link:
         return out
 
     def close(self) -> None:
+        self.flush()
         self.sock.close()

@@ -94,3 +94,36 @@ def initial_state(pos=(0.0, 0.0, 0.0), yaw: float = 0.0) -> list:
     s[PSI] = yaw
     s[X], s[Y], s[Z] = (float(p) for p in pos)
     return s
+
+
+def rk4_step_unrolled(quad: Quadrotor, t: float, s, U, dt: float) -> list:
+    """The RK4 step of Quadrotor.step (eq. 1, inputs held) with the
+    derivative inlined, for the real-time vehicle: same arithmetic, about
+    twice as fast.  tests/test_sim_vehicle.py checks it against step()."""
+    b1, b2, b3 = quad._b
+    c1, c2, c3 = quad._cr
+    c4, c5, c6 = quad._cl
+    g = quad._g
+    U1, U2, U3, U4 = U
+    a = U4 / quad._m
+    sin, cos = math.sin, math.cos
+    dist = quad.disturbance
+    h2 = dt / 2
+
+    def f(s, d):
+        sf, cf = sin(s[0]), cos(s[0])
+        st, ct = sin(s[2]), cos(s[2])
+        sp, cp = sin(s[4]), cos(s[4])
+        return (s[1], U1 * b1 - c1 * s[1] + d[0],                                # eq. 1, phi
+                s[3], U2 * b2 - c2 * s[3] + d[1],                                # eq. 1, theta
+                s[5], U3 * b3 - c3 * s[5] + d[2],                                # eq. 1, psi
+                s[7], a * (cf * st * cp + sf * sp) - c4 * s[7] + d[3],           # eq. 1, x
+                s[9], a * (cf * st * sp - sf * cp) - c5 * s[9] + d[4],           # eq. 1, y
+                s[11], a * (cf * ct) - g - c6 * s[11] + d[5])                    # eq. 1, z
+
+    d0, dm, d1 = dist(t), dist(t + h2), dist(t + dt)
+    k1 = f(s, d0)
+    k2 = f([x + h2 * k for x, k in zip(s, k1)], dm)
+    k3 = f([x + h2 * k for x, k in zip(s, k2)], dm)
+    k4 = f([x + dt * k for x, k in zip(s, k3)], d1)
+    return [x + dt / 6 * (p + 2 * q + 2 * r + w) for x, p, q, r, w in zip(s, k1, k2, k3, k4)]

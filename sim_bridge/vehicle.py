@@ -29,7 +29,7 @@ from mavctl.control.position import virtual_to_attitude
 from mavctl.control.util import wrap_pi
 
 from .gps import DelayedGps, DelayKind, DelayModel
-from .model import DZ, PHI, PSI, THETA, X, Y, Z, Quadrotor, initial_state, paper_disturbance
+from .model import DZ, PSI, X, Y, Z, Quadrotor, initial_state, paper_disturbance, rk4_step_unrolled
 from .params import INNER_PX4, OBL_HOLD, OBL_LAND, OBL_POSCTL, ParamTable
 
 log = logging.getLogger("sim_bridge.vehicle")
@@ -286,7 +286,7 @@ class Vehicle:
 
     # ------------------------------------------------------------ parameters
     def _apply_all_params(self) -> None:
-        for name in ("SIM_GPS_DLY_MODE", "SIM_DIST_ATT", "SIM_GPS_NOISE"):
+        for name in ("SIM_GPS_DLY_MODE", "SIM_DIST_ATT", "SIM_GPS_NOISE", "SIM_INNER_DIV"):
             self._param_changed(name, self.p[name])
 
     def _param_changed(self, name: str, value: float) -> None:
@@ -300,6 +300,8 @@ class Vehicle:
             self.gps.noise = value
         elif name == "SIM_INNER_LOOP":
             self._build_inner()
+        elif name == "SIM_INNER_DIV":
+            self._inner_div = int(value)
 
     def _build_inner(self) -> None:
         if self.p.get_int("SIM_INNER_LOOP") == INNER_PX4:
@@ -369,7 +371,7 @@ class Vehicle:
             self.gps.take(t, self.pos)
         if self.t_us % LOGIC_PERIOD_US == 0:
             self._logic()
-        if (self.t_us // self.h_us) % self.p.get_int("SIM_INNER_DIV") == 0:
+        if (self.t_us // self.h_us) % self._inner_div == 0:
             self._inner_step()
         self._integrate(t)
         self.t_us += self.h_us
@@ -390,7 +392,7 @@ class Vehicle:
                 return
             self.contact = False
             self.has_flown = self.has_flown or self.armed
-        s = self.quad.step(t, self.s, U, self.h)
+        s = rk4_step_unrolled(self.quad, t, self.s, U, self.h)      # eq. 1, as Quadrotor.step
         if s[Z] < 0.0:
             yaw = s[PSI]
             s = initial_state((s[X], s[Y], 0.0), yaw=yaw)
@@ -436,7 +438,7 @@ class Vehicle:
             else:
                 # an angle law tracks a rate command as the integral of it,
                 # kept within 0.5 rad of the attitude so that it cannot run away
-                dt = self.h * self.p.get_int("SIM_INNER_DIV")
+                dt = self.h * self._inner_div
                 ref = ang.copy() if self._rate_ref is None else self._rate_ref + er * dt
                 off = ref - ang
                 off[2] = wrap_pi(off[2])

@@ -1,0 +1,184 @@
+"""sim_bridge without sockets: the commander rules, setpoint decoding,
+parameters, the unrolled RK4 and the FTP refusal."""
+
+import math
+
+import numpy as np
+import pytest
+
+from mavctl import frames
+from mavctl import params as mparams
+from sim_bridge.bridge import decode_param_value, ftp_reply
+from sim_bridge.model import Quadrotor, initial_state, paper_disturbance, rk4_step_unrolled
+from sim_bridge.params import ParamRefused, ParamTable
+from sim_bridge.vehicle import (ACCEPTED, DENIED, TEMPORARILY_REJECTED, UNSUPPORTED, Mode, SetpointError,
+                                SetpointKind, Vehicle, decode_actuator_target, decode_attitude_target)
+
+
+@pytest.fixture(scope="module")
+def params():
+    return mparams.load("params/paper.toml")
+
+
+def make(params, **over):
+    return Vehicle(params, ParamTable(over), np.random.default_rng(1))
+
+
+def run(v, seconds, sp=None):
+    """Advance; with sp, offer it every 10 ms as a 100 Hz client would."""
+    n = int(round(seconds * 1e6 / v.h_us))
+    for k in range(n):
+        if sp is not None and v.t_us % 10_000 == 0:
+            v.offer_setpoint(sp)
+        v.step()
+
+
+HOVER = None
+
+
+def level(thrust):
+    return decode_attitude_target(7, (1.0, 0.0, 0.0, 0.0), (0, 0, 0), thrust)
+
+
+def test_custom_mode_values_are_px4s():
+    assert Mode.OFFBOARD.custom_mode == 393216
+    assert Mode.AUTO_LOITER.custom_mode == 50593792
+    assert Mode.AUTO_LAND.custom_mode == 100925440
+    assert Mode.AUTO_TAKEOFF.custom_mode == 33816576
+    assert Mode.POSCTL.custom_mode == 3 << 16
+
+
+def test_offboard_refused_without_stream_and_accepted_after_a_second(params):
+    v = make(params)
+    assert v.command(176, [1, 6, 0, 0, 0, 0, 0]) == TEMPORARILY_REJECTED
+    assert any("Offboard" in t for _, t in v.events)
+    run(v, 0.5, level(0.0))
+    assert v.command(176, [1, 6, 0, 0, 0, 0, 0]) == TEMPORARILY_REJECTED     # half a second is not enough
+    run(v, 0.6, level(0.0))
+    assert v.command(176, [1, 6, 0, 0, 0, 0, 0]) == ACCEPTED
+    assert v.mode is Mode.OFFBOARD
+
+
+def test_stream_slower_than_2hz_is_not_a_stream(params):
+    v = make(params)
+    for _ in range(4):
+        v.offer_setpoint(level(0.0))
+        run(v, 0.6)
+    assert v.command(176, [1, 6, 0, 0, 0, 0, 0]) == TEMPORARILY_REJECTED
+
+
+@pytest.mark.parametrize("action,mode", [(0, Mode.POSCTL), (5, Mode.AUTO_LOITER), (4, Mode.AUTO_LAND)])
+def test_offboard_loss_after_com_of_loss_t(params, action, mode):
+    v = make(params, COM_OBL_RC_ACT=action, COM_OF_LOSS_T=0.5)
+    run(v, 1.1, level(0.0))
+    assert v.command(400, [1, 0, 0, 0, 0, 0, 0]) == ACCEPTED
+    assert v.command(176, [1, 6, 0, 0, 0, 0, 0]) == ACCEPTED
+    run(v, 0.45)
+    assert v.mode is Mode.OFFBOARD
+    run(v, 0.1)
+    assert v.mode is mode and v.failsafe
+    assert any("Failsafe" in t for _, t in v.events)
+
+
+def test_arming_rules_and_auto_disarm(params):
+    v = make(params, COM_DISARM_PRFLT=1.0)
+    assert v.command(400, [1, 0, 0, 0, 0, 0, 0]) == ACCEPTED and v.armed
+    run(v, 1.05)
+    assert not v.armed                                    # no takeoff: auto-disarm
+    assert v.command(400, [2, 0, 0, 0, 0, 0, 0]) == DENIED
+    assert v.command(12345, [0] * 7) == UNSUPPORTED
+
+
+def test_takeoff_hold_land_and_disarm_on_the_ground(params):
+    v = make(params, MIS_TAKEOFF_ALT=1.0)
+    assert v.command(22, [0, 0, 0, 0, 0, 0, math.nan]) == ACCEPTED
+    assert v.command(400, [1, 0, 0, 0, 0, 0, 0]) == ACCEPTED
+    run(v, 8.0)
+    assert v.mode is Mode.AUTO_LOITER
+    assert v.pos[2] == pytest.approx(1.0, abs=0.3)
+    assert v.command(400, [0, 0, 0, 0, 0, 0, 0]) == TEMPORARILY_REJECTED    # in the air
+    assert v.command(21, [0] * 7) == ACCEPTED
+    run(v, 10.0)
+    assert v.contact and not v.armed                     # landed, then COM_DISARM_LAND
+    assert any("landed" in t for _, t in v.events)
+
+
+def test_forced_disarm_in_the_air(params):
+    v = make(params, MIS_TAKEOFF_ALT=1.0)
+    v.command(22, [0] * 6 + [math.nan])
+    v.command(400, [1, 0, 0, 0, 0, 0, 0])
+    run(v, 3.0)
+    assert not v.contact
+    assert v.command(400, [0, 21196, 0, 0, 0, 0, 0]) == ACCEPTED and not v.armed
+
+
+def test_ground_carries_a_disarmed_vehicle(params):
+    v = make(params)
+    run(v, 2.0)
+    assert v.contact and v.pos[2] == 0.0 and np.all(v.angles == 0.0)
+
+
+def test_type_mask_rules():
+    q = frames.euler_to_quat(0.1, -0.2, 0.3)
+    sp = decode_attitude_target(7, q, (0, 0, 0), 0.6)
+    assert sp.kind is SetpointKind.ATTITUDE
+    np.testing.assert_allclose(sp.angles, frames.flip((0.1, -0.2, 0.3)), atol=1e-12)
+    sp = decode_attitude_target(128, q, (0.1, 0.2, 0.3), 0.4)
+    assert sp.kind is SetpointKind.RATES and list(sp.rates_frd) == [0.1, 0.2, 0.3]
+    sp = decode_attitude_target(128 | 4, q, (0.1, 0.2, 0.3), 0.4)
+    assert list(sp.rates_frd) == [0.1, 0.2, 0.0]
+    with pytest.raises(SetpointError):
+        decode_attitude_target(128 | 1, q, (0, 0, 0), 0.4)
+    assert decode_attitude_target(7 | 64, q, (0, 0, 0), 0.9, prev_thrust=0.3).thrust == 0.3
+    assert decode_attitude_target(7 | 32, q, (0, 0, 0), 0.9, thrust_body=(0, 0, -0.7)).thrust == 0.7
+    with pytest.raises(SetpointError):
+        decode_attitude_target(7, (math.nan, 0, 0, 0), (0, 0, 0), 0.5)
+    with pytest.raises(SetpointError):
+        decode_attitude_target(7, (0, 0, 0, 0), (0, 0, 0), 0.5)
+
+
+def test_actuator_normalisation(params):
+    tmax = params.vehicle.torque_max_nm
+    sp = decode_actuator_target(0, [0.5, -0.5, 0.25, 0.7], tmax)
+    np.testing.assert_allclose(sp.torque, frames.flip(np.array([0.5, -0.5, 0.25]) * tmax))
+    assert sp.thrust == 0.7
+    with pytest.raises(SetpointError):
+        decode_actuator_target(1, [0, 0, 0, 0.5], tmax)
+
+
+def test_param_table_refuses_out_of_range_and_keeps_old_value():
+    t = ParamTable()
+    assert t["COM_OF_LOSS_T"] == 1.0
+    with pytest.raises(ParamRefused):
+        t.set("COM_OF_LOSS_T", -1.0)
+    assert t["COM_OF_LOSS_T"] == 1.0
+    with pytest.raises(ParamRefused):
+        t.set("COM_OBL_RC_ACT", 2)                        # in range, not implemented
+    t.set("COM_OBL_RC_ACT", 4)
+    assert t.get_int("COM_OBL_RC_ACT") == 4
+    with pytest.raises(ParamRefused):
+        t.set("SIM_GPS_DLY_MIN", 2.0)                     # above the bound
+    assert all(len(n) <= 16 for n in t.names)
+
+
+def test_bytewise_int_param_is_understood():
+    import struct
+    v = struct.unpack("<f", struct.pack("<i", 4))[0]
+    assert decode_param_value(v, 6) == 4.0
+    assert decode_param_value(4.0, 6) == 4.0
+    assert decode_param_value(0.7, 9) == pytest.approx(0.7)
+
+
+def test_unrolled_rk4_is_quadrotor_step(params):
+    q = Quadrotor(params.vehicle, paper_disturbance(0.1, 0.1))
+    s = initial_state((0.2, -0.1, 1.0), yaw=0.4)
+    s[1], s[3], s[7] = 0.2, -0.3, 0.5
+    for t in (0.0, 0.37, 5.0):
+        assert rk4_step_unrolled(q, t, s, (0.1, -0.2, 0.05, 21.0), 1e-3) == q.step(t, s, (0.1, -0.2, 0.05, 21.0), 1e-3)
+
+
+def test_ftp_is_refused_with_file_not_found():
+    req = [7, 0, 0, 4, 0, 0, 0, 0, 0, 0, 0, 0] + [0] * 239      # seq 7, OpenFileRO
+    r = ftp_reply(req)
+    assert (r[0] | r[1] << 8) == 8 and r[3] == 129 and r[5] == 4 and r[4] == 1 and r[12] == 10
+    assert ftp_reply([1, 0, 0, 2] + [0] * 247)[3] == 128            # ResetSessions: ACK
