@@ -55,8 +55,9 @@ def _edge_errors() -> tuple:
     """The MAVLink edge's user-facing errors (bad --connect, no heartbeat, ...)."""
     from .fly import FlightConfigError
     from .mavlink.errors import ConnectionStringError, LinkError, NoHeartbeat
+    from .mavlink.simulator import SimulatorError
     from .report import ReportError
-    return (ConnectionStringError, LinkError, NoHeartbeat, FlightConfigError, ReportError)
+    return (ConnectionStringError, LinkError, NoHeartbeat, FlightConfigError, ReportError, SimulatorError)
 
 
 def main(argv=None) -> int:

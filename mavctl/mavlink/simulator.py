@@ -1,0 +1,85 @@
+"""Start the built-in simulator (sim_bridge) as a child process for `mavctl
+demo`, `compare --over-mavlink` and the integration tests.
+
+The simulator's offboard-API link binds a free local port and sends to the
+port we listen on (as PX4 SITL sends to 14540); its ground-station link
+binds a free port too, so several runs can share a machine.
+"""
+
+from __future__ import annotations
+
+import logging
+import socket
+import subprocess
+import sys
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+
+log = logging.getLogger("mavctl.simulator")
+
+
+class SimulatorError(RuntimeError):
+    """The simulator could not be started; str() says why."""
+
+
+def free_udp_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+    finally:
+        s.close()
+
+
+@dataclass
+class Simulator:
+    proc: subprocess.Popen
+    port: int
+    argv: list
+
+    @property
+    def connect(self) -> str:
+        return f"udpin:127.0.0.1:{self.port}"
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+
+def command(params_path: str, port: int, seed: int = 1, lockstep: bool = True, extra=()) -> list:
+    argv = [sys.executable, "-m", "sim_bridge", "--params", str(params_path), "--seed", str(int(seed)),
+            "--bind", "127.0.0.1:0", "--gcs-port", str(free_udp_port()),
+            "--api-bind", "127.0.0.1:0", "--api-port", str(port), "-q"]
+    if lockstep:
+        argv.append("--lockstep")
+    return argv + [str(a) for a in extra]
+
+
+@contextmanager
+def start(params_path: str, port: int | None = None, seed: int = 1, lockstep: bool = True, extra=(),
+          log_path: Path | None = None):
+    port = free_udp_port() if port is None else int(port)
+    argv = command(params_path, port, seed, lockstep, extra)
+    out = open(log_path, "w") if log_path is not None else subprocess.DEVNULL
+    try:
+        proc = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT if log_path else subprocess.PIPE)
+    except OSError as e:
+        raise SimulatorError(f"cannot start the simulator ({' '.join(argv[:3])}): {e.strerror}") from None
+    sim = Simulator(proc, port, argv)
+    log.info("simulator started: %s", " ".join(argv))
+    try:
+        yield sim
+    finally:
+        if proc.poll() is None:
+            proc.terminate()
+            try:
+                proc.wait(5)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(5)
+        if log_path is not None:
+            out.close()
+        elif proc.returncode not in (0, -15, None) and proc.stderr is not None:
+            err = proc.stderr.read().decode(errors="replace").strip().splitlines()
+            if err:
+                log.warning("simulator exited with %s: %s", proc.returncode, err[-1])
