@@ -13,6 +13,7 @@ from __future__ import annotations
 import logging
 import math
 import selectors
+import socket
 import struct
 import time
 
@@ -85,6 +86,10 @@ class Bridge:
         self._next_due = 0
         self._warned: dict[str, int] = {}
         self.wall_start = time.monotonic()
+        # a signal handler writes here (signal.set_wakeup_fd) so that select() returns at once
+        self.wake_r, self.wake_w = socket.socketpair()
+        self.wake_r.setblocking(False)
+        self.wake_w.setblocking(False)
 
     # ------------------------------------------------------------ simulation
     def run_until(self, t_end_us: int) -> None:
@@ -282,6 +287,7 @@ class Bridge:
         sel = selectors.DefaultSelector()
         for link in self.links:
             sel.register(link.sock, selectors.EVENT_READ, link)
+        sel.register(self.wake_r, selectors.EVENT_READ, None)
         clock, v = self.clock, self.v
         clock.rebase(time.monotonic(), v.t_us)
         self.wall_start = time.monotonic()
@@ -300,6 +306,12 @@ class Bridge:
                     break
                 for key, _ in sel.select(timeout):
                     link = key.data
+                    if link is None:
+                        try:
+                            self.wake_r.recv(4096)
+                        except BlockingIOError:
+                            pass
+                        continue
                     for msg in link.receive():
                         self.handle(link, msg, time.monotonic())
                         if self.stop:
@@ -308,6 +320,8 @@ class Bridge:
         finally:
             self.flush()
             sel.close()
+            self.wake_r.close()
+            self.wake_w.close()
 
     def summary(self) -> str:
         v = self.v

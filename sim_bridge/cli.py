@@ -168,6 +168,7 @@ def main(argv=None) -> int:
         bridge.stop = True
     signal.signal(signal.SIGINT, _stop)
     signal.signal(signal.SIGTERM, _stop)
+    signal.set_wakeup_fd(bridge.wake_w.fileno(), warn_on_full_buffer=False)
     for lk in links:
         log.info("%s link on %s:%d, sending to %s:%d", lk.name, *lk.local, *lk.peer)
     try:
