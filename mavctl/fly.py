@@ -429,10 +429,16 @@ class Flight:
         return res
 
     def _rates(self) -> None:
+        """ATTITUDE and ODOMETRY at the control rate; streams the client does not
+        use (ATTITUDE_QUATERNION, HIGHRES_IMU, GPS_RAW_INT: the same samples as
+        LOCAL_POSITION_NED) off, so each step has less to decode."""
         s = self.session
-        for mid, name in ((MSG_ATTITUDE, "ATTITUDE"), (MSG_ODOMETRY, "ODOMETRY")):
+        wanted = ((MSG_ATTITUDE, "ATTITUDE", 1e6 / self.cfg.rate_hz), (MSG_ODOMETRY, "ODOMETRY", 1e6 / self.cfg.rate_hz),
+                  (31, "ATTITUDE_QUATERNION", -1), (105, "HIGHRES_IMU", -1), (24, "GPS_RAW_INT", -1))
+        for mid, name, interval_us in wanted:
+            what = "off" if interval_us < 0 else f"{1e6 / interval_us:g} Hz"
             try:
-                s.command(511, (mid, 1e6 / self.cfg.rate_hz), f"SET_MESSAGE_INTERVAL {name} {self.cfg.rate_hz:g} Hz")
+                s.command(511, (mid, interval_us), f"SET_MESSAGE_INTERVAL {name} {what}")
             except MavlinkError as e:
                 self.ending.refused.append({"command": f"SET_MESSAGE_INTERVAL {name}", "result": str(e)})
                 log.warning("%s; continuing with the vehicle's default rate", e)
