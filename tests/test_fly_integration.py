@@ -111,7 +111,8 @@ def test_logs_hold_both_directions_and_the_controller_internals(attitude):
     # the age of the sample in use is never below the true delay it arrived with
     ok = fly & np.isfinite(data["sigma_true"]) & np.isfinite(data["sigma_meas"])
     assert np.all(data["sigma_meas"][ok] >= data["sigma_true"][ok] - 0.011)
-    assert data["sigma_true"][ok].max() > 0.9
+    # the newest sample in use is mostly a short-delay one (samples come at 30 Hz, delays in [0, 1] s)
+    assert 0.0 <= data["sigma_true"][ok].min() and 0.3 < data["sigma_true"][ok].max() <= 1.0
     for fig in ("positions.png", "delay.png", "disturbances.png", "paths.png"):
         assert (out / fig).stat().st_size > 10_000
     md = (out / "report.md").read_text()
