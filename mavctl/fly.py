@@ -346,9 +346,8 @@ class Flight:
                     self.pending = self.pending[-200:]
             elif t == "ODOMETRY":
                 self.vel = codec.decode_odometry(m).vel
-            elif t in ("DEBUG_VECT", "NAMED_VALUE_FLOAT"):
-                tr = codec.decode_truth(m)
-                if tr is not None:
+            elif t in ("DEBUG_FLOAT_ARRAY", "NAMED_VALUE_FLOAT"):
+                for tr in codec.decode_truth(m):
                     if tr.name == "GT_SIGMA":
                         self.sigma_true[int(round(tr.t_s * 1000))] = float(tr.value[0])
                         if len(self.sigma_true) > 500:

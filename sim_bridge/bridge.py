@@ -71,6 +71,9 @@ def decode_param_value(value: float, param_type: int) -> float:
     return float(value)
 
 
+SPIN_S = 0.0005          # lockstep: how long to poll before a blocking wait
+
+
 class Bridge:
     def __init__(self, params, links: list, clock: Clock, seed: int = 1,
                  table: ParamTable | None = None, duration_s: float | None = None):
@@ -118,7 +121,7 @@ class Bridge:
         now = v.t_us
         for link in self.links:
             for mid in link.streams.due(now):
-                if mid == S.ATTITUDE and link.streams.enabled_events[S.DEBUG_VECT]:
+                if mid == S.ATTITUDE and link.streams.enabled_events[S.DEBUG_FLOAT_ARRAY]:
                     for m in S.ground_truth(v):        # ground truth of the quantum, before its ATTITUDE
                         link.send(m)
                 for m in S.build(mid, v, self):
@@ -304,7 +307,14 @@ class Bridge:
                     timeout = clock.tick_wait_s(wall)
                 if self.stop:
                     break
-                for key, _ in sel.select(timeout):
+                events = sel.select(0)
+                if not events and not clock.realtime():
+                    # lockstep: the next tick is usually a fraction of a millisecond
+                    # away; spinning briefly saves the wake-up of a blocking wait
+                    spin_end = time.perf_counter() + SPIN_S
+                    while not events and time.perf_counter() < spin_end:
+                        events = sel.select(0)
+                for key, _ in events or sel.select(timeout):
                     link = key.data
                     if link is None:
                         try:

@@ -51,7 +51,7 @@ def _port(text: str) -> int:
     return p
 
 
-def _api_port(text: str):
+def _port_or_off(text: str):
     return None if text.lower() == "off" else _port(text)
 
 
@@ -90,11 +90,11 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--params", default="params/paper.toml", help="vehicle and scenario file (default %(default)s)")
     ap.add_argument("--bind", type=_hostport, default=("127.0.0.1", 18570), metavar="HOST:PORT",
                     help="ground-station link: own address (default 127.0.0.1:18570; port 0 = any free)")
-    ap.add_argument("--gcs-port", type=_port, default=14550, metavar="PORT",
-                    help="ground-station link: send to 127.0.0.1:PORT until a peer talks (default 14550)")
+    ap.add_argument("--gcs-port", type=_port_or_off, default=14550, metavar="PORT|off",
+                    help="ground-station link: send to 127.0.0.1:PORT until a peer talks (default 14550), or off")
     ap.add_argument("--api-bind", type=_hostport, default=("127.0.0.1", 14580), metavar="HOST:PORT",
                     help="offboard-API link: own address (default 127.0.0.1:14580)")
-    ap.add_argument("--api-port", type=_api_port, default=14540, metavar="PORT|off",
+    ap.add_argument("--api-port", type=_port_or_off, default=14540, metavar="PORT|off",
                     help="offboard-API link: send to 127.0.0.1:PORT until a peer talks (default 14540), or off")
     ap.add_argument("--seed", type=int, default=1, help="seed of the one random generator (default 1)")
     ap.add_argument("--lockstep", action="store_true",
@@ -148,9 +148,13 @@ def main(argv=None) -> int:
     except (ParamRefused, ValueError) as e:
         print(f"sim-bridge: error: {e}", file=sys.stderr)
         return 2
+    if args.gcs_port is None and args.api_port is None:
+        print("sim-bridge: error: --gcs-port off and --api-port off leave no link", file=sys.stderr)
+        return 2
     links = []
     try:
-        links.append(Link("gcs", args.bind, ("127.0.0.1", args.gcs_port)))
+        if args.gcs_port is not None:
+            links.append(Link("gcs", args.bind, ("127.0.0.1", args.gcs_port)))
         if args.api_port is not None:
             links.append(Link("api", args.api_bind, ("127.0.0.1", args.api_port)))
     except LinkError as e:

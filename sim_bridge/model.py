@@ -6,8 +6,7 @@ State (paper frame, eq. 5/6 order):
 rad, rad/s, m, m/s; x north, y west, z up.  This module is the truth: a
 controller never reads it, it gets measurements from the sensor models.
 
-Plain floats and `math` keep one RK4 step at a few microseconds, so a 60 s
-flight at 1 kHz costs well under a second of wall time.
+Plain floats and `math` keep one RK4 step at about ten microseconds.
 """
 
 from __future__ import annotations
@@ -74,14 +73,55 @@ class Quadrotor:
             s[11], a * (cf * ct) - self._g - c6 * s[11] + d6,                 # eq. 1, z
         ]
 
+    def _acc(self, a, F, T, P, VX, VY, VZ, d):
+        """Translational part of eq. 1: (x'', y'', z'')."""
+        sf, cf = math.sin(F), math.cos(F)
+        st, ct = math.sin(T), math.cos(T)
+        sp, cp = math.sin(P), math.cos(P)
+        c4, c5, c6 = self._cl
+        return (a * (cf * st * cp + sf * sp) - c4 * VX + d[3],          # eq. 1, x
+                a * (cf * st * sp - sf * cp) - c5 * VY + d[4],          # eq. 1, y
+                a * (cf * ct) - self._g - c6 * VZ + d[5])               # eq. 1, z
+
     def step(self, t: float, s, U, dt: float) -> list:
-        """One RK4 step of length dt with U held."""
-        f = self.derivative
-        k1 = f(t, s, U)
-        k2 = f(t + dt / 2, [a + dt / 2 * b for a, b in zip(s, k1)], U)
-        k3 = f(t + dt / 2, [a + dt / 2 * b for a, b in zip(s, k2)], U)
-        k4 = f(t + dt, [a + dt * b for a, b in zip(s, k3)], U)
-        return [a + dt / 6 * (p + 2 * q + 2 * r + w) for a, p, q, r, w in zip(s, k1, k2, k3, k4)]
+        """One classic RK4 step of eq. 1 with U held, written out stage by
+        stage (the same arithmetic as a generic RK4 over derivative(), which
+        the tests check, at about a third of the cost)."""
+        b1, b2, b3 = self._b
+        c1, c2, c3 = self._cr
+        U1, U2, U3, U4 = U
+        a = U4 / self._m
+        A1, A2, A3 = U1 * b1, U2 * b2, U3 * b3             # eq. 1, attitude channels
+        h2, h6 = dt / 2, dt / 6
+        d1 = self.disturbance(t)
+        dm = self.disturbance(t + h2)
+        d4 = self.disturbance(t + dt)
+        acc = self._acc
+        F1, W1, T1, V1, P1, R1, x, X1, y, Y1, z, Z1 = s
+        # stage 1
+        ax1, ay1, az1 = acc(a, F1, T1, P1, X1, Y1, Z1, d1)
+        af1, at1, ap1 = A1 - c1 * W1 + d1[0], A2 - c2 * V1 + d1[1], A3 - c3 * R1 + d1[2]
+        # stage 2
+        F2, W2, T2, V2, P2, R2 = F1 + h2 * W1, W1 + h2 * af1, T1 + h2 * V1, V1 + h2 * at1, P1 + h2 * R1, R1 + h2 * ap1
+        X2, Y2, Z2 = X1 + h2 * ax1, Y1 + h2 * ay1, Z1 + h2 * az1
+        ax2, ay2, az2 = acc(a, F2, T2, P2, X2, Y2, Z2, dm)
+        af2, at2, ap2 = A1 - c1 * W2 + dm[0], A2 - c2 * V2 + dm[1], A3 - c3 * R2 + dm[2]
+        # stage 3
+        F3, W3, T3, V3, P3, R3 = F1 + h2 * W2, W1 + h2 * af2, T1 + h2 * V2, V1 + h2 * at2, P1 + h2 * R2, R1 + h2 * ap2
+        X3, Y3, Z3 = X1 + h2 * ax2, Y1 + h2 * ay2, Z1 + h2 * az2
+        ax3, ay3, az3 = acc(a, F3, T3, P3, X3, Y3, Z3, dm)
+        af3, at3, ap3 = A1 - c1 * W3 + dm[0], A2 - c2 * V3 + dm[1], A3 - c3 * R3 + dm[2]
+        # stage 4
+        F4, W4, T4, V4, P4, R4 = F1 + dt * W3, W1 + dt * af3, T1 + dt * V3, V1 + dt * at3, P1 + dt * R3, R1 + dt * ap3
+        X4, Y4, Z4 = X1 + dt * ax3, Y1 + dt * ay3, Z1 + dt * az3
+        ax4, ay4, az4 = acc(a, F4, T4, P4, X4, Y4, Z4, d4)
+        af4, at4, ap4 = A1 - c1 * W4 + d4[0], A2 - c2 * V4 + d4[1], A3 - c3 * R4 + d4[2]
+        return [F1 + h6 * (W1 + 2 * W2 + 2 * W3 + W4), W1 + h6 * (af1 + 2 * af2 + 2 * af3 + af4),
+                T1 + h6 * (V1 + 2 * V2 + 2 * V3 + V4), V1 + h6 * (at1 + 2 * at2 + 2 * at3 + at4),
+                P1 + h6 * (R1 + 2 * R2 + 2 * R3 + R4), R1 + h6 * (ap1 + 2 * ap2 + 2 * ap3 + ap4),
+                x + h6 * (X1 + 2 * X2 + 2 * X3 + X4), X1 + h6 * (ax1 + 2 * ax2 + 2 * ax3 + ax4),
+                y + h6 * (Y1 + 2 * Y2 + 2 * Y3 + Y4), Y1 + h6 * (ay1 + 2 * ay2 + 2 * ay3 + ay4),
+                z + h6 * (Z1 + 2 * Z2 + 2 * Z3 + Z4), Z1 + h6 * (az1 + 2 * az2 + 2 * az3 + az4)]
 
     def accel(self, t: float, s, U) -> list:
         """Linear acceleration (x'', y'', z''), for an accelerometer model."""
@@ -94,36 +134,3 @@ def initial_state(pos=(0.0, 0.0, 0.0), yaw: float = 0.0) -> list:
     s[PSI] = yaw
     s[X], s[Y], s[Z] = (float(p) for p in pos)
     return s
-
-
-def rk4_step_unrolled(quad: Quadrotor, t: float, s, U, dt: float) -> list:
-    """The RK4 step of Quadrotor.step (eq. 1, inputs held) with the
-    derivative inlined, for the real-time vehicle: same arithmetic, about
-    twice as fast.  tests/test_sim_vehicle.py checks it against step()."""
-    b1, b2, b3 = quad._b
-    c1, c2, c3 = quad._cr
-    c4, c5, c6 = quad._cl
-    g = quad._g
-    U1, U2, U3, U4 = U
-    a = U4 / quad._m
-    sin, cos = math.sin, math.cos
-    dist = quad.disturbance
-    h2 = dt / 2
-
-    def f(s, d):
-        sf, cf = sin(s[0]), cos(s[0])
-        st, ct = sin(s[2]), cos(s[2])
-        sp, cp = sin(s[4]), cos(s[4])
-        return (s[1], U1 * b1 - c1 * s[1] + d[0],                                # eq. 1, phi
-                s[3], U2 * b2 - c2 * s[3] + d[1],                                # eq. 1, theta
-                s[5], U3 * b3 - c3 * s[5] + d[2],                                # eq. 1, psi
-                s[7], a * (cf * st * cp + sf * sp) - c4 * s[7] + d[3],           # eq. 1, x
-                s[9], a * (cf * st * sp - sf * cp) - c5 * s[9] + d[4],           # eq. 1, y
-                s[11], a * (cf * ct) - g - c6 * s[11] + d[5])                    # eq. 1, z
-
-    d0, dm, d1 = dist(t), dist(t + h2), dist(t + dt)
-    k1 = f(s, d0)
-    k2 = f([x + h2 * k for x, k in zip(s, k1)], dm)
-    k3 = f([x + h2 * k for x, k in zip(s, k2)], dm)
-    k4 = f([x + dt * k for x, k in zip(s, k3)], d1)
-    return [x + dt / 6 * (p + 2 * q + 2 * r + w) for x, p, q, r, w in zip(s, k1, k2, k3, k4)]

@@ -24,7 +24,7 @@ M = mavlink
 HEARTBEAT, SYS_STATUS, SYSTEM_TIME = 0, 1, 2
 GPS_RAW_INT, ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED = 24, 30, 31, 32
 HIGHRES_IMU, TIMESYNC, AUTOPILOT_VERSION, HOME_POSITION = 105, 111, 148, 242
-EXTENDED_SYS_STATE, DEBUG_VECT, NAMED_VALUE_FLOAT, ODOMETRY = 245, 250, 251, 331
+EXTENDED_SYS_STATE, NAMED_VALUE_FLOAT, ODOMETRY, DEBUG_FLOAT_ARRAY = 245, 251, 331, 350
 
 # Hz on PX4's onboard link (SPEC.md 3); 0 = sent as it comes (with its source)
 DEFAULT_RATES_HZ = {
@@ -32,7 +32,7 @@ DEFAULT_RATES_HZ = {
     ATTITUDE_QUATERNION: 50.0, HIGHRES_IMU: 50.0, TIMESYNC: 10.0,
     EXTENDED_SYS_STATE: 5.0, HOME_POSITION: 0.5, ODOMETRY: 30.0,
 }
-EVENT_STREAMS = {LOCAL_POSITION_NED: 30.0, GPS_RAW_INT: 0.0, DEBUG_VECT: 0.0, NAMED_VALUE_FLOAT: 0.0}
+EVENT_STREAMS = {LOCAL_POSITION_NED: 30.0, GPS_RAW_INT: 0.0, DEBUG_FLOAT_ARRAY: 0.0, NAMED_VALUE_FLOAT: 0.0}
 ON_REQUEST = {AUTOPILOT_VERSION}
 
 HOME_LAT_DEG, HOME_LON_DEG = 47.397742, 8.545594         # PX4 SITL's default home
@@ -98,11 +98,18 @@ def _ms(t_us: int) -> int:
     return int(t_us // 1000) & 0xFFFFFFFF
 
 
+_att_memo: list = [None, None, None]          # vehicle, t_us, (ned, body)
+
+
 def _ned_att(v):
-    """Vehicle state -> (roll, pitch, yaw) NED/FRD and body rates FRD."""
+    """Vehicle state -> (roll, pitch, yaw) NED/FRD and body rates FRD.
+    Several messages of one quantum need it: computed once per vehicle time."""
+    if _att_memo[0] is v and _att_memo[1] == v.t_us:
+        return _att_memo[2]
     ned = frames.flip(v.angles)
     ned_rates = frames.flip(v.euler_rates)
     body = frames.euler_rates_to_body(ned[0], ned[1], ned_rates)
+    _att_memo[:] = [v, v.t_us, (ned, body)]
     return ned, body
 
 
@@ -206,13 +213,16 @@ def gt_sigma(sample):
                                                float(sample.sigma_s))
 
 
+GT_LAYOUT = ("GT_POS", "GT_VEL", "GT_ATT", "GT_DATT", "GT_DPOS")     # 3 floats each, in this order
+
+
 def ground_truth(v) -> list:
-    """DEBUG_VECT GT_POS, GT_VEL, GT_ATT, GT_DATT, GT_DPOS (docs/link.md)."""
+    """One DEBUG_FLOAT_ARRAY "GT": position, velocity, attitude, d1..d3, d4..d6,
+    all NED/FRD (docs/link.md).  One message, not five: it is sent every quantum."""
     d = v.disturbance()
     att, _ = _ned_att(v)
-    items = ((b"GT_POS", frames.flip(v.pos)), (b"GT_VEL", frames.flip(v.vel)), (b"GT_ATT", att),
-             (b"GT_DATT", frames.flip(d[:3])), (b"GT_DPOS", frames.flip(d[3:])))
-    return [M.MAVLink_debug_vect_message(name, v.t_us, *map(float, x)) for name, x in items]
+    data = [*frames.flip(v.pos), *frames.flip(v.vel), *att, *frames.flip(d[:3]), *frames.flip(d[3:])]
+    return [M.MAVLink_debug_float_array_message(v.t_us, b"GT", 0, [float(x) for x in data] + [0.0] * 43)]
 
 
 def autopilot_version(v):

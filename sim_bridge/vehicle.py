@@ -29,7 +29,7 @@ from mavctl.control.position import virtual_to_attitude
 from mavctl.control.util import wrap_pi
 
 from .gps import DelayedGps, DelayKind, DelayModel
-from .model import DZ, PSI, X, Y, Z, Quadrotor, initial_state, paper_disturbance, rk4_step_unrolled
+from .model import DZ, PSI, X, Y, Z, Quadrotor, initial_state, paper_disturbance
 from .params import INNER_PX4, OBL_HOLD, OBL_LAND, OBL_POSCTL, ParamTable
 
 log = logging.getLogger("sim_bridge.vehicle")
@@ -392,7 +392,7 @@ class Vehicle:
                 return
             self.contact = False
             self.has_flown = self.has_flown or self.armed
-        s = rk4_step_unrolled(self.quad, t, self.s, U, self.h)      # eq. 1, as Quadrotor.step
+        s = self.quad.step(t, self.s, U, self.h)                    # eq. 1, RK4
         if s[Z] < 0.0:
             yaw = s[PSI]
             s = initial_state((s[X], s[Y], 0.0), yaw=yaw)

@@ -165,12 +165,16 @@ def test_telemetry_decoders_give_the_paper_frame():
     v = codec.decode_odometry(_wire(od, (1, 1)))
     assert v.t_s == 3.0
     np.testing.assert_allclose(v.vel, [0.5, 0.5, -1.0])
-    gt = codec.decode_truth(_wire(mav.MAVLink_debug_vect_message(b"GT_POS", 10, 1.0, 2.0, -3.0), (1, 1)))
-    assert gt.name == "GT_POS"
-    np.testing.assert_allclose(gt.value, [1, -2, 3])
-    sg = codec.decode_truth(_wire(mav.MAVLink_named_value_float_message(40, b"GT_SIGMA", 0.25), (1, 1)))
+    data = [float(k) for k in range(1, 16)] + [0.0] * 43
+    gt = codec.decode_truth(_wire(mav.MAVLink_debug_float_array_message(10, b"GT", 0, data), (1, 1)))
+    assert [g.name for g in gt] == list(codec.GT_VECTORS)
+    np.testing.assert_allclose(gt[0].value, [1, -2, -3])          # NED -> paper frame
+    np.testing.assert_allclose(gt[4].value, [13, -14, -15])
+    (sg,) = codec.decode_truth(_wire(mav.MAVLink_named_value_float_message(40, b"GT_SIGMA", 0.25), (1, 1)))
     assert (sg.name, sg.t_s, sg.value[0]) == ("GT_SIGMA", 0.04, 0.25)
-    assert codec.decode_truth(_wire(mav.MAVLink_debug_vect_message(b"OTHER", 0, 0, 0, 0), (1, 1))) is None
+    assert codec.decode_truth(_wire(mav.MAVLink_debug_float_array_message(0, b"OTHER", 0, data), (1, 1))) == []
+    with pytest.raises(codec.DecodeError, match="GT"):
+        codec.decode_truth(_wire(mav.MAVLink_debug_float_array_message(0, b"GT", 0, [nan] * 58), (1, 1)))
 
 
 def test_a_message_with_a_nan_field_names_message_and_field():

@@ -16,7 +16,7 @@ from sim_bridge.peer import M, Peer
 
 pytestmark = pytest.mark.network
 ROOT = os.path.join(os.path.dirname(__file__), "..")
-KEEP = ("ATTITUDE", "LOCAL_POSITION_NED", "GPS_RAW_INT", "NAMED_VALUE_FLOAT", "DEBUG_VECT",
+KEEP = ("ATTITUDE", "LOCAL_POSITION_NED", "GPS_RAW_INT", "NAMED_VALUE_FLOAT", "DEBUG_FLOAT_ARRAY",
         "HEARTBEAT", "STATUSTEXT", "COMMAND_ACK", "PARAM_VALUE")
 
 
@@ -157,9 +157,9 @@ def gt_track(peer, sp, n):
     out = []
     for _ in range(n):
         peer.step(sp)
-    for m in peer.log["DEBUG_VECT"]:
-        if m.name == "GT_POS":
-            out.append((m.time_usec, m.x, m.y, m.z))
+    for m in peer.log["DEBUG_FLOAT_ARRAY"]:
+        if m.name == "GT":
+            out.append((m.time_usec, *m.data[:3]))                 # GT_POS, NED
     return out
 
 
@@ -215,19 +215,19 @@ def test_open_loop_thrust_step_follows_eq1(peer):
     t0 = steps(peer, idle, 1).time_boot_ms / 1000      # on the ground, at rest
     thrust = 0.62
     step_sp = peer.actuator(thrust=thrust)
-    n0 = len(peer.log["DEBUG_VECT"])
+    n0 = len(peer.log["DEBUG_FLOAT_ARRAY"])
     steps(peer, step_sp, 200)                              # 2 s
-    gt = [m for m in peer.log["DEBUG_VECT"][n0:] if m.name == "GT_POS"]
+    gt = [m for m in peer.log["DEBUG_FLOAT_ARRAY"][n0:] if m.name == "GT"]
     U = (0.0, 0.0, 0.0, thrust * v.thrust_max_n)
     sol = solve_ivp(eq1, (t0, t0 + 2.0), [0.0] * 12, args=(U, v, 0.1, 0.1), rtol=1e-10, atol=1e-12,
                     dense_output=True)
     t = np.array([m.time_usec * 1e-6 for m in gt])
-    z_sim = -np.array([m.z for m in gt])                   # NED down -> paper z up
+    z_sim = -np.array([m.data[2] for m in gt])             # GT_POS z, NED down -> paper z up
     z_ref = sol.sol(t)[10]
     assert z_sim[-1] > 1.0                                 # it climbed
     np.testing.assert_allclose(z_sim, z_ref, atol=1e-5)
     x_ref = sol.sol(t)[6]
-    np.testing.assert_allclose([m.x for m in gt], x_ref, atol=1e-5)
+    np.testing.assert_allclose([m.data[0] for m in gt], x_ref, atol=1e-5)
 
 
 def test_timesync_and_params(peer):

@@ -9,7 +9,7 @@ import pytest
 from mavctl import frames
 from mavctl import params as mparams
 from sim_bridge.bridge import decode_param_value, ftp_reply
-from sim_bridge.model import Quadrotor, initial_state, paper_disturbance, rk4_step_unrolled
+from sim_bridge.model import Quadrotor, initial_state, paper_disturbance
 from sim_bridge.params import ParamRefused, ParamTable
 from sim_bridge.vehicle import (ACCEPTED, DENIED, TEMPORARILY_REJECTED, UNSUPPORTED, Mode, SetpointError,
                                 SetpointKind, Vehicle, decode_actuator_target, decode_attitude_target)
@@ -169,12 +169,21 @@ def test_bytewise_int_param_is_understood():
     assert decode_param_value(0.7, 9) == pytest.approx(0.7)
 
 
-def test_unrolled_rk4_is_quadrotor_step(params):
+def _generic_rk4(f, t, s, dt):
+    k1 = f(t, s)
+    k2 = f(t + dt / 2, [a + dt / 2 * b for a, b in zip(s, k1)])
+    k3 = f(t + dt / 2, [a + dt / 2 * b for a, b in zip(s, k2)])
+    k4 = f(t + dt, [a + dt * b for a, b in zip(s, k3)])
+    return [a + dt / 6 * (p + 2 * q + 2 * r + w) for a, p, q, r, w in zip(s, k1, k2, k3, k4)]
+
+
+def test_quadrotor_step_is_classic_rk4_over_eq1(params):
     q = Quadrotor(params.vehicle, paper_disturbance(0.1, 0.1))
+    U = (0.1, -0.2, 0.05, 21.0)
     s = initial_state((0.2, -0.1, 1.0), yaw=0.4)
     s[1], s[3], s[7] = 0.2, -0.3, 0.5
     for t in (0.0, 0.37, 5.0):
-        assert rk4_step_unrolled(q, t, s, (0.1, -0.2, 0.05, 21.0), 1e-3) == q.step(t, s, (0.1, -0.2, 0.05, 21.0), 1e-3)
+        assert q.step(t, s, U, 1e-3) == _generic_rk4(lambda tt, ss: q.derivative(tt, ss, U), t, s, 1e-3)
 
 
 def test_ftp_is_refused_with_file_not_found():

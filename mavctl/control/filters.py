@@ -35,19 +35,20 @@ class CommandFilter:
             for w in self.w:
                 a = np.array([[0.0, 1.0, 0.0], [-w * w, -2.0 * self.zeta * w, w * w], [0.0, 0.0, 0.0]])
                 mats.append(expm(a * dt))
-            self._phi = np.array(mats)          # (3 axes, 3, 3) on [r, r', u]
+            phi = np.array(mats)                # (3 axes, 3, 3) on [r, r', u]
+            # the six coefficient vectors of the two rows used, one entry per axis
+            self._phi = tuple(phi[:, i, j].copy() for i in (0, 1) for j in (0, 1, 2))
             self._dt = dt
         return self._phi
 
     def update(self, dt: float, u):
         """Advance by dt toward the held input u; returns (r, r', r'')."""
         check_dt(dt)
-        u = np.asarray(u, dtype=float)
-        phi = self._matrices(dt)
-        r = phi[:, 0, 0] * self.r + phi[:, 0, 1] * self.rd + phi[:, 0, 2] * u
-        rd = phi[:, 1, 0] * self.r + phi[:, 1, 1] * self.rd + phi[:, 1, 2] * u
+        a00, a01, a02, a10, a11, a12 = self._matrices(dt)
+        r = a00 * self.r + a01 * self.rd + a02 * u
+        rd = a10 * self.r + a11 * self.rd + a12 * u
         # r'' as the mean over the step: the instantaneous w^2 (u - r) would
         # turn every small step of a held input into a spike of w^2 times it
         rdd = (rd - self.rd) / dt
         self.r, self.rd = r, rd
-        return r.copy(), rd.copy(), rdd
+        return r, rd, rdd

@@ -249,16 +249,20 @@ def _name(msg) -> str:
     return n.rstrip("\x00")
 
 
-def decode_truth(msg) -> Truth | None:
-    """DEBUG_VECT GT_* / NAMED_VALUE_FLOAT GT_SIGMA -> paper frame; None for other names."""
+def decode_truth(msg) -> list[Truth]:
+    """DEBUG_FLOAT_ARRAY "GT" (the GT_VECTORS, three floats each, in order) and
+    NAMED_VALUE_FLOAT GT_SIGMA -> paper frame; [] for other names."""
     name = _name(msg)
-    if msg.get_type() == "DEBUG_VECT" and name in GT_VECTORS:
-        v = [_field(msg, f) for f in ("x", "y", "z")]
+    if msg.get_type() == "DEBUG_FLOAT_ARRAY" and name == "GT":
+        data = msg.data
+        if len(data) < 3 * len(GT_VECTORS) or not all(math.isfinite(x) for x in data[:15]):
+            raise DecodeError("DEBUG_FLOAT_ARRAY GT: data must hold 15 finite values")
+        t = msg.time_usec * 1e-6
         # every GT_* vector is NED/FRD (GT_DATT already flipped by the vehicle)
-        return Truth(name, msg.time_usec * 1e-6, frames.flip(v))
+        return [Truth(n, t, frames.flip(data[3 * k:3 * k + 3])) for k, n in enumerate(GT_VECTORS)]
     if msg.get_type() == "NAMED_VALUE_FLOAT" and name == "GT_SIGMA":
-        return Truth(name, msg.time_boot_ms * 1e-3, np.array([_field(msg, "value")]))
-    return None
+        return [Truth(name, msg.time_boot_ms * 1e-3, np.array([_field(msg, "value")]))]
+    return []
 
 
 def statustext(msg) -> str:

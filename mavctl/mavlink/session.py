@@ -21,6 +21,8 @@ from pymavlink.dialects.v20 import common as mav
 from . import codec
 from .connstr import Endpoint
 from .errors import CommandRefused, LinkError, NoHeartbeat
+
+SPIN_S = 0.0005       # how long recv() polls a UDP link before a blocking wait
 from .timesync import TimeSync
 from .tlog import TlogWriter
 
@@ -114,12 +116,21 @@ class Session:
         """Messages that arrived within timeout_s (all of them, once data is there)."""
         out = []
         conn = self.conn
-        if not conn.select(max(timeout_s, 0.0)):
-            return out
-        while True:
+        udp = isinstance(conn, mavutil.mavudp)
+        data = b""
+        if udp and timeout_s > 0.0:
+            # a lockstep vehicle answers within a fraction of a millisecond:
+            # polling that long saves the wake-up of a blocking wait
+            t0 = time.perf_counter()
+            end = t0 + min(SPIN_S, timeout_s)
+            while not data and time.perf_counter() < end:
+                data = conn.recv()
+            timeout_s -= time.perf_counter() - t0
+        if not data:
+            if not conn.select(max(timeout_s, 0.0)):
+                return out
             data = conn.recv()
-            if not data:
-                break
+        while data:
             msgs = self.mav.parse_buffer(data)
             if msgs:
                 for m in msgs:
@@ -131,8 +142,9 @@ class Session:
                         self.tlog.write(m.get_msgbuf())
                     self._on_message(m)
                     out.append(m)
-            if not isinstance(conn, mavutil.mavudp):
+            if not udp:
                 break                  # a stream transport: one read per call is enough
+            data = conn.recv()
         return out
 
     # ------------------------------------------------------------ bookkeeping

@@ -2,8 +2,9 @@
 demo`, `compare --over-mavlink` and the integration tests.
 
 The simulator's offboard-API link binds a free local port and sends to the
-port we listen on (as PX4 SITL sends to 14540); its ground-station link
-binds a free port too, so several runs can share a machine.
+port we listen on (as PX4 SITL sends to 14540), so several runs can share a
+machine; its ground-station link is off (nothing would listen to it, and
+streaming to it would double the simulator's work in lockstep).
 """
 
 from __future__ import annotations
@@ -48,7 +49,7 @@ class Simulator:
 
 def command(params_path: str, port: int, seed: int = 1, lockstep: bool = True, extra=()) -> list:
     argv = [sys.executable, "-m", "sim_bridge", "--params", str(params_path), "--seed", str(int(seed)),
-            "--bind", "127.0.0.1:0", "--gcs-port", str(free_udp_port()),
+            "--bind", "127.0.0.1:0", "--gcs-port", "off",      # nobody listens there: don't stream to it
             "--api-bind", "127.0.0.1:0", "--api-port", str(port), "-q"]
     if lockstep:
         argv.append("--lockstep")
