@@ -33,9 +33,10 @@ def _positive(text: str) -> float:
 
 def _flight_args(p: argparse.ArgumentParser, demo: bool = False) -> None:
     if not demo:
-        p.add_argument("--connect", default="udp:14540",
-                       help="udp:PORT, udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, udpin://HOST:PORT, "
-                            "serial:///dev/ttyX:BAUD (default udp:14540)")
+        p.add_argument("--connect", default="udp:127.0.0.1:14550",
+                       help="udp:PORT (listen on all addresses), udp:HOST:PORT, udpin:HOST:PORT, udpout:HOST:PORT, "
+                            "tcp:HOST:PORT, udpin://HOST:PORT, serial:///dev/ttyX:BAUD or /dev/ttyX,BAUD "
+                            "(default udp:127.0.0.1:14550, where PX4 SITL and sim-bridge send)")
         p.add_argument("--target", type=_target, default=None, help="SYSTEM,COMPONENT (default: from the heartbeat)")
         p.add_argument("--timeout", type=_positive, default=10.0, help="s to wait for the first heartbeat")
     p.add_argument("--params", default="params/paper.toml")
