@@ -449,7 +449,7 @@ class Flight:
                                                                   f" ({detail})" if detail else "")
 
     def _refused(self, c: Command) -> None:
-        r = c.refusal()
+        r = self.session.refusal(c)
         self.ending.refused.append({"command": r.command, "result": r.result, "reason": r.reason})
         self._end("refused", str(r))
 
@@ -634,7 +634,7 @@ class Flight:
         self.ending.final_mode = s.state.status.mode_name if s.state.status else ""
 
     def _note_refusal(self, c: Command) -> None:
-        r = c.refusal()
+        r = self.session.refusal(c)
         self.ending.refused.append({"command": r.command, "result": r.result, "reason": r.reason})
 
     def _hold_ref(self):

@@ -15,11 +15,11 @@ with |e| floored at varsigma, so that Controller 2 stays finite.
 from __future__ import annotations
 
 import enum
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from .util import clamp, sig, wrap_pi
 
 
 class Surface(enum.Enum):
@@ -46,18 +46,22 @@ def nftsmc_gamma(e, p: int, q: int, varsigma: float):
 
 
 def surface(kind: Surface, e, e_dot, g: AttitudeGains):
-    """Returns (S, dS/de) for the chosen surface."""
+    """Returns (S, dS/de) for the chosen surface.
+
+    sig(e, gamma) is written e |e|^(gamma - 1), and |e|^(gamma - 1) is shared
+    with dS/de; where gamma = 1 it is 1 (also at e = 0)."""
     lam = g.lam
-    r = g.p / g.q
     if kind is Surface.SMC:
-        return e_dot + lam * e, lam * np.ones_like(e)
+        return e_dot + lam * e, lam
+    r = g.p / g.q
+    a = np.abs(e)
     if kind is Surface.FTSMC:
-        a = np.maximum(np.abs(e), g.varsigma)
-        return e_dot + lam * sig(e, r), lam * r * a ** (r - 1.0)
-    gam = nftsmc_gamma(e, g.p, g.q, g.varsigma)
-    # eq. 28 and the e-part of eq. 29; |e| > varsigma wherever gamma < 1, so finite
-    a = np.where(gam < 1.0, np.abs(e), 1.0)
-    return e_dot + lam * sig(e, gam), lam * gam * a ** (gam - 1.0)
+        a_r = np.maximum(a, g.varsigma) ** (r - 1.0)       # |e| floored at varsigma: finite
+        pw = a ** r
+        return e_dot + lam * np.sign(e) * pw, lam * r * a_r
+    gam = 1.0 + (r - 1.0) * ((a > g.varsigma) & (a < 1.0))    # eq. 30: p/q inside (varsigma, 1), else 1
+    pw = a ** (gam - 1.0)                                 # finite: a > varsigma wherever gam < 1
+    return e_dot + lam * e * pw, lam * gam * pw           # eq. 28 and the e-part of eq. 29
 
 
 @dataclass(frozen=True)
@@ -82,13 +86,12 @@ class AttitudeLaw:
         self.torque_max = np.asarray(torque_max, dtype=float)
 
     def update(self, angles, rates, ref, ref_dot, ref_ddot, d_hat) -> AttitudeOutput:
-        e = np.asarray(angles) - ref                              # eq. 26
-        e[2] = wrap_pi(e[2])
-        e_dot = np.asarray(rates) - ref_dot                       # eq. 27
+        e = angles - ref                                          # eq. 26
+        e[2] = (e[2] + math.pi) % (2.0 * math.pi) - math.pi       # yaw error wrapped to [-pi, pi)
+        e_dot = rates - ref_dot                                   # eq. 27
         S, dS_de = surface(self.kind, e, e_dot, self.g)           # eq. 28 (or its kin)
-        f = -self.c * np.asarray(rates)
         sw = self.g.eta * np.tanh(S / self.g.delta)
-        # eq. 31, b_i^-1 = I_i
-        u = self.I * (ref_ddot - f - dS_de * e_dot - d_hat - self.g.K * S - sw)
-        u_lim = clamp(u, -self.torque_max, self.torque_max)
+        # eq. 31 with b_i^-1 = I_i and f(X) = -c x2
+        u = self.I * (ref_ddot + self.c * rates - dS_de * e_dot - d_hat - self.g.K * S - sw)
+        u_lim = np.minimum(np.maximum(u, -self.torque_max), self.torque_max)
         return AttitudeOutput(u_lim, u, e, e_dot, S, sw)

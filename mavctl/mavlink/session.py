@@ -249,8 +249,17 @@ class Session:
             self.recv(0.05)
             self.service()
         if not c.accepted:
-            raise c.refusal()
+            raise self.refusal(c)
         return c
+
+    def refusal(self, c: Command, within_s: float = 0.3) -> CommandRefused:
+        """The refusal of a finished command, with the vehicle's reason: the
+        STATUSTEXT that says why may come just after the COMMAND_ACK, so wait
+        for it a little if it has not come yet."""
+        end = self.wall() + within_s
+        while not c.reason and c.result not in (None, 0) and self.wall() < end:
+            self.recv(0.02)
+        return c.refusal()
 
     def set_mode_command(self, mode: str) -> Command:
         main, sub = codec.MODES[mode]
