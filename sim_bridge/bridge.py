@@ -183,7 +183,8 @@ class Bridge:
                 self._command(link, msg)
             elif kind == "TIMESYNC":
                 if msg.tc1 == 0:              # a request: tc1 = our time, ts1 mirrored (SPEC.md 3)
-                    link.send(M.MAVLink_timesync_message(self.v.t_us * 1000, msg.ts1))
+                    # tc1 = 0 would read as a request: at boot time 0 answer 1 ns
+                    link.send(M.MAVLink_timesync_message(max(self.v.t_us * 1000, 1), msg.ts1))
             elif kind.startswith("PARAM_"):
                 self._param(link, msg, kind)
             elif kind == "FILE_TRANSFER_PROTOCOL":
@@ -294,9 +295,18 @@ class Bridge:
         clock, v = self.clock, self.v
         clock.rebase(time.monotonic(), v.t_us)
         self.wall_start = time.monotonic()
+        idle_hb = self.wall_start
+        if clock.waiting_for_first_tick():
+            self._send_due()                     # every stream once, at t = 0
+            self.flush()
         try:
             while not self.stop:
                 wall = time.monotonic()
+                if clock.waiting_for_first_tick() and wall - idle_hb >= 1.0:
+                    idle_hb = wall                   # frozen at t = 0: still say we are here
+                    for link in self.links:
+                        link.send(S.heartbeat(v))
+                    self.flush()
                 if clock.check_timeout(wall, v.t_us):
                     log.warning("lockstep: no tick for %.2f s, running in real time", clock.timeout_s)
                 if clock.realtime():

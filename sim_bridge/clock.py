@@ -3,7 +3,9 @@
 Real time (the default) keeps simulated time = speed x wall time since a
 base point; lockstep advances simulated time one quantum per tick and falls
 back to real time when no tick came for `timeout` wall seconds
-(docs/link.md).  Pure: the wall time is always passed in.
+(docs/link.md).  Before its first tick a lockstep vehicle stays at t = 0, so
+that a run depends on the ticks alone, not on how long its client took to
+connect.  Pure: the wall time is always passed in.
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ class Clock:
         self.wall0 = 0.0
         self.sim0_us = 0
         self.last_tick_wall: float | None = None
-        self.fallback = True            # lockstep: real time until the first tick
+        self.fallback = False           # lockstep: running in real time since ticks stopped
         self.lag_events = 0
 
     def rebase(self, wall: float, sim_us: int) -> None:
@@ -62,6 +64,12 @@ class Clock:
             return True
         return False
 
+    def waiting_for_first_tick(self) -> bool:
+        return self.lockstep and self.last_tick_wall is None
+
     def tick_wait_s(self, wall: float) -> float:
-        """Lockstep: how long to wait for the next tick before falling back."""
+        """Lockstep: how long to wait for the next tick before falling back
+        (before the first tick: wait, at most a tenth of a second at a time)."""
+        if self.last_tick_wall is None:
+            return 0.1
         return max(0.0, self.last_tick_wall + self.timeout_s - wall)
