@@ -72,8 +72,10 @@ DEFS: tuple[ParamDef, ...] = (
     ParamDef("SIM_DIST_POS", "float", 0.1, 0.0, 100.0, "m/s^2", "amplitude B of d4..d6 = B cos t"),
     ParamDef("SIM_INNER_LOOP", "int", INNER_NFTSMC, 0, 1, "",
              "inner loop for attitude/rate setpoints: 0 NFTSMC + disturbance observer (c4), 1 PX4-style cascade"),
-    ParamDef("SIM_INNER_DIV", "int", 1, 1, 100, "",
-             "the inner loop runs every N physics steps (1: at the physics rate; 4 at 1 kHz: 250 Hz)"),
+    # 4: 250 Hz, the rate of PX4's attitude loop.  1 (the physics rate) costs
+    # about 3 s more wall time per 60 s lockstep flight (13.1 s against 9.9 s).
+    ParamDef("SIM_INNER_DIV", "int", 4, 1, 100, "",
+             "the inner loop runs every N physics steps (4 at 1 kHz: 250 Hz; 1: at the physics rate)"),
     ParamDef("MC_ROLL_P", "float", 4.0, 0.0, 20.0, "1/s", "PX4 cascade: roll angle gain"),
     ParamDef("MC_PITCH_P", "float", 4.0, 0.0, 20.0, "1/s", "PX4 cascade: pitch angle gain"),
     ParamDef("MC_YAW_P", "float", 2.0, 0.0, 10.0, "1/s", "PX4 cascade: yaw angle gain"),

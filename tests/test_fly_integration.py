@@ -79,7 +79,8 @@ def test_a_lockstep_flight_sends_exactly_one_setpoint_per_tick(mode, request):
     # (its wall time is a benchmark figure, benchmarks/bench_fly.py, not an assertion)
     res = request.getfixturevalue(mode)["res"]
     print(f"{mode}: trajectory {res.fly_wall_s:.1f} s wall, whole session {res.wall_s:.1f} s")
-    assert res.loop["overruns"] == 0 and res.loop["kicks"] == 0
+    # one kick at most: the first setpoint, which starts a vehicle waiting at t = 0 for its first tick
+    assert res.loop["overruns"] == 0 and res.loop["kicks"] <= 1
 
 
 def test_the_session_ran_in_order_and_ended_hold_land_disarm(attitude):
