@@ -623,10 +623,17 @@ class Flight:
         if st is not None and st.armed:
             s.start_command(400, (0.0, 0.0), "disarm")
             self.ending.actions.append("asked to disarm")
-        s.set_mode_command("hold")
+        hold = s.set_mode_command("hold")
         self.ending.actions.append("asked for Hold")
-        t_end = s.wall() + 1.0
-        while s.wall() < t_end and any(not c.done for c in s.commands):
+
+        def settled() -> bool:               # answered, and the heartbeat shows the result
+            st = s.state.status
+            if any(not c.done for c in s.commands):
+                return False
+            return not hold.accepted or (st is not None and (st.main_mode, st.sub_mode) == codec.MODES["hold"])
+
+        t_end = s.wall() + 2.0               # PX4 heartbeats come at 1 Hz
+        while s.wall() < t_end and not settled():
             s.recv(0.02)
             s.service()
             if self._last_sp is not None:

@@ -274,6 +274,7 @@ class Vehicle:
         self.events: list[tuple[int, str]] = []
         self.offboard = OffboardStream()
         self.setpoint = Setpoint(SetpointKind.NONE)
+        self._actuator_new = False
         self.hold_pos = np.zeros(3)
         self.hold_yaw = 0.0
         self.takeoff_alt = 0.0
@@ -371,7 +372,10 @@ class Vehicle:
             self.gps.take(t, self.pos)
         if self.t_us % LOGIC_PERIOD_US == 0:
             self._logic()
-        if (self.t_us // self.h_us) % self._inner_div == 0:
+        if self._actuator_new or (self.t_us // self.h_us) % self._inner_div == 0:
+            # an actuator setpoint goes to the rotors at the next physics step,
+            # not at the inner loop's next turn: it bypasses that loop
+            self._actuator_new = False
             self._inner_step()
         self._integrate(t)
         self.t_us += self.h_us
@@ -535,6 +539,7 @@ class Vehicle:
         if self.setpoint.kind is not sp.kind:
             self._rate_ref = None
         self.setpoint = sp
+        self._actuator_new = sp.kind is SetpointKind.ACTUATOR
         self.offboard.note(self.t_us)
 
     def command(self, cmd: int, p: list) -> int:

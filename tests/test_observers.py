@@ -99,3 +99,21 @@ def test_delay_observer_reads_its_own_history_at_any_sample_time():
     st = obs.update(0.01, np.zeros(3), np.zeros(3))
     np.testing.assert_allclose(st.innovation, 0.0, atol=1e-12)    # the sample agrees with history
     assert st.sigma_s == pytest.approx(0.1)
+
+
+def test_outer_loop_crosses_a_stall_without_losing_its_clock():
+    # a 3 s gap between updates (a stalled link): afterwards samples stamped
+    # with the vehicle's time must still be taken, not refused as "future"
+    from mavctl.control.cascade import OuterLoop, kind
+    from mavctl.control.reference import Hover
+    from mavctl.params import load
+    P = load("params/paper.toml")
+    ol = OuterLoop(P.controller, P.vehicle, kind("c4"))
+    ol.reset(0.0, [0.0, 0.0, 1.0])
+    ref = Hover(pos=(0.0, 0.0, 1.0)).at(0.0)
+    ol.update(0.01, ref, (0.0, 0.0, 0.0), np.zeros(3))
+    ol.update(3.01, ref, (0.0, 0.0, 0.0), np.zeros(3))
+    assert ol.obs.t == pytest.approx(3.01)
+    assert ol.add_position_sample(2.9, [0.0, 0.0, 1.0])
+    out = ol.update(3.02, ref, (0.0, 0.0, 0.0), np.zeros(3))
+    assert np.all(np.isfinite(out.attitude_sp)) and math.isfinite(out.thrust_n)

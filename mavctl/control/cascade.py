@@ -132,17 +132,21 @@ class OuterLoop:
         """attitude: measured phi, theta, psi (rad); velocity: current velocity (m/s) or None."""
         if self.t is None:
             raise RuntimeError("OuterLoop.update before reset")
-        dt = min(t - self.t, self.cfg.max_dt_s)
+        gap = t - self.t
         use_dob = self.kind.disturbance_observers and velocity is not None
         att = tuple(float(a) for a in attitude)
-        if dt > 1e-9:
+        if gap > 1e-9:
             # eq. 3 over the interval: the held thrust, the attitude averaged
             u_held = 0.5 * (self.u_start + attitude_to_virtual(*att, self.thrust, self.m))
-            if use_dob:
-                a_known = -self.c * self.v_prev + u_held - self.gvec          # eq. 6 without d
-                self.dob.update(dt, velocity, a_known)                       # eq. 8
-            d_for_obs = self.dob.d_hat if use_dob else np.zeros(3)
-            self._state = self.obs.update(dt, u_held, d_for_obs)              # eq. 18
+            # a long gap (a stalled link) is crossed in steps of at most max_dt, so
+            # the observers stay stable and the delay observer's clock stays on t
+            n = max(1, math.ceil(gap / self.cfg.max_dt_s - 1e-9))
+            for _ in range(n):
+                if use_dob:
+                    a_known = -self.c * self.v_prev + u_held - self.gvec      # eq. 6 without d
+                    self.dob.update(gap / n, velocity, a_known)              # eq. 8
+                d_for_obs = self.dob.d_hat if use_dob else np.zeros(3)
+                self._state = self.obs.update(gap / n, u_held, d_for_obs)     # eq. 18
             self.t = t
         d_hat = self.dob.d_hat if use_dob else np.zeros(3)
         if self.kind.delay_observer:
