@@ -19,8 +19,6 @@ from .control.cascade import Cascade, kind as controller_kind
 from .control.reference import Reference, make as make_reference
 from .params import Params
 
-DELAY_KINDS = {"none": DelayKind.NONE, "uniform": DelayKind.UNIFORM,
-               "constant": DelayKind.CONSTANT, "random_walk": DelayKind.RANDOM_WALK}
 
 # Columns of a flight log (one row per control step).  The same names are
 # written by `mavctl fly`, so metrics and figures are computed by one code path.
@@ -72,7 +70,7 @@ def fly(params: Params, controller: str = "c4", trajectory: str | Reference | No
     rng = np.random.default_rng(seed)
     dist = paper_disturbance(scn.dist_att, scn.dist_pos)
     quad = Quadrotor(veh, dist)
-    gps = DelayedGps(scn.gps_rate, DelayModel(DELAY_KINDS[scn.delay_model], scn.delay_min, scn.delay_max),
+    gps = DelayedGps(scn.gps_rate, DelayModel(DelayKind.from_label(scn.delay_model), scn.delay_min, scn.delay_max),
                      rng, scn.gps_noise)
 
     r0 = ref.at(0.0)

@@ -18,7 +18,8 @@ from mavctl import params as mparams
 from .bridge import Bridge
 from .clock import Clock
 from .link import Link, LinkError
-from .params import DELAY_MODES, INNER_NFTSMC, INNER_PX4, ParamRefused, ParamTable, overrides_from_params
+from .gps import DelayKind
+from .params import INNER_NFTSMC, INNER_PX4, ParamRefused, ParamTable, overrides_from_params
 
 log = logging.getLogger("sim_bridge")
 
@@ -104,7 +105,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--speed", type=_positive, default=1.0, metavar="N", help="real time x N (default 1)")
     ap.add_argument("--duration", type=_positive, default=None, metavar="S",
                     help="stop after S seconds of simulated time (default: run until stopped)")
-    ap.add_argument("--gps-delay", choices=sorted(DELAY_MODES), default=None,
+    ap.add_argument("--gps-delay", choices=[k.label for k in DelayKind], default=None,
                     help="GPS delay model (default: the params file's scenario.delay_model)")
     ap.add_argument("--gps-delay-min", type=_nonneg, default=None, metavar="S")
     ap.add_argument("--gps-delay-max", type=_nonneg, default=None, metavar="S", help="bound of the delay")
@@ -131,7 +132,7 @@ def main(argv=None) -> int:
         print(f"sim-bridge: error: {e}", file=sys.stderr)
         return 2
     over = overrides_from_params(params)
-    flag_params = {"SIM_GPS_DLY_MODE": None if args.gps_delay is None else DELAY_MODES[args.gps_delay],
+    flag_params = {"SIM_GPS_DLY_MODE": None if args.gps_delay is None else int(DelayKind.from_label(args.gps_delay)),
                    "SIM_GPS_DLY_MAX": args.gps_delay_max, "SIM_GPS_DLY_MIN": args.gps_delay_min,
                    "SIM_GPS_NOISE": args.gps_noise, "SIM_VEL_NOISE": args.vel_noise,
                    "SIM_DIST_ATT": args.dist_att, "SIM_DIST_POS": args.dist_pos,

@@ -22,6 +22,15 @@ class DelayKind(enum.IntEnum):     # values are those of the SIM_GPS_DLY_MODE pa
     CONSTANT = 2       # sigma = max
     RANDOM_WALK = 3    # bounded random walk in [min, max]
 
+    @property
+    def label(self) -> str:
+        """The name params files and command lines use: none, uniform, ..."""
+        return self.name.lower()
+
+    @classmethod
+    def from_label(cls, label: str) -> "DelayKind":
+        return cls[label.upper()]
+
 
 @dataclass
 class DelayModel:

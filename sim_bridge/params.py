@@ -15,6 +15,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from .gps import DelayKind
+
 MAV_PARAM_TYPE_INT32 = 6
 MAV_PARAM_TYPE_REAL32 = 9
 
@@ -154,14 +156,11 @@ class ParamTable:
         return v
 
 
-DELAY_MODES = {"none": 0, "uniform": 1, "constant": 2, "random_walk": 3}
-
-
 def overrides_from_params(params) -> dict:
     """PARAM defaults taken from a loaded mavctl params file ([scenario])."""
     s = params.scenario
     return {
-        "SIM_GPS_DLY_MODE": DELAY_MODES[s.delay_model],
+        "SIM_GPS_DLY_MODE": int(DelayKind.from_label(s.delay_model)),
         "SIM_GPS_DLY_MAX": s.delay_max,        # max before min: min <= max is checked
         "SIM_GPS_DLY_MIN": s.delay_min,
         "SIM_GPS_NOISE": s.gps_noise,

@@ -236,7 +236,6 @@ class Px4Cascade:
         self.saturated = np.abs(np.asarray(torque_wanted) - np.asarray(torque_applied)[:3]) > 1e-9
 
 
-DELAY_KIND = {0: DelayKind.NONE, 1: DelayKind.UNIFORM, 2: DelayKind.CONSTANT, 3: DelayKind.RANDOM_WALK}
 
 
 class Vehicle:
@@ -293,7 +292,7 @@ class Vehicle:
     def _param_changed(self, name: str, value: float) -> None:
         p = self.p
         if name.startswith("SIM_GPS_DLY"):
-            self.gps.delay = DelayModel(DELAY_KIND[p.get_int("SIM_GPS_DLY_MODE")],
+            self.gps.delay = DelayModel(DelayKind(p.get_int("SIM_GPS_DLY_MODE")),
                                         p["SIM_GPS_DLY_MIN"], p["SIM_GPS_DLY_MAX"])
         elif name.startswith("SIM_DIST"):
             self.quad.disturbance = paper_disturbance(p["SIM_DIST_ATT"], p["SIM_DIST_POS"])
