@@ -512,22 +512,16 @@ class Flight:
                     if self._ready(tv, t_stream0):
                         cmd = s.set_mode_command("offboard")
                         self.phase = Phase.OFFBOARD
-                elif ph is Phase.OFFBOARD:
+                elif ph in (Phase.OFFBOARD, Phase.ARM):          # waiting for the answer
                     sp = self._neutral(tv)
-                    if cmd.done:
-                        if not cmd.accepted:
-                            self._refused(cmd)
-                            self._abort_before_flight()
-                            return
+                    if cmd.done and not cmd.accepted:
+                        self._refused(cmd)
+                        self._abort_before_flight()
+                        return
+                    if cmd.done and ph is Phase.OFFBOARD:
                         cmd = s.arm_command(True)
                         self.phase = Phase.ARM
-                elif ph is Phase.ARM:
-                    sp = self._neutral(tv)
-                    if cmd.done:
-                        if not cmd.accepted:
-                            self._refused(cmd)
-                            self._abort_before_flight()
-                            return
+                    elif cmd.done:
                         self._reset_controller(tv)
                         r0 = self.traj.at(0.0)
                         climb = Climb(self.latest_sample.pos, r0.pos, float(self.att.euler[2]),

@@ -15,8 +15,6 @@ import math
 from dataclasses import dataclass
 from typing import Callable
 
-import numpy as np
-
 from mavctl.control.mixer import Mixer  # noqa: F401  (eq. 2; re-exported: the vehicle's mixer)
 from mavctl.control.vehicle import VehicleParams
 

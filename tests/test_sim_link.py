@@ -3,7 +3,6 @@ pymavlink peer (sim_bridge.peer): each rule of issue 3, in simulated time."""
 
 import math
 import os
-import signal
 import subprocess
 import sys
 
@@ -128,7 +127,6 @@ def test_lockstep_falls_back_to_real_time_when_the_client_dies(peer):
 def test_positions_carry_sample_time_and_arrive_sigma_later(peer):
     lockstep(peer)
     sp = peer.actuator(thrust=0.0)
-    last_att = 0
     arrivals = []                       # (t_k, arrival time = time of the ATTITUDE before which it came)
     n_seen = 0
     for _ in range(300):
@@ -136,7 +134,6 @@ def test_positions_carry_sample_time_and_arrive_sigma_later(peer):
         for m in peer.log["LOCAL_POSITION_NED"][n_seen:]:
             arrivals.append((m.time_boot_ms, att.time_boot_ms))
         n_seen = len(peer.log["LOCAL_POSITION_NED"])
-        last_att = att.time_boot_ms
     sig = {m.time_boot_ms: m.value for m in peer.log["NAMED_VALUE_FLOAT"] if m.name == "GT_SIGMA"}
     assert len(arrivals) > 50
     ages = []

@@ -20,6 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .util import sig
+
 
 
 class Surface(enum.Enum):
@@ -57,8 +59,7 @@ def surface(kind: Surface, e, e_dot, g: AttitudeGains):
     a = np.abs(e)
     if kind is Surface.FTSMC:
         a_r = np.maximum(a, g.varsigma) ** (r - 1.0)       # |e| floored at varsigma: finite
-        pw = a ** r
-        return e_dot + lam * np.sign(e) * pw, lam * r * a_r
+        return e_dot + lam * sig(e, r), lam * r * a_r
     gam = 1.0 + (r - 1.0) * ((a > g.varsigma) & (a < 1.0))    # eq. 30: p/q inside (varsigma, 1), else 1
     pw = a ** (gam - 1.0)                                 # finite: a > varsigma wherever gam < 1
     return e_dot + lam * e * pw, lam * gam * pw           # eq. 28 and the e-part of eq. 29

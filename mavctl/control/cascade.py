@@ -21,7 +21,7 @@ from .attitude import AttitudeGains, AttitudeLaw, AttitudeOutput, Surface
 from .filters import CommandFilter
 from .mixer import Mixer
 from .observers import DelayObserver, DelayObserverState, DisturbanceObserver
-from .position import PositionLaw, PositionOutput, attitude_to_virtual
+from .position import PositionGains, PositionLaw, PositionOutput, attitude_to_virtual
 from .reference import RefPoint
 from .util import wrap_pi
 from .vehicle import VehicleParams

@@ -20,10 +20,6 @@ def wrap_pi(a):
     return (np.asarray(a) + math.pi) % (2.0 * math.pi) - math.pi
 
 
-def clamp(x, lo, hi):
-    return np.minimum(np.maximum(x, lo), hi)
-
-
 def check_dt(dt: float) -> float:
     """A control step must move time forward by a finite amount."""
     if not (dt > 0.0 and math.isfinite(dt)):
