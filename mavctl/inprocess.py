@@ -56,7 +56,12 @@ class FlightLog:
 
 
 def fly(params: Params, controller: str = "c4", trajectory: str | Reference | None = None,
-        duration: float | None = None, seed: int = 1, delay_observer: bool = True) -> FlightLog:
+        duration: float | None = None, seed: int = 1, delay_observer: bool = True,
+        current_velocity: bool = True) -> FlightLog:
+    """One flight.  delay_observer=False feeds the raw delayed positions to the
+    law; current_velocity=False leaves the controller with the delayed
+    positions alone (no IMU-aided velocity: the position disturbance observer,
+    which needs it, is then bypassed; SPEC.md section 5)."""
     scn = params.scenario
     veh = params.vehicle
     ref = trajectory if isinstance(trajectory, Reference) else \
@@ -91,8 +96,8 @@ def fly(params: Params, controller: str = "c4", trajectory: str | Reference | No
         for smp in gps.release(t):
             if ctl.outer.add_position_sample(smp.t_sample, smp.pos):
                 meas, sig_true = smp.pos, smp.sigma_s
-        vel = np.array([s[7], s[9], s[11]])
-        if scn.vel_noise > 0:
+        vel = np.array([s[7], s[9], s[11]]) if current_velocity else None
+        if current_velocity and scn.vel_noise > 0:
             vel = vel + rng.normal(0.0, scn.vel_noise, 3)
         rp = ref.at(t)
         U, o, i = ctl.update(t, rp, (s[0], s[2], s[4]), (s[1], s[3], s[5]), velocity=vel)

@@ -79,3 +79,17 @@ def test_same_seed_same_flight_other_seed_other_delays():
     c = inprocess.fly(P, "c4", "circle", 3.0, 8)
     np.testing.assert_array_equal(a["x"], b["x"])
     assert not np.array_equal(a["sigma_true"], c["sigma_true"], equal_nan=True)
+
+
+def test_with_delayed_positions_only_it_still_flies_and_says_how_much_it_loses(infinity):
+    # SPEC.md 5: eq. 8 needs the current velocity; without it the position
+    # disturbance observer is bypassed and the disturbance goes uncompensated
+    from mavctl import metrics
+    log = inprocess.fly(load("params/paper.toml"), "c4", "infinity", 60.0, 1, current_velocity=False)
+    m = metrics.compute(log, 5.0)["max_abs_error_settled"]
+    full = infinity[0]["controllers"]["c4"]["max_abs_error_settled"]
+    worst, worst_full = max(m[a] for a in XYZ), max(full[a] for a in XYZ)
+    print(f"delayed positions only: {worst:.4f} m, with the current velocity {worst_full:.4f} m "
+          f"({worst / worst_full:.0f} times worse)")
+    assert np.isfinite(worst) and worst < 0.3          # it flies
+    assert worst > 10 * worst_full                      # and loses the disturbance rejection
