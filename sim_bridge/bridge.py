@@ -228,8 +228,8 @@ class Bridge:
             mid = int(p[0]) if math.isfinite(p[0]) else -1
             if link.streams.known(mid) and math.isfinite(p[1]):
                 iv = link.streams.set_interval(mid, p[1], v.t_us)
-                if mid == S.ATTITUDE and iv > 0:
-                    link.streams.next_us[mid] = v.t_us + iv
+                if mid == S.ATTITUDE and iv > 0 and link.streams.next_us[mid] <= v.t_us:
+                    link.streams.next_us[mid] += iv     # this instant's ATTITUDE is out already
                 if mid == S.LOCAL_POSITION_NED and iv > 0:
                     v.set_gps_rate(1e6 / iv)
                 self._next_due = min(l.streams.next_due_us() for l in self.links)

@@ -71,7 +71,11 @@ class StreamSet:
         if iv == 0:
             iv = int(round(1e6 / DEFAULT_RATES_HZ[msg_id]))
         self.interval_us[msg_id] = -1 if iv < 0 else iv
-        self.next_us[msg_id] = now_us
+        if iv > 0:
+            # on the grid of multiples of the interval since boot, so that streams
+            # of one rate (ATTITUDE and ODOMETRY at the client's rate) are sampled
+            # at the same instants and leave in the same datagram
+            self.next_us[msg_id] = now_us + (-now_us) % iv
         return self.interval_us[msg_id]
 
     def attitude_interval_us(self) -> int:

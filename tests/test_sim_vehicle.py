@@ -191,3 +191,19 @@ def test_ftp_is_refused_with_file_not_found():
     r = ftp_reply(req)
     assert (r[0] | r[1] << 8) == 8 and r[3] == 129 and r[5] == 4 and r[4] == 1 and r[12] == 10
     assert ftp_reply([1, 0, 0, 2] + [0] * 247)[3] == 128            # ResetSessions: ACK
+
+
+def test_streams_of_one_rate_share_their_instants():
+    # a client asking for ODOMETRY at its ATTITUDE rate at an arbitrary moment
+    # must get both at the same instants (else its velocity is a random 0..10 ms old)
+    from sim_bridge.streams import ATTITUDE, ODOMETRY, StreamSet
+    st = StreamSet()
+    for now in range(0, 44_000, 1000):                     # run 44 ms at 1 kHz
+        st.due(now)
+    st.set_interval(ODOMETRY, 10_000, 43_700)               # asked at 43.7 ms
+    both = []
+    for now in range(44_000, 100_000, 1000):
+        due = st.due(now)
+        if ATTITUDE in due or ODOMETRY in due:
+            both.append((now, ATTITUDE in due, ODOMETRY in due))
+    assert both and all(a and o for _, a, o in both), both
