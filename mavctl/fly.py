@@ -70,6 +70,37 @@ EXTRA_COLUMNS = ("t_vehicle", "phase", "phi_meas", "theta_meas", "psi_meas",
 CSV_COLUMNS = COLUMNS + EXTRA_COLUMNS
 
 
+class VelocityTrack:
+    """The vehicle's current velocity at the control step's time.
+
+    Eq. 8 differentiates the velocity (d_hat = Z + L v), so a sample a few
+    milliseconds older than the step looks like a disturbance of L a dt.
+    sim-bridge sends ODOMETRY at the ATTITUDE instants; a vehicle that does not
+    (a real PX4) gets its newest sample carried to the step's time along the
+    slope of the last two, at most `max_gap_s` ahead."""
+
+    def __init__(self, max_gap_s: float = 0.05):
+        self.max_gap_s = max_gap_s
+        self.prev = None           # (t, v) before the newest
+        self.last = None           # newest (t, v)
+
+    def add(self, t_s: float, vel) -> None:
+        v = np.asarray(vel, dtype=float)
+        if self.last is not None and t_s <= self.last[0]:
+            return                 # older than the newest: not used
+        self.prev, self.last = self.last, (float(t_s), v)
+
+    def at(self, t_s: float):
+        if self.last is None:
+            return None
+        t1, v1 = self.last
+        gap = t_s - t1
+        if abs(gap) < 1e-4 or self.prev is None or gap < 0:
+            return v1
+        t0, v0 = self.prev
+        return v1 + min(gap, self.max_gap_s) * (v1 - v0) / (t1 - t0)
+
+
 class FlightConfigError(ValueError):
     """A flight argument that cannot be used; str() names it."""
 
@@ -236,7 +267,8 @@ class Flight:
         self.clock = SampleClock(TimeBase.VEHICLE)            # control runs on vehicle time
         # latest telemetry (paper frame)
         self.att: codec.Attitude | None = None
-        self.vel: np.ndarray | None = None
+        self.vel: np.ndarray | None = None          # newest measured velocity (paper frame)
+        self.vel_track = VelocityTrack()
         self.truth: dict = {}
         self.sigma_true: dict = {}          # sample time (ms) -> true delay (s)
         self.pending: list = []             # position samples not yet given to the observer
@@ -299,12 +331,12 @@ class Flight:
         tgt = self.session.target
         try:
             if self.cascade is None:
-                o = self.outer.update(t, ref, self.att.euler, self.vel)
+                o = self.outer.update(t, ref, self.att.euler, self.vel_track.at(t))
                 sp = codec.attitude_target(o.attitude_sp, o.thrust_n, self.veh.thrust_max_n,
                                            int(round(t * 1000)), *tgt)
                 self.outer.commit(sp.thrust_n)             # the thrust really sent
                 return sp, o, None
-            U, o, i = self.cascade.update(t, ref, self.att.euler, self.att.euler_rates, self.vel)
+            U, o, i = self.cascade.update(t, ref, self.att.euler, self.att.euler_rates, self.vel_track.at(t))
             sp = codec.actuator_target(U[:3], U[3], self.veh.torque_max_nm, self.veh.thrust_max_n,
                                        int(round(t * 1e6)), *tgt)
             self.cascade.inner.commit(sp.torque_nm)
@@ -345,7 +377,9 @@ class Flight:
                 if len(self.pending) > 200:            # samples far older than any use
                     self.pending = self.pending[-200:]
             elif t == "ODOMETRY":
-                self.vel = codec.decode_odometry(m).vel
+                od = codec.decode_odometry(m)
+                self.vel = od.vel
+                self.vel_track.add(self.clock.to_control(od.t_s), od.vel)
             elif t in ("DEBUG_FLOAT_ARRAY", "NAMED_VALUE_FLOAT"):
                 for tr in codec.decode_truth(m):
                     if tr.name == "GT_SIGMA":

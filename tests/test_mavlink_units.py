@@ -268,3 +268,17 @@ def test_no_heartbeat_within_the_timeout_is_a_typed_error():
             s.wait_heartbeat(0.3)
     finally:
         s.close()
+
+
+def test_velocity_is_taken_at_the_step_time():
+    from mavctl.fly import VelocityTrack
+    vt = VelocityTrack()
+    assert vt.at(0.01) is None
+    vt.add(0.0037, [0.0, 0.0, 0.0])
+    assert list(vt.at(0.01)) == [0.0, 0.0, 0.0]             # one sample: as it is
+    vt.add(0.0137, [0.1, -0.2, 0.0])
+    np.testing.assert_allclose(vt.at(0.0137), [0.1, -0.2, 0.0])     # in step: as it is
+    np.testing.assert_allclose(vt.at(0.02), [0.163, -0.326, 0.0])  # 6.3 ms late: along the slope
+    np.testing.assert_allclose(vt.at(1.0), [0.6, -1.2, 0.0])       # at most 50 ms ahead
+    vt.add(0.005, [9.0, 9.0, 9.0])                                  # older than the newest: ignored
+    np.testing.assert_allclose(vt.at(0.0137), [0.1, -0.2, 0.0])
