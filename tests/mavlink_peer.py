@@ -10,7 +10,6 @@ received, ending with an ATTITUDE (and a LOCAL_POSITION_NED every third step).
 from __future__ import annotations
 
 import os
-import socket
 import threading
 import time
 
@@ -19,12 +18,7 @@ from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as mav  # noqa: E402
 
 
-def free_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
+from mavctl.mavlink.simulator import free_udp_port as free_port  # noqa: E402,F401  (one helper for all)
 
 
 class Peer(threading.Thread):

@@ -4,7 +4,6 @@ offboard with set_attitude, see OFFBOARD, stop offboard, disarm."""
 
 import asyncio
 import os
-import socket
 import subprocess
 import sys
 
@@ -15,12 +14,7 @@ pytestmark = pytest.mark.network
 ROOT = os.path.join(os.path.dirname(__file__), "..")
 
 
-def free_udp_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
+from mavctl.mavlink.simulator import free_udp_port  # noqa: E402
 
 
 async def scenario(port: int) -> dict:
