@@ -15,17 +15,24 @@ from mavlink_peer import Peer, free_port
 pytestmark = pytest.mark.network
 
 
-def test_given_offboard_refused_then_the_flight_ends_in_hold_saying_why(tmp_path):
+def fly_against_peer(tmp_path, peer_kw: dict, **cfg_kw):
+    """One flight against a fresh test peer; returns (peer, flight, result)."""
     port = free_port()
-    peer = Peer(port, refuse={(176, 6): (2, "Offboard rejected: setpoints too slow")})
-    cfg = FlightConfig(connect=f"udpin:127.0.0.1:{port}", duration_s=1.0, prestream_s=0.5, out=str(tmp_path),
-                       timeout_s=3.0, report=False)
-    flight = Flight(cfg)
+    peer = Peer(port, **peer_kw)
+    kw = dict(duration_s=1.0, out=str(tmp_path), timeout_s=3.0, report=False)
+    kw.update(cfg_kw)
+    flight = Flight(FlightConfig(connect=f"udpin:127.0.0.1:{port}", **kw))
     peer.start()
     try:
         res = flight.run()
     finally:
         peer.stop()
+    return peer, flight, res
+
+
+def test_given_offboard_refused_then_the_flight_ends_in_hold_saying_why(tmp_path):
+    peer, flight, res = fly_against_peer(tmp_path, dict(refuse={(176, 6): (2, "Offboard rejected: setpoints too slow")}),
+                                         prestream_s=0.5)
     e = res.ending
     assert e.reason == "refused" and res.exit_code == 1
     assert e.refused[0]["result"] == "DENIED" and "setpoints too slow" in e.refused[0]["reason"]
@@ -41,16 +48,8 @@ def test_given_offboard_refused_then_the_flight_ends_in_hold_saying_why(tmp_path
 
 
 def test_given_arming_refused_then_no_controller_output_is_sent_and_hold_is_asked(tmp_path):
-    port = free_port()
-    peer = Peer(port, refuse={400: (1, "Arming denied: not ready")})
-    cfg = FlightConfig(connect=f"udpin:127.0.0.1:{port}", duration_s=1.0, prestream_s=0.2, out=str(tmp_path),
-                       timeout_s=3.0, report=False)
-    flight = Flight(cfg)
-    peer.start()
-    try:
-        res = flight.run()
-    finally:
-        peer.stop()
+    peer, flight, res = fly_against_peer(tmp_path, dict(refuse={400: (1, "Arming denied: not ready")}),
+                                         prestream_s=0.2)
     assert res.ending.reason == "refused"
     assert res.ending.refused[0]["command"] == "arm" and res.ending.refused[0]["result"] == "TEMPORARILY_REJECTED"
     assert "not ready" in res.ending.refused[0]["reason"]
@@ -59,15 +58,7 @@ def test_given_arming_refused_then_no_controller_output_is_sent_and_hold_is_aske
 
 
 def test_given_the_heartbeat_stops_then_the_link_is_lost_and_land_is_sent(tmp_path):
-    port = free_port()
-    peer = Peer(port, silent_after_s=0.8)
-    cfg = FlightConfig(connect=f"udpin:127.0.0.1:{port}", duration_s=30.0, prestream_s=20.0, out=str(tmp_path),
-                       timeout_s=3.0, link_timeout_s=0.5, report=False)
-    flight = Flight(cfg)
-    peer.start()
-    try:
-        res = flight.run()
-    finally:
-        peer.stop()
+    peer, flight, res = fly_against_peer(tmp_path, dict(silent_after_s=0.8), duration_s=30.0, prestream_s=20.0,
+                                         link_timeout_s=0.5)
     assert res.ending.reason == "link lost" and "no HEARTBEAT" in res.ending.detail
     assert any("Land" in a for a in res.ending.actions)
