@@ -1,8 +1,11 @@
-"""In-process flights: the vehicle model, the delayed GPS and a controller in
-one loop, on one simulated clock, with no network.
+"""In-process flights: the world (mavctl.sim.world: plant, disturbances,
+sensors, GPS delay) and a controller in one loop, on one simulated clock,
+with no network: the controller sits on the vehicle, so the [link] section
+does not apply here (sim-bridge applies it).
 
 This is the reference the MAVLink flights are compared against: the same
-scenario (section 4), the same random draws for the same seed.
+scenario (section 4), the same world and the same random draws for the same
+seed.
 """
 
 from __future__ import annotations
@@ -12,12 +15,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sim_bridge.gps import DelayedGps, DelayKind, DelayModel
-from sim_bridge.model import Quadrotor, initial_state, paper_disturbance
-
 from .control.cascade import Cascade, kind as controller_kind
 from .control.reference import Reference, make as make_reference
 from .params import Params
+from .sim.world import World
 
 
 # Columns of a flight log (one row per control step).  The same names are
@@ -55,6 +56,12 @@ class FlightLog:
         return cls({c: arr[:, i] for i, c in enumerate(COLUMNS)}, **kw)
 
 
+def make_world(params: Params, seed: int, ground: bool = False) -> World:
+    scn = params.scenario
+    return World(params.plant, params.vehicle, params.sensors, seed, scn.physics_rate,
+                 scn.dist_att, scn.dist_pos, ground=ground)
+
+
 def fly(params: Params, controller: str = "c4", trajectory: str | Reference | None = None,
         duration: float | None = None, seed: int = 1, delay_observer: bool = True,
         current_velocity: bool = True) -> FlightLog:
@@ -63,7 +70,6 @@ def fly(params: Params, controller: str = "c4", trajectory: str | Reference | No
     positions alone (no IMU-aided velocity: the position disturbance observer,
     which needs it, is then bypassed; SPEC.md section 5)."""
     scn = params.scenario
-    veh = params.vehicle
     ref = trajectory if isinstance(trajectory, Reference) else \
         make_reference(trajectory or scn.trajectory, scn.yaw)
     duration = scn.duration if duration is None else duration
@@ -72,36 +78,30 @@ def fly(params: Params, controller: str = "c4", trajectory: str | Reference | No
         from dataclasses import replace
         kd = replace(kd, delay_observer=False)
 
-    rng = np.random.default_rng(seed)
-    dist = paper_disturbance(scn.dist_att, scn.dist_pos)
-    quad = Quadrotor(veh, dist)
-    gps = DelayedGps(scn.gps_rate, DelayModel(DelayKind.from_label(scn.delay_model), scn.delay_min, scn.delay_max),
-                     rng, scn.gps_noise)
-
+    world = make_world(params, seed)
     r0 = ref.at(0.0)
-    s = initial_state(r0.pos, yaw=0.0)                 # at rest at the first reference point
-    ctl = Cascade(params.controller, veh, kd)
-    ctl.reset(0.0, r0.pos, (s[0], s[2], s[4]))
-    gps.reset(0.0)
+    world.place(r0.pos, yaw=0.0, hover=True)          # at rest at the first reference point
+    ctl = Cascade(params.controller, params.vehicle, kd)
+    att, rates = world.attitude_estimate()
+    ctl.reset(0.0, r0.pos, att, vel=world.velocity_estimate() if current_velocity else None, rates=rates)
 
     n_sub = max(1, int(round(scn.physics_rate / scn.control_rate)))
-    h = 1.0 / scn.physics_rate
     n_ctrl = int(round(duration * scn.control_rate))
     meas = (math.nan,) * 3
     sig_true = math.nan
+    released: list = []
     rows = []
-    t = 0.0
     for k in range(n_ctrl + 1):
-        t = k * n_sub * h
-        for smp in gps.release(t):
+        t = world.t
+        for smp in released:
             if ctl.outer.add_position_sample(smp.t_sample, smp.pos):
                 meas, sig_true = smp.pos, smp.sigma_s
-        vel = np.array([s[7], s[9], s[11]]) if current_velocity else None
-        if current_velocity and scn.vel_noise > 0:
-            vel = vel + rng.normal(0.0, scn.vel_noise, 3)
+        released = []
+        att, rates = world.attitude_estimate()
+        vel = world.velocity_estimate() if current_velocity else None
         rp = ref.at(t)
-        U, o, i = ctl.update(t, rp, (s[0], s[2], s[4]), (s[1], s[3], s[5]), velocity=vel)
-        d = dist(t)
+        U, o, i = ctl.update(t, rp, att, rates, velocity=vel)
+        s, d = world.s, world.disturbance()
         sig_now = o.observer.sigma_s if kd.delay_observer else math.nan
         rows.append((
             t, s[6], s[8], s[10], s[0], s[2], s[4], s[7], s[9], s[11],
@@ -112,13 +112,10 @@ def fly(params: Params, controller: str = "c4", trajectory: str | Reference | No
             *i.law.S, *o.law.S_hat, *U))
         if k == n_ctrl:
             break
-        U = tuple(float(u) for u in U)
-        for j in range(n_sub):
-            tj = t + j * h
-            if gps.sample_due(tj):
-                gps.take(tj, (s[6], s[8], s[10]))
-            s = quad.step(tj, s, U, h)
-        if not all(math.isfinite(v) for v in s):
+        world.command(U)
+        for _ in range(n_sub):
+            released += world.step()
+        if not all(math.isfinite(v) for v in world.s):
             raise FloatingPointError(f"{controller}: the simulation diverged at t = {t:.2f} s")
     return FlightLog.from_rows(rows, controller=controller, trajectory=getattr(ref, "name", "table"),
                                seed=seed)

@@ -22,6 +22,9 @@ from .control.cascade import ControllerConfig
 from .control.observers import delay_margin_s
 from .control.position import PositionGains
 from .control.vehicle import VehicleParams
+from .sim.link import LinkConfig
+from .sim.sensors import DelayKind
+from .sim.world import PlantConfig, SensorConfig
 
 
 class ParamError(ValueError):
@@ -69,6 +72,10 @@ SCHEMA: tuple[Spec, ...] = (
          desc="pole kn of eq. 20: k1 = 2 kn, k2 = kn^2"),
     Spec("delay_observer.k1", "DOBS_K1", "1/s", "vec3", default="derived", desc="k_1j of eq. 18 (instead of kn)"),
     Spec("delay_observer.k2", "DOBS_K2", "1/s^2", "vec3", default="derived", desc="k_2j of eq. 18 (instead of kn)"),
+    Spec("delay_observer.kv", "DOBS_KV", "1/s", "vec3", lo=0.0, hi=100.0, default=0.0,
+         desc="gain on the current-velocity innovation (0: eq. 18 as printed; a departure)"),
+    Spec("delay_observer.kb", "DOBS_KB", "1/s", "vec3", lo=0.0, hi=10.0, default=0.0,
+         desc="gain of the velocity-bias estimate from the delayed innovation (0: none)"),
     Spec("delay_observer.max_delay", "DOBS_DLY_MAX", "s", "float", **NONNEG,
          desc="largest measurement age the observer must handle (nabla of eq. 16)"),
     # inner loop: eq. 28-31
@@ -96,17 +103,72 @@ SCHEMA: tuple[Spec, ...] = (
     Spec("scenario.delay_min", "SCN_DLY_MIN", "s", "float", **NONNEG, default=0.0, desc="smallest GPS delay"),
     Spec("scenario.delay_max", "SCN_DLY_MAX", "s", "float", **NONNEG, default=1.0, desc="largest GPS delay"),
     Spec("scenario.delay_model", "SCN_DLY_MODEL", "", "str", default="uniform",
-         choices=("none", "uniform", "constant", "random_walk"), desc="how sigma(t) is drawn"),
-    Spec("scenario.gps_rate", "SCN_GPS_RATE", "Hz", "float", **POS, default=30.0, desc="position sample rate"),
-    Spec("scenario.gps_noise", "SCN_GPS_NOISE", "m", "float", **NONNEG, default=0.0, desc="position noise std"),
-    Spec("scenario.vel_noise", "SCN_VEL_NOISE", "m/s", "float", **NONNEG, default=0.0, desc="velocity noise std"),
+         choices=("none", "uniform", "constant", "random_walk", "paper"),
+         desc="how sigma(t) is drawn: paper = eq. 16 (the sample in use is sigma(t) old, in order), "
+              "uniform = a delay per sample, newest used (docs/link.md)"),
     Spec("scenario.physics_rate", "SCN_PHYS_RATE", "Hz", "float", lo=10.0, hi=20000.0, default=1000.0,
          desc="RK4 integration rate"),
     Spec("scenario.control_rate", "SCN_CTRL_RATE", "Hz", "float", lo=1.0, hi=2000.0, default=100.0,
          desc="controller rate (outer and inner loop) in process"),
     Spec("scenario.settle", "SCN_SETTLE", "s", "float", **NONNEG, default=5.0,
          desc="time left out of max_abs_error_settled"),
+    # the controller's robustness (departures from the paper, README)
+    Spec("position_dob.filter", "PDOB_LPF", "rad/s", "float", **NONNEG, default=0.0,
+         desc="first-order low-pass on the eq. 8 estimate (0: none)"),
+    # sensors: what the vehicle's estimator publishes (mavctl.sim.sensors)
+    Spec("sensors.gps_rate", "SNS_GPS_RATE", "Hz", "float", lo=0.5, hi=100.0, default=30.0,
+         desc="position sample rate"),
+    Spec("sensors.gps_noise", "SNS_GPS_NOISE", "m", "float", lo=0.0, hi=10.0, default=0.0,
+         desc="position noise std per axis"),
+    Spec("sensors.gps_dropout", "SNS_GPS_DROP", "", "float", lo=0.0, hi=0.9, default=0.0,
+         desc="probability that a position sample is lost"),
+    Spec("sensors.vel_noise", "SNS_VEL_NOISE", "m/s", "float", lo=0.0, hi=5.0, default=0.0,
+         desc="white noise std of the published velocity"),
+    Spec("sensors.vel_bias", "SNS_VEL_BIAS", "m/s", "float", lo=0.0, hi=5.0, default=0.0,
+         desc="std of the velocity's slowly wandering bias"),
+    Spec("sensors.vel_bias_tau", "SNS_VEL_BIAS_T", "s", "float", lo=0.1, hi=3600.0, default=30.0,
+         desc="correlation time of that bias"),
+    Spec("sensors.att_noise", "SNS_ATT_NOISE", "rad", "float", lo=0.0, hi=0.5, default=0.0,
+         desc="attitude noise std"),
+    Spec("sensors.rate_noise", "SNS_RATE_NOISE", "rad/s", "float", lo=0.0, hi=5.0, default=0.0,
+         desc="angular rate noise std"),
+    # link: the vehicle's MAVLink link, both directions (sim-bridge)
+    Spec("link.latency", "LNK_LATENCY", "s", "float", lo=0.0, hi=1.0, default=0.0,
+         desc="one-way latency of each direction"),
+    Spec("link.jitter", "LNK_JITTER", "s", "float", lo=0.0, hi=0.5, default=0.0,
+         desc="uniform jitter on that latency (order kept)"),
+    # guard: the client's own bounds on its flight
+    Spec("guard.max_error", "GRD_MAX_ERR", "m", "float", lo=0.01, hi=100.0, default=0.5,
+         desc="largest estimated tracking error (per axis) while flying the trajectory"),
+    Spec("guard.max_tilt", "GRD_MAX_TILT", "rad", "float", lo=0.05, hi=1.5, default=0.8,
+         desc="largest measured tilt"),
+    Spec("guard.max_innovation", "GRD_MAX_INNOV", "m", "float", lo=0.01, hi=100.0, default=1.0,
+         desc="largest delay-observer innovation y(t-s) - x_hat(t-s) (per axis)"),
+    Spec("guard.persist", "GRD_PERSIST", "s", "float", lo=0.0, hi=5.0, default=0.3,
+         desc="how long a bound must be exceeded before the guard acts"),
+    Spec("guard.grace", "GRD_GRACE", "s", "float", lo=0.0, hi=60.0, default=3.0,
+         desc="error bound not applied for this long after the trajectory starts"),
 )
+
+# [plant]: the simulated vehicle's true constants, each as a value or as a
+# scale of [vehicle]'s (mass = 2.2 or mass_scale = 1.1); read by the
+# simulator only.  Without [plant] the plant is the model.
+PLANT_KEYS = {"mass": ("float", "MASS"), "inertia": ("vec3", "INER"), "drag_rot": ("vec3", "DROT"),
+              "drag_lin": ("vec3", "DLIN"), "k_thrust": ("float", "KT"), "k_torque": ("float", "KM"),
+              "omega_max": ("float", "WMAX")}
+def _plant_specs():
+    for key, (kind, short) in PLANT_KEYS.items():
+        unit = SPECS[f"vehicle.{key}" if key != "mass" else "vehicle.mass"].unit
+        yield Spec(f"plant.{key}", f"PLT_{short}", unit, kind, **POS, default="derived",
+                   desc=f"true {key} (default: vehicle.{key})")
+        yield Spec(f"plant.{key}_scale", f"PLT_{short}_SC", "", kind, lo=0.05, hi=20.0,
+                   default="derived", desc=f"true {key} = scale x vehicle.{key}")
+    yield Spec("plant.motor_tau", "PLT_MOTOR_TAU", "s", "float", lo=0.0, hi=1.0, default=0.0,
+               desc="motor time constant (first-order lag of the rotor speeds)")
+
+
+SPECS = {s.key: s for s in SCHEMA}
+SCHEMA = SCHEMA + tuple(_plant_specs())
 
 SPECS = {s.key: s for s in SCHEMA}
 SECTIONS = sorted({s.key.split(".")[0] for s in SCHEMA})
@@ -122,21 +184,35 @@ class Scenario:
     delay_min: float
     delay_max: float
     delay_model: str
-    gps_rate: float
-    gps_noise: float
-    vel_noise: float
     physics_rate: float
     control_rate: float
     settle: float
 
 
 @dataclass(frozen=True)
+class GuardConfig:
+    max_error: float
+    max_tilt: float
+    max_innovation: float
+    persist: float
+    grace: float
+
+
+@dataclass(frozen=True)
 class Params:
     path: str
-    vehicle: VehicleParams
+    vehicle: VehicleParams          # what the controller knows
     controller: ControllerConfig
     scenario: Scenario
-    values: dict          # flat "section.key" -> value, as loaded
+    values: dict                    # flat "section.key" -> value, as loaded
+    plant: PlantConfig              # what the simulator flies ([plant]; the model without it)
+    sensors: SensorConfig
+    link: LinkConfig
+    guard: GuardConfig
+
+    @property
+    def gps_rate(self) -> float:
+        return self.sensors.gps_rate
 
 
 def _fail(path, key, rule, value=None) -> ParamError:
@@ -179,23 +255,50 @@ def _check_value(path, spec: Spec, value):
     return np.array(items) if spec.kind == "vec3" else (items[0] if spec.kind == "float" else value)
 
 
-def load(path) -> Params:
-    """Read and check a parameter file.  Raises ParamError."""
+def read_raw(path, _seen=()) -> dict:
+    """A params file as a dict of sections, with `extends = "other.toml"`
+    (relative to the file) resolved: the other file's sections, then this
+    file's keys over them."""
     path = str(path)
     try:
-        raw = tomllib.loads(Path(path).read_text())
+        raw = tomllib.loads(Path(path).read_bytes().decode("utf-8"))
     except FileNotFoundError:
         raise ParamError(f"{path}: no such parameter file") from None
+    except IsADirectoryError:
+        raise ParamError(f"{path}: is a directory, not a parameter file") from None
     except OSError as e:
         raise ParamError(f"{path}: cannot read: {e.strerror}") from None
+    except UnicodeDecodeError:
+        raise ParamError(f"{path}: not a text file (not UTF-8)") from None
     except tomllib.TOMLDecodeError as e:
         raise ParamError(f"{path}: not valid TOML: {e}") from None
-    return from_dict(raw, path)
+    base = raw.pop("extends", None)
+    if base is None:
+        return raw
+    if not isinstance(base, str):
+        raise _fail(path, "extends", "must be a file name", base)
+    base_path = Path(path).parent / base
+    if str(base_path.resolve()) in _seen or str(Path(path).resolve()) == str(base_path.resolve()):
+        raise _fail(path, "extends", "extends itself (a loop)", base)
+    merged = read_raw(base_path, (*_seen, str(Path(path).resolve())))
+    for section, body in raw.items():
+        if isinstance(body, dict) and isinstance(merged.get(section), dict):
+            merged[section] = {**merged[section], **body}
+        else:
+            merged[section] = body
+    return merged
+
+
+def load(path) -> Params:
+    """Read and check a parameter file.  Raises ParamError."""
+    return from_dict(read_raw(path), str(path))
 
 
 def from_dict(raw: dict, path: str = "<params>") -> Params:
     flat: dict[str, Any] = {}
     for section, body in raw.items():
+        if section == "extends":
+            continue
         if section not in SECTIONS:
             raise _fail(path, section, f"unknown section; known: {', '.join(SECTIONS)}")
         if not isinstance(body, dict):
@@ -245,14 +348,17 @@ def _build(f: dict, path: str) -> Params:
         if not (a > 0.0 and b > 0.0):
             raise _fail(path, "delay_observer.k1" if not has_kn else "delay_observer.kn",
                         f"F - KC is not Hurwitz on {axis} (eq. 20 needs k1 > 0 and k2 > 0)", [a, b])
-    sigma_max = f["delay_observer.max_delay"] + 1.0 / f["scenario.gps_rate"]
+    # the oldest sample the observer must take: the delay bound, one GPS period,
+    # and the link's round trip (the outer loop runs at the time its command applies)
+    sigma_max = (f["delay_observer.max_delay"] + 1.0 / f["sensors.gps_rate"]
+                 + 2.0 * (f["link.latency"] + f["link.jitter"]))
     for axis, a, b in zip("xyz", k1, k2):
         margin = delay_margin_s(a, b)
         if margin <= sigma_max:
             raise _fail(path, "delay_observer.kn" if has_kn else "delay_observer.k1",
                         f"eq. 18 is unstable on {axis} for delays up to {sigma_max:.3f} s "
-                        f"(max_delay + one GPS period): its delay margin is {margin:.3f} s; "
-                        f"lower the gain (kn < {0.6475 / sigma_max:.3f})", [round(a, 4), round(b, 4)])
+                        f"(max_delay + one GPS period + the link's round trip): its delay margin is {margin:.3f} s; "
+                        f"lower the gain (kn < {0.6475 / sigma_max:.3f})", [round(float(a), 4), round(float(b), 4)])
     if f["scenario.delay_max"] < f["scenario.delay_min"]:
         raise _fail(path, "scenario.delay_max", f"must be >= scenario.delay_min = {f['scenario.delay_min']}",
                     f["scenario.delay_max"])
@@ -280,6 +386,36 @@ def _build(f: dict, path: str) -> Params:
         delay_k1=np.asarray(k1), delay_k2=np.asarray(k2),
         delay_history_s=sigma_max + 0.5,
         filter_omega=f["command_filter.omega"], filter_zeta=f["command_filter.zeta"],
-        max_tilt_rad=f["position.max_tilt"], uz_min=f["position.uz_min"])
+        max_tilt_rad=f["position.max_tilt"], uz_min=f["position.uz_min"],
+        pos_dob_lpf=f["position_dob.filter"], delay_kv=f["delay_observer.kv"],
+        delay_kb=f["delay_observer.kb"])
     scn = Scenario(**{k.split(".")[1]: v for k, v in f.items() if k.startswith("scenario.")})
-    return Params(path, veh, ctl, scn, dict(f))
+    sensors = SensorConfig(
+        gps_rate=f["sensors.gps_rate"], gps_noise=f["sensors.gps_noise"], gps_dropout=f["sensors.gps_dropout"],
+        delay_kind=DelayKind.from_label(scn.delay_model), delay_min=scn.delay_min, delay_max=scn.delay_max,
+        vel_noise=f["sensors.vel_noise"], vel_bias=f["sensors.vel_bias"], vel_bias_tau=f["sensors.vel_bias_tau"],
+        att_noise=f["sensors.att_noise"], rate_noise=f["sensors.rate_noise"])
+    link = LinkConfig(f["link.latency"], f["link.jitter"])
+    if link.jitter > link.latency:
+        raise _fail(path, "link.jitter", f"must not exceed link.latency = {link.latency:g} s", link.jitter)
+    guard = GuardConfig(*(f[f"guard.{k}"] for k in ("max_error", "max_tilt", "max_innovation", "persist", "grace")))
+    return Params(path, veh, ctl, scn, dict(f), _plant(f, veh, path), sensors, link, guard)
+
+
+def _plant(f: dict, veh: VehicleParams, path: str) -> PlantConfig:
+    """[plant] over [vehicle]: each constant as a value or a scale."""
+    nominal = {"mass": veh.mass_kg, "inertia": np.asarray(veh.inertia_kg_m2), "drag_rot": np.asarray(veh.drag_rot),
+               "drag_lin": np.asarray(veh.drag_lin), "k_thrust": veh.k_thrust, "k_torque": veh.k_torque,
+               "omega_max": veh.omega_max_rad_s}
+    true = {}
+    for key, nom in nominal.items():
+        val, scale = f.get(f"plant.{key}"), f.get(f"plant.{key}_scale")
+        if val is not None and scale is not None:
+            raise _fail(path, f"plant.{key}", f"give plant.{key} or plant.{key}_scale, not both")
+        true[key] = val if val is not None else (nom * scale if scale is not None else nom)
+    v = VehicleParams(
+        mass_kg=float(true["mass"]), gravity_m_s2=veh.gravity_m_s2, arm_m=veh.arm_m,
+        inertia_kg_m2=tuple(float(x) for x in true["inertia"]), drag_rot=tuple(float(x) for x in true["drag_rot"]),
+        drag_lin=tuple(float(x) for x in true["drag_lin"]), k_thrust=float(true["k_thrust"]),
+        k_torque=float(true["k_torque"]), omega_max_rad_s=float(true["omega_max"]))
+    return PlantConfig(v, f["plant.motor_tau"])

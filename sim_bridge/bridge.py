@@ -77,9 +77,9 @@ SPIN_S = 0.0005          # lockstep: how long to poll before a blocking wait
 class Bridge:
     def __init__(self, params, links: list, clock: Clock, seed: int = 1,
                  table: ParamTable | None = None, duration_s: float | None = None):
-        self.rng = np.random.default_rng(seed)
         self.table = table or ParamTable()
-        self.v = Vehicle(params, self.table, self.rng)
+        self.v = Vehicle(params, self.table, seed)
+        self.seed = seed
         self.links = links
         self.clock = clock
         self.unix0_us = int(time.time() * 1e6)
@@ -93,6 +93,12 @@ class Bridge:
         self.wake_r, self.wake_w = socket.socketpair()
         self.wake_r.setblocking(False)
         self.wake_w.setblocking(False)
+        self._set_latency()
+        self.table.on_change(lambda name, value: self._set_latency() if name.startswith("SIM_LINK_") else None)
+
+    def _set_latency(self) -> None:
+        for k, link in enumerate(self.links):
+            link.set_latency(self.table["SIM_LINK_LAT"], self.table["SIM_LINK_JIT"], self.seed * 1000 + k)
 
     # ------------------------------------------------------------ simulation
     def run_until(self, t_end_us: int) -> None:
@@ -100,8 +106,11 @@ class Bridge:
         v = self.v
         if self.duration_us is not None:
             t_end_us = min(t_end_us, self.duration_us)
+        delayed = [lk for lk in self.links if lk.delayed]
         while v.t_us < t_end_us:
             released = v.step()
+            if delayed:
+                self._deliver(delayed)
             if released:
                 self._send_positions(released)
             if v.events:
@@ -115,6 +124,15 @@ class Bridge:
     def flush(self) -> None:
         for link in self.links:
             link.flush()
+
+    def _deliver(self, links) -> None:
+        """Links with latency: what they carry arrives when its time comes."""
+        t = self.v.t
+        for link in links:
+            link.now_s = t
+            for msg in link.delay_in.pop_due(t):
+                self.dispatch(link, msg)
+            link.release(t)
 
     def _send_due(self) -> None:
         v = self.v
@@ -131,9 +149,8 @@ class Bridge:
     def _send_positions(self, samples) -> None:
         v = self.v
         for smp in samples:
-            vel = v.pop_sample_velocity(smp.t_sample)
-            msgs = {S.LOCAL_POSITION_NED: S.local_position_ned(smp, vel),
-                    S.GPS_RAW_INT: S.gps_raw_int(smp, vel, v.home_alt_amsl),
+            msgs = {S.LOCAL_POSITION_NED: S.local_position_ned(smp, smp.vel),
+                    S.GPS_RAW_INT: S.gps_raw_int(smp, smp.vel, v.home_alt_amsl),
                     S.NAMED_VALUE_FLOAT: S.gt_sigma(smp)}
             for link in self.links:
                 for mid, m in msgs.items():
@@ -169,16 +186,35 @@ class Bridge:
 
     # ------------------------------------------------------------ messages
     def handle(self, link, msg, wall: float) -> None:
+        """A message has arrived on a link.  In lockstep a setpoint is a tick:
+        it advances one quantum.  On a link with latency it takes effect
+        when its delivery time comes, during the stepping."""
+        tick = self.clock.lockstep and msg.get_type() in TICKS and \
+            for_me(getattr(msg, "target_system", 0), getattr(msg, "target_component", 0))
+        if link.delayed:
+            link.delay_in.push(self.v.t, msg)
+        else:
+            self.dispatch(link, msg)
+        if tick:
+            self.ticks += 1
+            self.clock.tick(wall)
+            n0 = link.attitudes_out
+            self.run_until(self.quantum_end_us(link))
+            if link.delayed:
+                # the tick runs on until an ATTITUDE has come out of the delay
+                # line, so that the client always has one to answer (docs/link.md)
+                limit = self.v.t_us + 1_000_000
+                while link.attitudes_out == n0 and self.v.t_us < limit and not self.stop:
+                    self.run_until(min(self.quantum_end_us(link), limit))
+
+    def dispatch(self, link, msg) -> None:
+        """A message takes effect."""
         kind = msg.get_type()
         try:
             if kind in TICKS:
                 if not for_me(msg.target_system, msg.target_component):
                     return
                 self._setpoint(kind, msg)
-                if self.clock.lockstep:
-                    self.ticks += 1
-                    self.clock.tick(wall)
-                    self.run_until(self.quantum_end_us(link))
             elif kind in ("COMMAND_LONG", "COMMAND_INT"):
                 self._command(link, msg)
             elif kind == "TIMESYNC":

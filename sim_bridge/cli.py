@@ -18,7 +18,7 @@ from mavctl import params as mparams
 from .bridge import Bridge
 from .clock import Clock
 from .link import Link, LinkError
-from .gps import DelayKind
+from mavctl.sim.sensors import DelayKind
 from .params import INNER_NFTSMC, INNER_PX4, ParamRefused, ParamTable, overrides_from_params
 
 log = logging.getLogger("sim_bridge")
@@ -110,7 +110,16 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--gps-delay-min", type=_nonneg, default=None, metavar="S")
     ap.add_argument("--gps-delay-max", type=_nonneg, default=None, metavar="S", help="bound of the delay")
     ap.add_argument("--gps-noise", type=_nonneg, default=None, metavar="M", help="position noise std (m)")
-    ap.add_argument("--vel-noise", type=_nonneg, default=None, metavar="M/S", help="velocity noise std (m/s)")
+    ap.add_argument("--gps-dropout", type=_nonneg, default=None, metavar="P",
+                    help="probability that a position sample is lost")
+    ap.add_argument("--vel-noise", type=_nonneg, default=None, metavar="M/S", help="velocity white noise std (m/s)")
+    ap.add_argument("--vel-bias", type=_nonneg, default=None, metavar="M/S",
+                    help="std of the velocity's wandering bias (m/s)")
+    ap.add_argument("--att-noise", type=_nonneg, default=None, metavar="RAD", help="attitude noise std (rad)")
+    ap.add_argument("--rate-noise", type=_nonneg, default=None, metavar="RAD/S", help="rate noise std (rad/s)")
+    ap.add_argument("--latency", type=_nonneg, default=None, metavar="S",
+                    help="one-way latency of each link direction, in vehicle time (default: the params file's [link])")
+    ap.add_argument("--jitter", type=_nonneg, default=None, metavar="S", help="uniform jitter on that latency")
     ap.add_argument("--dist-att", type=_nonneg, default=None, help="amplitude of d1..d3 (rad/s^2)")
     ap.add_argument("--dist-pos", type=_nonneg, default=None, help="amplitude of d4..d6 (m/s^2)")
     ap.add_argument("--inner-loop", choices=("nftsmc", "px4"), default=None,
@@ -135,6 +144,9 @@ def main(argv=None) -> int:
     flag_params = {"SIM_GPS_DLY_MODE": None if args.gps_delay is None else int(DelayKind.from_label(args.gps_delay)),
                    "SIM_GPS_DLY_MAX": args.gps_delay_max, "SIM_GPS_DLY_MIN": args.gps_delay_min,
                    "SIM_GPS_NOISE": args.gps_noise, "SIM_VEL_NOISE": args.vel_noise,
+                   "SIM_GPS_DROP": args.gps_dropout, "SIM_VEL_BIAS": args.vel_bias,
+                   "SIM_ATT_NOISE": args.att_noise, "SIM_RATE_NOISE": args.rate_noise,
+                   "SIM_LINK_LAT": args.latency, "SIM_LINK_JIT": args.jitter,
                    "SIM_DIST_ATT": args.dist_att, "SIM_DIST_POS": args.dist_pos,
                    "SIM_INNER_LOOP": None if args.inner_loop is None else
                    (INNER_PX4 if args.inner_loop == "px4" else INNER_NFTSMC)}

@@ -9,8 +9,12 @@ import logging
 import os
 import socket
 
+import numpy as np
+
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+from mavctl.sim.link import DelayLine  # noqa: E402
 
 from .streams import StreamSet  # noqa: E402
 
@@ -44,15 +48,42 @@ class Link:
         self.sent = 0
         self.received = 0
         self.bad = 0
+        # latency of each direction, in vehicle time (params [link]); the bridge
+        # sets the time and releases what is due (mavctl.sim.link.DelayLine)
+        self.delay_out = DelayLine()
+        self.delay_in = DelayLine()
+        self.now_s = 0.0
+        self.attitudes_out = 0          # ATTITUDE messages that have left (lockstep with latency)
+        self._is_att = False
 
+    def set_latency(self, latency_s: float, jitter_s: float, seed: int) -> None:
+        rng_out, rng_in = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
+        self.delay_out = DelayLine(latency_s, jitter_s, rng_out)
+        self.delay_in = DelayLine(latency_s, jitter_s, rng_in)
+
+    @property
+    def delayed(self) -> bool:
+        return self.delay_out.active
     # file-like for pymavlink: MAVLink.send() writes the packed bytes here.
     # Messages are queued and sent several to a datagram, as PX4 does; the
     # bridge flushes at the end of every quantum and after every command.
     def write(self, buf: bytes) -> None:
+        if self.delay_out.active:
+            self.delay_out.push(self.now_s, (bytes(buf), self._is_att))
+            return
+        self._emit(buf, self._is_att)
+
+    def _emit(self, buf: bytes, is_att: bool) -> None:
         if len(self._out) + len(buf) > DATAGRAM_MAX:
             self.flush()
         self._out += buf
         self.sent += 1
+        self.attitudes_out += is_att
+
+    def release(self, now_s: float) -> None:
+        """Put what the delay line lets out by now_s on the wire."""
+        for buf, is_att in self.delay_out.pop_due(now_s):
+            self._emit(buf, is_att)
 
     def flush(self) -> None:
         if not self._out:
@@ -64,7 +95,9 @@ class Link:
         self._out = bytearray()
 
     def send(self, msg) -> None:
+        self._is_att = msg.get_msgId() == 30          # ATTITUDE
         self.mav.send(msg)
+        self._is_att = False
 
     def fileno(self) -> int:
         return self.sock.fileno()

@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .gps import DelayKind
+from mavctl.sim.sensors import DelayKind
 
 MAV_PARAM_TYPE_INT32 = 6
 MAV_PARAM_TYPE_REAL32 = 9
@@ -64,12 +64,20 @@ DEFS: tuple[ParamDef, ...] = (
     ParamDef("MPC_XY_VEL_P", "float", 1.0, 0.0, 10.0, "1/s", "horizontal velocity gain (m/s^2 per m/s)"),
     ParamDef("MPC_Z_VEL_P", "float", 3.0, 0.0, 20.0, "1/s", "vertical velocity gain (m/s^2 per m/s)"),
     ParamDef("MPC_TILTMAX_AIR", "float", 0.35, 0.05, 1.2, "rad", "largest tilt of the internal position controller"),
-    ParamDef("SIM_GPS_DLY_MODE", "int", 1, 0, 3, "",
-             "GPS delay model: 0 none, 1 uniform in [min, max] (the paper), 2 constant max, 3 bounded random walk"),
+    ParamDef("SIM_GPS_DLY_MODE", "int", 1, 0, 4, "",
+             "GPS delay model: 0 none, 1 uniform per sample, newest used (network), 2 constant max, "
+             "3 bounded random walk, 4 paper (eq. 16: sigma(t) old, in order)"),
     ParamDef("SIM_GPS_DLY_MIN", "float", 0.0, 0.0, 5.0, "s", "smallest GPS delay"),
     ParamDef("SIM_GPS_DLY_MAX", "float", 1.0, 0.0, 5.0, "s", "largest GPS delay (the bound)"),
     ParamDef("SIM_GPS_NOISE", "float", 0.0, 0.0, 10.0, "m", "position noise std"),
-    ParamDef("SIM_VEL_NOISE", "float", 0.0, 0.0, 10.0, "m/s", "velocity noise std"),
+    ParamDef("SIM_GPS_DROP", "float", 0.0, 0.0, 0.9, "", "probability that a position sample is lost"),
+    ParamDef("SIM_VEL_NOISE", "float", 0.0, 0.0, 5.0, "m/s", "white noise std of the published velocity"),
+    ParamDef("SIM_VEL_BIAS", "float", 0.0, 0.0, 5.0, "m/s", "std of the velocity's wandering bias"),
+    ParamDef("SIM_VEL_BIAS_T", "float", 30.0, 0.1, 3600.0, "s", "correlation time of that bias"),
+    ParamDef("SIM_ATT_NOISE", "float", 0.0, 0.0, 0.5, "rad", "attitude noise std"),
+    ParamDef("SIM_RATE_NOISE", "float", 0.0, 0.0, 5.0, "rad/s", "angular rate noise std"),
+    ParamDef("SIM_LINK_LAT", "float", 0.0, 0.0, 1.0, "s", "one-way latency of each direction of every link"),
+    ParamDef("SIM_LINK_JIT", "float", 0.0, 0.0, 0.5, "s", "uniform jitter on that latency"),
     ParamDef("SIM_DIST_ATT", "float", 0.1, 0.0, 100.0, "rad/s^2", "amplitude A of d1..d3 = A sin t"),
     ParamDef("SIM_DIST_POS", "float", 0.1, 0.0, 100.0, "m/s^2", "amplitude B of d4..d6 = B cos t"),
     ParamDef("SIM_INNER_LOOP", "int", INNER_NFTSMC, 0, 1, "",
@@ -163,8 +171,15 @@ def overrides_from_params(params) -> dict:
         "SIM_GPS_DLY_MODE": int(DelayKind.from_label(s.delay_model)),
         "SIM_GPS_DLY_MAX": s.delay_max,        # max before min: min <= max is checked
         "SIM_GPS_DLY_MIN": s.delay_min,
-        "SIM_GPS_NOISE": s.gps_noise,
-        "SIM_VEL_NOISE": s.vel_noise,
+        "SIM_GPS_NOISE": params.sensors.gps_noise,
+        "SIM_GPS_DROP": params.sensors.gps_dropout,
+        "SIM_VEL_NOISE": params.sensors.vel_noise,
+        "SIM_VEL_BIAS": params.sensors.vel_bias,
+        "SIM_VEL_BIAS_T": params.sensors.vel_bias_tau,
+        "SIM_ATT_NOISE": params.sensors.att_noise,
+        "SIM_RATE_NOISE": params.sensors.rate_noise,
+        "SIM_LINK_LAT": params.link.latency,
+        "SIM_LINK_JIT": params.link.jitter,
         "SIM_DIST_ATT": s.dist_att,
         "SIM_DIST_POS": s.dist_pos,
     }

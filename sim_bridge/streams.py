@@ -106,14 +106,20 @@ _att_memo: list = [None, None, None]          # vehicle, t_us, (ned, body)
 
 
 def _ned_att(v):
-    """Vehicle state -> (roll, pitch, yaw) NED/FRD and body rates FRD.
-    Several messages of one quantum need it: computed once per vehicle time."""
+    """The vehicle's attitude estimate -> (roll, pitch, yaw) NED/FRD and body
+    rates FRD.  Several messages of one quantum need it: computed once per
+    vehicle time."""
     if _att_memo[0] is v and _att_memo[1] == v.t_us:
         return _att_memo[2]
-    ned = frames.flip(v.angles)
-    ned_rates = frames.flip(v.euler_rates)
-    body = frames.euler_rates_to_body(ned[0], ned[1], ned_rates)
-    _att_memo[:] = [v, v.t_us, (ned, body)]
+    angles, rates = v.attitude_estimate()
+    out = _to_ned(angles, rates)
+    _att_memo[:] = [v, v.t_us, out]
+    return out
+
+
+def _to_ned(angles, euler_rates):
+    ned = frames.flip(angles)
+    body = frames.euler_rates_to_body(ned[0], ned[1], frames.flip(euler_rates))
     return ned, body
 
 
@@ -173,12 +179,10 @@ def home_position(v):
                                            (1.0, 0.0, 0.0, 0.0), 0.0, 0.0, 0.0, v.t_us)
 
 
-def odometry(v, vel_noise: float = 0.0, rng=None):
-    """The current velocity (docs/link.md): NED, time now, position NaN."""
-    vel = v.vel
-    if vel_noise > 0.0 and rng is not None:
-        vel = vel + rng.normal(0.0, vel_noise, 3)
-    vn = frames.flip(vel)
+def odometry(v, vel_noise: float = 0.0):
+    """The current velocity as the estimator says it (docs/link.md): NED,
+    time now, position NaN; vel_noise is what the covariance reports."""
+    vn = frames.flip(v.velocity_estimate())
     ned, body = _ned_att(v)
     q = frames.euler_to_quat(*ned)
     nan = math.nan
@@ -224,7 +228,7 @@ def ground_truth(v) -> list:
     """One DEBUG_FLOAT_ARRAY "GT": position, velocity, attitude, d1..d3, d4..d6,
     all NED/FRD (docs/link.md).  One message, not five: it is sent every quantum."""
     d = v.disturbance()
-    att, _ = _ned_att(v)
+    att, _ = _to_ned(v.angles, v.euler_rates)          # truth, not the estimate
     data = [*frames.flip(v.pos), *frames.flip(v.vel), *att, *frames.flip(d[:3]), *frames.flip(d[3:])]
     return [M.MAVLink_debug_float_array_message(v.t_us, b"GT", 0, [float(x) for x in data] + [0.0] * 43)]
 
@@ -260,7 +264,7 @@ def build(msg_id: int, v, ctx) -> list:
     if msg_id == HOME_POSITION:
         return [home_position(v)]
     if msg_id == ODOMETRY:
-        return [odometry(v, v.p["SIM_VEL_NOISE"], v.rng)]
+        return [odometry(v, math.hypot(v.p["SIM_VEL_NOISE"], v.p["SIM_VEL_BIAS"]))]
     if msg_id == AUTOPILOT_VERSION:
         return [autopilot_version(v)]
     return []

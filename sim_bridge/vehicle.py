@@ -27,9 +27,10 @@ from mavctl.control.cascade import InnerLoop, kind as controller_kind
 from mavctl.control.mixer import Mixer
 from mavctl.control.position import virtual_to_attitude
 from mavctl.control.util import wrap_pi
+from mavctl.sim.model import PSI, X, Y
+from mavctl.sim.sensors import DelayKind, DelayModel
+from mavctl.sim.world import World
 
-from .gps import DelayedGps, DelayKind, DelayModel
-from .model import DZ, PSI, X, Y, Z, Quadrotor, initial_state, paper_disturbance
 from .params import INNER_PX4, OBL_HOLD, OBL_LAND, OBL_POSCTL, ParamTable
 
 log = logging.getLogger("sim_bridge.vehicle")
@@ -239,31 +240,24 @@ class Px4Cascade:
 
 
 class Vehicle:
-    """See the module docstring.  `params` is a loaded mavctl params file,
-    `table` the vehicle's PARAM table, `rng` the run's one generator."""
+    """See the module docstring.  `params` is a loaded mavctl params file
+    (its [vehicle] is what the firmware knows, its [plant] and [sensors] the
+    world the vehicle lives in), `table` the vehicle's PARAM table, `seed`
+    the run's one seed."""
 
-    def __init__(self, params, table: ParamTable, rng: np.random.Generator):
+    def __init__(self, params, table: ParamTable, seed: int):
         self.params = params
         self.veh = params.vehicle
         self.p = table
-        self.rng = rng
-        rate = params.scenario.physics_rate
-        self.h_us = int(round(1e6 / rate))
-        if abs(self.h_us - 1e6 / rate) > 1e-6:
-            raise ValueError(f"physics_rate {rate:g} Hz must give a whole number of microseconds per step")
-        self.h = self.h_us * 1e-6
-        self.t_us = 0
-        self.s = initial_state((0.0, 0.0, 0.0))
-        self.contact = True                     # resting on the ground (z = 0, paper frame z up)
-        self.quad = Quadrotor(self.veh)
+        scn = params.scenario
+        self.world = World(params.plant, self.veh, params.sensors, seed, scn.physics_rate,
+                           scn.dist_att, scn.dist_pos, ground=True)   # resting on the ground at z = 0
+        self.h_us, self.h = self.world.h_us, self.world.h
+        self.gps = self.world.gps
         self.mixer = Mixer(self.veh)
         self.thrust_max = self.veh.thrust_max_n
         self.torque_max = self.veh.torque_max_nm
         self.m, self.g = self.veh.mass_kg, self.veh.gravity_m_s2
-        self.gps = DelayedGps(params.scenario.gps_rate, DelayModel(), rng)
-        self.gps.reset(0.0)
-        self._gps_vel: dict[int, tuple] = {}
-        self.U = (0.0, 0.0, 0.0, 0.0)           # applied U1..U4 (eq. 1 inputs)
         self.armed = False
         self.mode = Mode.AUTO_LOITER
         self.failsafe: str | None = None
@@ -286,18 +280,34 @@ class Vehicle:
 
     # ------------------------------------------------------------ parameters
     def _apply_all_params(self) -> None:
-        for name in ("SIM_GPS_DLY_MODE", "SIM_DIST_ATT", "SIM_GPS_NOISE", "SIM_INNER_DIV"):
+        for name in ("SIM_GPS_DLY_MODE", "SIM_DIST_ATT", "SIM_GPS_NOISE", "SIM_INNER_DIV", "SIM_GPS_DROP",
+                     "SIM_VEL_NOISE", "SIM_VEL_BIAS", "SIM_VEL_BIAS_T", "SIM_ATT_NOISE", "SIM_RATE_NOISE"):
             self._param_changed(name, self.p[name])
 
     def _param_changed(self, name: str, value: float) -> None:
-        p = self.p
+        """A PARAM change reaches the world's sensors at once."""
+        p, w = self.p, self.world
         if name.startswith("SIM_GPS_DLY"):
-            self.gps.delay = DelayModel(DelayKind(p.get_int("SIM_GPS_DLY_MODE")),
-                                        p["SIM_GPS_DLY_MIN"], p["SIM_GPS_DLY_MAX"])
+            kind = DelayKind(p.get_int("SIM_GPS_DLY_MODE"))
+            if kind is not self.gps.delay.kind:
+                self.gps.reset(self.t)
+            self.gps.delay = DelayModel(kind, p["SIM_GPS_DLY_MIN"], p["SIM_GPS_DLY_MAX"])
         elif name.startswith("SIM_DIST"):
-            self.quad.disturbance = paper_disturbance(p["SIM_DIST_ATT"], p["SIM_DIST_POS"])
+            w.set_disturbance(p["SIM_DIST_ATT"], p["SIM_DIST_POS"])
         elif name == "SIM_GPS_NOISE":
             self.gps.noise = value
+        elif name == "SIM_GPS_DROP":
+            self.gps.dropout = value
+        elif name == "SIM_VEL_NOISE":
+            w.vel_sensor.noise = value
+        elif name == "SIM_VEL_BIAS":
+            w.vel_sensor.bias_std = value
+        elif name == "SIM_VEL_BIAS_T":
+            w.vel_sensor.tau = value
+        elif name == "SIM_ATT_NOISE":
+            w.att_sensor.angle_noise = value
+        elif name == "SIM_RATE_NOISE":
+            w.att_sensor.rate_noise = value
         elif name == "SIM_INNER_LOOP":
             self._build_inner()
         elif name == "SIM_INNER_DIV":
@@ -314,36 +324,61 @@ class Vehicle:
     def set_gps_rate(self, hz: float) -> None:
         self.gps.period = 1.0 / hz
 
-    # ------------------------------------------------------------ state views
+    # ------------------------------------------------------------ state views (truth)
+    @property
+    def t_us(self) -> int:
+        return self.world.t_us
+
     @property
     def t(self) -> float:
-        return self.t_us * 1e-6
+        return self.world.t
+
+    @property
+    def s(self) -> list:
+        return self.world.s
+
+    @property
+    def contact(self) -> bool:
+        return self.world.contact
+
+    @property
+    def U(self) -> tuple:
+        """U1..U4 the rotors really give (eq. 2 of the plant)."""
+        return self.world.U
 
     @property
     def angles(self) -> np.ndarray:
         """phi, theta, psi (paper frame, rad)."""
-        return np.array([self.s[0], self.s[2], self.s[4]])
+        return self.world.angles
 
     @property
     def euler_rates(self) -> np.ndarray:
-        return np.array([self.s[1], self.s[3], self.s[5]])
+        return self.world.euler_rates
 
     @property
     def pos(self) -> np.ndarray:
-        return np.array([self.s[6], self.s[8], self.s[10]])
+        return self.world.pos
 
     @property
     def vel(self) -> np.ndarray:
-        return np.array([self.s[7], self.s[9], self.s[11]])
+        return self.world.vel
 
     def disturbance(self) -> tuple:
-        return self.quad.disturbance(self.t)
+        return self.world.disturbance()
 
     def accel(self) -> list:
         """Paper-frame acceleration (eq. 1); zero while resting on the ground."""
-        if self.contact:
-            return [0.0, 0.0, 0.0]
-        return self.quad.accel(self.t, self.s, self.U)
+        return self.world.accel()
+
+    # what the vehicle's estimator says (the sensors of the world)
+    def attitude_estimate(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.world.attitude_estimate()
+
+    def velocity_estimate(self) -> np.ndarray:
+        return self.world.velocity_estimate()
+
+    def _apply(self, U) -> None:
+        self.world.command(U)
 
     def landed_state(self) -> int:
         if self.contact:
@@ -361,14 +396,7 @@ class Vehicle:
     # ------------------------------------------------------------ physics
     def step(self) -> list:
         """Advance one physics step.  Returns the GPS samples released by the
-        end of it (sim_bridge.gps.GpsSample, paper frame)."""
-        t = self.t
-        if self.gps.sample_due(t):
-            vel = tuple(self.vel)
-            if self.p["SIM_VEL_NOISE"] > 0.0:
-                vel = tuple(v + float(self.rng.normal(0.0, self.p["SIM_VEL_NOISE"])) for v in vel)
-            self._gps_vel[self.t_us] = vel
-            self.gps.take(t, self.pos)
+        end of it (mavctl.sim.sensors.GpsSample, paper frame)."""
         if self.t_us % LOGIC_PERIOD_US == 0:
             self._logic()
         if self._actuator_new or (self.t_us // self.h_us) % self._inner_div == 0:
@@ -376,46 +404,26 @@ class Vehicle:
             # not at the inner loop's next turn: it bypasses that loop
             self._actuator_new = False
             self._inner_step()
-        self._integrate(t)
-        self.t_us += self.h_us
-        return self.gps.release(self.t) if self.gps._queue else []
-
-    def pop_sample_velocity(self, t_sample: float) -> tuple:
-        return self._gps_vel.pop(int(round(t_sample * 1e6)), (math.nan,) * 3)
-
-    def _integrate(self, t: float) -> None:
-        """Eq. 1 by RK4 (model.Quadrotor), plus ground contact: the ground
-        carries the vehicle while eq. 1 would accelerate it downward, and a
-        touchdown stops it level."""
-        U = self.U
-        if self.contact:
-            if U[3] == 0.0 and self.p["SIM_DIST_POS"] < self.g:
-                return
-            if self.quad.derivative(t, self.s, U)[DZ] <= 0.0:
-                return
-            self.contact = False
+        was_down = self.world.contact
+        released = self.world.step()                   # sensors, rotors, eq. 1 and the ground
+        if was_down and not self.world.contact:
             self.has_flown = self.has_flown or self.armed
-        s = self.quad.step(t, self.s, U, self.h)                    # eq. 1, RK4
-        if s[Z] < 0.0:
-            yaw = s[PSI]
-            s = initial_state((s[X], s[Y], 0.0), yaw=yaw)
-            self.contact = True
-            self.t_landed_us = self.t_us + self.h_us
-        self.s = s
+        elif self.world.contact and not was_down:
+            self.t_landed_us = self.t_us
+        return released
 
     # ------------------------------------------------------------ inner loop
     def _inner_step(self) -> None:
         if not self.armed:
-            self.U = (0.0, 0.0, 0.0, 0.0)
+            self.world.idle()
             return
         sp = self.setpoint if self.mode is Mode.OFFBOARD else None
         t = self.t
         if sp is not None and sp.kind is SetpointKind.ACTUATOR:
-            U = self.mixer.feasible(np.append(sp.torque, sp.thrust * self.thrust_max))
-            self.U = tuple(float(u) for u in U)
+            self._apply(np.append(sp.torque, sp.thrust * self.thrust_max))
             return
         if sp is not None and sp.kind is SetpointKind.NONE:
-            self.U = (0.0, 0.0, 0.0, 0.0)
+            self.world.idle()
             return
         if sp is None:
             angles_sp, thrust = self._pos_cmd
@@ -426,13 +434,13 @@ class Vehicle:
             angles_sp, thrust, rates_frd = None, sp.thrust, sp.rates_frd
         if rates_frd is None:
             self._rate_ref = None
+        ang, rat = self.attitude_estimate()            # the inner loop flies on the estimator
         if self.contact and thrust * self.thrust_max < self.m * self.g:
             # resting on the ground: nothing to track, no integrator or observer to wind up
-            self.inner.reset(t, self.angles, self.euler_rates)
+            self.inner.reset(t, ang, rat)
             self._rate_ref = None
-            self.U = (0.0, 0.0, 0.0, thrust * self.thrust_max)
+            self._apply((0.0, 0.0, 0.0, thrust * self.thrust_max))
             return
-        ang, rat = self.angles, self.euler_rates
         if rates_frd is not None:
             ned = frames.flip(ang)
             er = frames.flip(frames.body_to_euler_rates(ned[0], ned[1], rates_frd))
@@ -450,12 +458,11 @@ class Vehicle:
         else:
             out = self.inner.update(t, ang, rat, angles_sp)
             tq = out if isinstance(self.inner, Px4Cascade) else out.torque_nm
-        U = self.mixer.feasible(np.append(tq, thrust * self.thrust_max))
+        U = self.world.command(np.append(tq, thrust * self.thrust_max))   # what the mixer commands
         if isinstance(self.inner, Px4Cascade):
             self.inner.commit(tq, U)
         else:
-            self.inner.commit(U[:3])           # what the rotors really applied (eq. 7 input)
-        self.U = tuple(float(u) for u in U)
+            self.inner.commit(U[:3])           # eq. 7's input: the torques the mixer asked for
 
     # ------------------------------------------------------------ commander
     def _logic(self) -> None:
@@ -591,7 +598,7 @@ class Vehicle:
 
     def _disarm(self, why: str) -> None:
         self.armed = False
-        self.U = (0.0, 0.0, 0.0, 0.0)
+        self.world.idle()
         self.failsafe = None
         self._say(SEV_INFO, why)
 

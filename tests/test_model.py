@@ -7,7 +7,7 @@ import pytest
 
 from mavctl.control.mixer import Mixer
 from mavctl.params import load
-from sim_bridge.model import DZ, DPHI, PHI, Z, Quadrotor, initial_state, paper_disturbance
+from mavctl.sim.model import DZ, DPHI, PHI, Z, Quadrotor, initial_state, paper_disturbance
 
 VEH = load("params/paper.toml").vehicle
 

@@ -75,8 +75,10 @@ def test_cli_reports_a_bad_file_in_one_line_with_status_2(tmp_path):
 def test_control_package_is_pure():
     # the control library imports no MAVLink, socket, file, clock or logging module ...
     import ast
-    allowed = {"__future__", "math", "enum", "dataclasses", "typing", "numpy", "scipy.linalg"}
-    for f in Path("mavctl/control").glob("*.py"):
+    allowed = {"__future__", "math", "enum", "dataclasses", "typing", "numpy", "scipy.linalg",
+               "collections", "heapq"}
+    # ... and so is the simulated world (plant, sensors, delay lines)
+    for f in [*Path("mavctl/control").glob("*.py"), *Path("mavctl/sim").glob("*.py")]:
         for node in ast.walk(ast.parse(f.read_text())):
             if isinstance(node, ast.Import):
                 mods = [a.name for a in node.names]
@@ -88,6 +90,7 @@ def test_control_package_is_pure():
     # ... and works with pymavlink made unimportable
     code = ("import sys; sys.modules['pymavlink'] = None\n"
             "import mavctl.control.cascade, mavctl.control.reference, mavctl.control.mixer\n"
+            "import mavctl.sim.world, mavctl.sim.link, mavctl.control.px4, mavctl.inprocess\n"
             "assert not [m for m, v in sys.modules.items() if v and m.startswith(('pymavlink', 'sim_bridge'))]\n")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr

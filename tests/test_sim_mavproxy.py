@@ -12,6 +12,7 @@ import time
 
 import pytest
 
+from sim_bridge.params import ParamTable
 from sim_bridge.peer import Peer
 
 pytestmark = pytest.mark.network
@@ -59,7 +60,7 @@ def test_mavproxy_shows_mode_reads_and_sets_a_parameter(tmp_path):
     t0 = time.monotonic()
     try:
         out.wait("Mode LOITER")
-        out.wait("Received 33 parameters")
+        out.wait(f"Received {len(ParamTable())} parameters")
         fetched = time.monotonic() - t0
         mp.stdin.write("param show COM_OF_LOSS_T\n")
         mp.stdin.flush()

@@ -9,7 +9,7 @@ import pytest
 from mavctl import frames
 from mavctl import params as mparams
 from sim_bridge.bridge import decode_param_value, ftp_reply
-from sim_bridge.model import Quadrotor, initial_state, paper_disturbance
+from mavctl.sim.model import Quadrotor, initial_state, paper_disturbance
 from sim_bridge.params import ParamRefused, ParamTable
 from sim_bridge.vehicle import (ACCEPTED, DENIED, TEMPORARILY_REJECTED, UNSUPPORTED, Mode, SetpointError,
                                 SetpointKind, Vehicle, decode_actuator_target, decode_attitude_target)
@@ -21,7 +21,7 @@ def params():
 
 
 def make(params, **over):
-    return Vehicle(params, ParamTable(over), np.random.default_rng(1))
+    return Vehicle(params, ParamTable(over), 1)
 
 
 def run(v, seconds, sp=None):

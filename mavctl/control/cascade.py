@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .attitude import AttitudeGains, AttitudeLaw, AttitudeOutput, Surface
-from .filters import CommandFilter
+from .filters import CommandFilter, LowPass
 from .mixer import Mixer
 from .observers import DelayObserver, DelayObserverState, DisturbanceObserver
 from .position import PositionGains, PositionLaw, PositionOutput, attitude_to_virtual
@@ -41,6 +41,9 @@ class ControllerConfig:
     max_tilt_rad: float
     uz_min: float
     max_dt_s: float = 0.1
+    pos_dob_lpf: float = 0.0          # rad/s, low-pass on eq. 8's estimate (0: none)
+    delay_kv: np.ndarray | float = 0.0   # 1/s, current-velocity gain of the delay observer (0: eq. 18)
+    delay_kb: np.ndarray | float = 0.0   # 1/s, its velocity-bias gain
 
 
 @dataclass(frozen=True)
@@ -49,6 +52,7 @@ class ControllerKind:
     surface: Surface
     disturbance_observers: bool
     delay_observer: bool = True
+    outer: str = "smc"             # "smc": eq. 39-41; "px4": PX4's position control (control/px4.py)
 
 
 KINDS = {
@@ -56,7 +60,50 @@ KINDS = {
     "c2": ControllerKind("c2", Surface.FTSMC, True),
     "c3": ControllerKind("c3", Surface.NFTSMC, False),
     "c4": ControllerKind("c4", Surface.NFTSMC, True),
+    # the baseline a PX4 user would pick: PX4's position control on the same
+    # estimates, with c4's inner loop where the client runs one (torque setpoints)
+    "px4": ControllerKind("px4", Surface.NFTSMC, True, outer="px4"),
 }
+
+
+class ThrustHistory:
+    """The thrusts committed at each step's (measurement) time t, which the
+    vehicle applies from t + lead on (lead: the link's round trip, from the
+    measurement's stamp to the setpoint's arrival).  Lets the observers take
+    the thrust really in force over an interval, and the prediction over the
+    lead take the thrusts already sent but not yet applied."""
+
+    def __init__(self, n: int = 512):
+        from collections import deque
+        self._h = deque(maxlen=n)
+
+    def clear(self, t: float, thrust: float) -> None:
+        self._h.clear()
+        self._h.append((t, thrust))
+
+    def add(self, t: float, thrust: float) -> None:
+        if self._h and self._h[-1][0] >= t:
+            self._h.pop()
+        self._h.append((t, thrust))
+
+    def at(self, t: float) -> float:
+        """The thrust in force at t (committed at or before it)."""
+        for tc, th in reversed(self._h):
+            if tc <= t + 1e-9:
+                return th
+        return self._h[0][1]
+
+    def mean_after(self, t: float) -> float:
+        """Mean of the thrusts committed after t (the newest if none)."""
+        vals = [th for tc, th in self._h if tc > t + 1e-9]
+        return sum(vals) / len(vals) if vals else self._h[-1][1]
+
+
+def predict(pos, vel, accel, lead_s: float):
+    """Constant-acceleration prediction over the lead."""
+    if lead_s <= 0.0:
+        return pos, vel
+    return pos + vel * lead_s + 0.5 * accel * lead_s ** 2, vel + accel * lead_s
 
 
 def kind(name: str) -> ControllerKind:
@@ -98,8 +145,9 @@ class OuterLoop:
         self.law = PositionLaw(cfg.position, self.m, vehicle.gravity_m_s2, vehicle.drag_lin,
                                vehicle.thrust_max_n, cfg.max_tilt_rad, cfg.uz_min)
         self.dob = DisturbanceObserver(cfg.pos_dob_L)
+        self.d_lpf = LowPass(cfg.pos_dob_lpf)
         self.obs = DelayObserver(cfg.delay_k1, cfg.delay_k2, self.c, self.gvec,
-                                 cfg.delay_history_s)
+                                 cfg.delay_history_s, kv=cfg.delay_kv, kb=cfg.delay_kb)
         self.t = None
         self.raw_pos = None
         self.samples = 0
@@ -109,17 +157,20 @@ class OuterLoop:
         self.t = float(t)
         self.obs.reset(t, pos, vel)
         self.dob.reset(vel)
+        self.d_lpf.reset(np.zeros(3))
         self.v_prev = vel.copy()
         self.raw_pos = np.asarray(pos, dtype=float).copy()
         self._att = tuple(float(a) for a in attitude)
+        self.history = ThrustHistory()
+        self.history.clear(self.t, self.m * self.gvec[2])
         self.commit(self.m * self.gvec[2])           # as if hovering until the first command
         self._state = DelayObserverState(self.obs.pos.copy(), self.obs.vel.copy(), np.zeros(3), math.nan)
 
     def commit(self, thrust_n: float) -> None:
-        """Record the thrust U4 that is really applied until the next update
-        (default: the one update() returned)."""
+        """Record the thrust U4 that is really sent at this step (default: the
+        one update() returned)."""
         self.thrust = float(thrust_n)
-        self.u_start = attitude_to_virtual(*self._att, self.thrust, self.m)      # eq. 3
+        self.history.add(self.t, self.thrust)
 
     def add_position_sample(self, t_sample: float, pos) -> bool:
         self.samples += 1
@@ -128,32 +179,43 @@ class OuterLoop:
             return True
         return self.obs.add_sample(t_sample, pos)
 
-    def update(self, t: float, ref: RefPoint, attitude, velocity=None) -> OuterOutput:
-        """attitude: measured phi, theta, psi (rad); velocity: current velocity (m/s) or None."""
+    def update(self, t: float, ref: RefPoint, attitude, velocity=None, lead_s: float = 0.0) -> OuterOutput:
+        """attitude: measured phi, theta, psi (rad) and velocity: current
+        velocity (m/s) or None, both measured at t; lead_s: how long after t
+        the setpoint returned will take effect (the link's round trip; ref is
+        the reference at t + lead_s)."""
         if self.t is None:
             raise RuntimeError("OuterLoop.update before reset")
         gap = t - self.t
         use_dob = self.kind.disturbance_observers and velocity is not None
         att = tuple(float(a) for a in attitude)
         if gap > 1e-9:
-            # eq. 3 over the interval: the held thrust, the attitude averaged
-            u_held = 0.5 * (self.u_start + attitude_to_virtual(*att, self.thrust, self.m))
+            # eq. 3 over the interval: the thrust in force then (sent lead_s
+            # earlier), the attitude averaged
+            th = self.history.at(t - lead_s)
+            u_held = 0.5 * (attitude_to_virtual(*self._att, th, self.m) + attitude_to_virtual(*att, th, self.m))
             # a long gap (a stalled link) is crossed in steps of at most max_dt, so
             # the observers stay stable and the delay observer's clock stays on t
             n = max(1, math.ceil(gap / self.cfg.max_dt_s - 1e-9))
             for _ in range(n):
                 if use_dob:
                     a_known = -self.c * self.v_prev + u_held - self.gvec      # eq. 6 without d
-                    self.dob.update(gap / n, velocity, a_known)              # eq. 8
-                d_for_obs = self.dob.d_hat if use_dob else np.zeros(3)
-                self._state = self.obs.update(gap / n, u_held, d_for_obs)     # eq. 18
+                    self.d_lpf.update(gap / n, self.dob.update(gap / n, velocity, a_known))   # eq. 8
+                d_for_obs = self.d_lpf.y if use_dob else np.zeros(3)
+                self._state = self.obs.update(gap / n, u_held, d_for_obs, velocity)   # eq. 18
             self.t = t
-        d_hat = self.dob.d_hat if use_dob else np.zeros(3)
+        d_hat = self.d_lpf.y if use_dob else np.zeros(3)
         if self.kind.delay_observer:
             pos_hat, vel_hat = self._state.pos, self._state.vel
         else:
             pos_hat = self.raw_pos
             vel_hat = np.asarray(velocity) if velocity is not None else self._state.vel
+        if lead_s > 0.0:
+            # link latency: the state when this setpoint takes effect, with the
+            # thrusts already sent but not yet applied
+            th = self.history.mean_after(t - lead_s)
+            a = attitude_to_virtual(*att, th, self.m) - self.gvec - self.c * vel_hat + d_hat   # eq. 6
+            pos_hat, vel_hat = predict(pos_hat, vel_hat, a, lead_s)
         out = self.law.update(pos_hat, vel_hat, ref.pos, ref.vel, ref.acc, d_hat, att[2])
         self.v_prev = np.asarray(velocity, dtype=float) if velocity is not None else self._state.vel
         self._att = att
@@ -232,7 +294,7 @@ class Cascade:
     produces torques itself (in-process runs, torque setpoints)."""
 
     def __init__(self, cfg: ControllerConfig, vehicle: VehicleParams, kind: ControllerKind):
-        self.outer = OuterLoop(cfg, vehicle, kind)
+        self.outer = make_outer(cfg, vehicle, kind)
         self.inner = InnerLoop(cfg, vehicle, kind)
         self.mixer = Mixer(vehicle)
 
@@ -240,11 +302,19 @@ class Cascade:
         self.outer.reset(t, pos, vel, attitude)
         self.inner.reset(t, attitude, rates)
 
-    def update(self, t: float, ref: RefPoint, attitude, rates, velocity=None):
+    def update(self, t: float, ref: RefPoint, attitude, rates, velocity=None, lead_s: float = 0.0):
         """Returns (U1..U4 that the rotors can deliver, OuterOutput, InnerOutput)."""
-        o = self.outer.update(t, ref, attitude, velocity)
+        o = self.outer.update(t, ref, attitude, velocity, lead_s)
         i = self.inner.update(t, attitude, rates, o.attitude_sp)
         U = self.mixer.feasible(np.append(i.torque_nm, o.thrust_n))
         self.inner.commit(U[:3])
         self.outer.commit(U[3])
         return U, o, i
+
+
+def make_outer(cfg: ControllerConfig, vehicle: VehicleParams, kind: ControllerKind):
+    """The outer loop of a kind: eq. 39-41 (c1-c4) or PX4's position control (px4)."""
+    if kind.outer == "px4":
+        from .px4 import Px4PositionLoop
+        return Px4PositionLoop(cfg, vehicle, kind)
+    return OuterLoop(cfg, vehicle, kind)

@@ -52,3 +52,23 @@ class CommandFilter:
         rdd = (rd - self.rd) / dt
         self.r, self.rd = r, rd
         return r, rd, rdd
+
+
+class LowPass:
+    """First-order low-pass y' = w (u - y), exact for a held input; w = 0
+    passes the input through."""
+
+    def __init__(self, omega_rad_s: float):
+        self.w = float(omega_rad_s)
+        self.y = np.zeros(3)
+
+    def reset(self, y) -> None:
+        self.y = np.asarray(y, dtype=float).copy()
+
+    def update(self, dt: float, u) -> np.ndarray:
+        u = np.asarray(u, dtype=float)
+        if self.w <= 0.0:
+            self.y = u.copy()
+        else:
+            self.y = self.y + (1.0 - np.exp(-self.w * check_dt(dt))) * (u - self.y)
+        return self.y

@@ -82,10 +82,25 @@ class DelayObserver:
         v_hat' = chi(x_hat, u) + k2 (y(t-s) - p_hat(t-s)) + d_hat         (eq. 18)
 
     with chi = u - g - k v_hat / m (eq. 6) and k1 = 2 kn, k2 = kn^2 (eq. 19-20).
+
+    Departure (kv > 0): where the vehicle publishes its current velocity v_m
+    (an estimator's output), the second row also gets kv (v_m - v_hat).  That
+    innovation is not delayed, so it costs no delay margin; it makes v_hat
+    follow the measured velocity at bandwidth kv instead of relying on
+    d_hat being exact: with velocity noise 0.05 m/s, eq. 8 can only be run at
+    a low L, and its lag error over k2 = kn^2 was 0.08-0.12 m of position error
+    (README, "the realistic world").  kv = 0 is eq. 18 as printed.
+    A published velocity carries a slowly wandering bias b, which would leave
+    v_hat off by b and p_hat off by about b/k1; with kb > 0 the delayed
+    position innovation estimates it (b_hat' = -kb innovation) and kv acts on
+    v_m - b_hat.
     """
 
     def __init__(self, k1, k2, drag_over_mass, gravity_vec, history_s: float,
-                 max_rate_hz: float = 1000.0):
+                 max_rate_hz: float = 1000.0, kv=0.0, kb=0.0):
+        self.kv = np.asarray(kv, dtype=float) * np.ones(3)
+        self.kb = np.asarray(kb, dtype=float) * np.ones(3)
+        self.bias = np.zeros(3)      # estimate of the measured velocity's bias (m/s)
         self.k1 = np.asarray(k1, dtype=float)
         self.k2 = np.asarray(k2, dtype=float)
         self.c = np.asarray(drag_over_mass, dtype=float)
@@ -113,6 +128,7 @@ class DelayObserver:
         self._count = 0
         self._y = None
         self.innovation = np.zeros(3)
+        self.bias = np.zeros(3)
         self._record()
 
     def _record(self) -> None:
@@ -152,10 +168,11 @@ class DelayObserver:
         self._y = (float(t_sample), np.asarray(pos, dtype=float).copy())
         return True
 
-    def update(self, dt: float, u_prev, d_hat) -> DelayObserverState:
+    def update(self, dt: float, u_prev, d_hat, v_meas=None) -> DelayObserverState:
         """Advance from self.t to self.t + dt with the virtual input u_prev
-        (U_x, U_y, U_z of eq. 3) held over the interval and the disturbance
-        estimate d_hat (zeros when there is no disturbance observer)."""
+        (U_x, U_y, U_z of eq. 3) held over the interval, the disturbance
+        estimate d_hat (zeros when there is no disturbance observer) and the
+        measured current velocity (None: not used)."""
         check_dt(dt)
         sigma = math.nan
         innov = np.zeros(3)
@@ -168,6 +185,9 @@ class DelayObserver:
         chi = np.asarray(u_prev) - self.g - self.c * self.vel       # eq. 6 model
         pos_dot = self.vel + self.k1 * innov                        # eq. 18, first row
         vel_dot = chi + self.k2 * innov + np.asarray(d_hat)         # eq. 18, second row
+        if v_meas is not None:
+            vel_dot = vel_dot + self.kv * (np.asarray(v_meas) - self.bias - self.vel)   # departure: current velocity
+            self.bias = self.bias - dt * self.kb * innov
         self.pos = self.pos + dt * pos_dot
         self.vel = self.vel + dt * vel_dot
         self.t += dt

@@ -7,6 +7,10 @@ rad, rad/s, m, m/s; x north, y west, z up.  This module is the truth: a
 controller never reads it, it gets measurements from the sensor models.
 
 Plain floats and `math` keep one RK4 step at about ten microseconds.
+
+Rotors: the rotor speeds follow their commands with a first-order lag (the
+motor time constant) and are limited to [0, omega_max]; U of eq. 1 is eq. 2
+of the speeds the rotors really have.
 """
 
 from __future__ import annotations
@@ -15,8 +19,8 @@ import math
 from dataclasses import dataclass
 from typing import Callable
 
-from mavctl.control.mixer import Mixer  # noqa: F401  (eq. 2; re-exported: the vehicle's mixer)
-from mavctl.control.vehicle import VehicleParams
+from ..control.mixer import Mixer
+from ..control.vehicle import VehicleParams
 
 N_STATE = 12
 PHI, DPHI, THETA, DTHETA, PSI, DPSI, X, DX, Y, DY, Z, DZ = range(12)
@@ -132,3 +136,33 @@ def initial_state(pos=(0.0, 0.0, 0.0), yaw: float = 0.0) -> list:
     s[PSI] = yaw
     s[X], s[Y], s[Z] = (float(p) for p in pos)
     return s
+
+
+class Rotors:
+    """Four rotors of the *plant*: speeds squared follow their commands with a
+    first-order lag of time constant tau_s (0: none), within [0, omega_max^2];
+    U = eq. 2 of the plant's constants at the speeds reached."""
+
+    def __init__(self, plant: VehicleParams, tau_s: float = 0.0):
+        self.mixer = Mixer(plant)
+        self.tau = float(tau_s)
+        self.w2_max = plant.omega2_max
+        self.w2 = [0.0] * 4
+        self._A = self.mixer.A.tolist()
+        self._h = None
+        self._a = 1.0
+
+    def reset(self, w2=None) -> None:
+        self.w2 = [0.0] * 4 if w2 is None else [float(w) for w in w2]
+
+    def step(self, w2_cmd, h: float) -> tuple:
+        """Advance by h toward the commanded speeds squared; returns U1..U4 (eq. 2)."""
+        if self._h != h:
+            self._h = h
+            self._a = 1.0 - math.exp(-h / self.tau) if self.tau > 0.0 else 1.0
+        a, hi = self._a, self.w2_max
+        w = self.w2
+        for i in range(4):
+            c = min(max(float(w2_cmd[i]), 0.0), hi)
+            w[i] += a * (c - w[i])                     # exact first-order step for a held command
+        return tuple(r[0] * w[0] + r[1] * w[1] + r[2] * w[2] + r[3] * w[3] for r in self._A)   # eq. 2

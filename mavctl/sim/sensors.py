@@ -1,0 +1,245 @@
+"""Sensors of the simulated vehicle, one class each, seeded by the generator
+passed in (every noise source is written here once).
+
+- DelayedGps: position samples stamped with the time they were true and
+  released late (eq. 16), with noise and dropouts.
+- VelocitySensor: the current velocity as an estimator publishes it: white
+  noise plus a slowly wandering (first-order Gauss-Markov) bias.
+- AttitudeSensor: Euler angles and Euler rates with white noise.
+
+Two delay kinds matter (docs/link.md):
+- `paper`: eq. 16 as printed, y(t) = x(t - sigma(t)).  The position in use at
+  time t is sigma(t) old, sigma(t) wanders over [min, max] (mean about the
+  middle), and samples arrive in order (sigma changes slower than time).
+- `uniform`: a network's case.  Each sample gets its own independent delay in
+  [min, max] and the newest sample that has arrived is used, so the age of
+  what is used is much smaller than sigma (mean about 0.2 s for [0, 1] s at
+  30 Hz).
+Also `none`, `constant` (sigma = max) and `random_walk` (per-sample delays of a
+bounded random walk, released as they fall due).
+"""
+
+from __future__ import annotations
+
+import enum
+import heapq
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+class DelayKind(enum.IntEnum):     # values are those of the SIM_GPS_DLY_MODE parameter
+    NONE = 0
+    UNIFORM = 1        # network: sigma ~ U[min, max] per sample, newest used
+    CONSTANT = 2       # sigma = max
+    RANDOM_WALK = 3    # per-sample sigma from a bounded random walk in [min, max]
+    PAPER = 4          # eq. 16: the sample in use is sigma(t) old, in order
+
+    @property
+    def label(self) -> str:
+        """The name params files and command lines use: none, uniform, ..."""
+        return self.name.lower()
+
+    @classmethod
+    def from_label(cls, label: str) -> "DelayKind":
+        return cls[label.upper()]
+
+
+# sigma(t) of the `paper` kind changes at a rate drawn in [-PAPER_RATE, PAPER_RATE]
+# (s/s), redrawn on average every PAPER_HOLD_S: below 1 s/s, so sample times
+# never go back and samples arrive in order; fast enough that a 60 s flight
+# sees sigma sweep [min, max] several times.
+PAPER_RATE = 0.9
+PAPER_HOLD_S = 1.0
+
+
+@dataclass
+class DelayModel:
+    kind: DelayKind = DelayKind.UNIFORM
+    min_s: float = 0.0
+    max_s: float = 1.0
+    walk_step_s: float = 0.02      # std of one random-walk step
+    _walk: float = field(default=0.0, repr=False)
+
+    def draw(self, rng: np.random.Generator) -> float:
+        """sigma of one sample (kinds other than `paper`)."""
+        if self.kind is DelayKind.NONE:
+            return 0.0
+        if self.kind is DelayKind.CONSTANT:
+            return self.max_s
+        if self.kind is DelayKind.UNIFORM:
+            return float(rng.uniform(self.min_s, self.max_s))
+        w = self._walk + float(rng.normal(0.0, self.walk_step_s))
+        self._walk = _reflect(w, self.min_s, self.max_s)
+        return self._walk
+
+
+def _reflect(w: float, lo: float, hi: float) -> float:
+    if hi <= lo:
+        return lo
+    while w < lo or w > hi:
+        w = 2 * lo - w if w < lo else 2 * hi - w
+    return w
+
+
+class PaperSigma:
+    """sigma(t) of eq. 16 on a release grid: piecewise linear, slope in
+    [-PAPER_RATE, PAPER_RATE] redrawn at exponential intervals, reflected at
+    [min, max].  Its stationary distribution is uniform on [min, max]."""
+
+    def __init__(self, min_s: float, max_s: float, rng: np.random.Generator):
+        self.lo, self.hi, self.rng = min_s, max_s, rng
+        self.sigma = float(rng.uniform(min_s, max_s)) if max_s > min_s else min_s
+        self.rate = float(rng.uniform(-PAPER_RATE, PAPER_RATE))
+        self.hold = float(rng.exponential(PAPER_HOLD_S))
+
+    def advance(self, dt: float) -> float:
+        self.hold -= dt
+        if self.hold <= 0.0:
+            self.rate = float(self.rng.uniform(-PAPER_RATE, PAPER_RATE))
+            self.hold = float(self.rng.exponential(PAPER_HOLD_S))
+        s = self.sigma + self.rate * dt
+        if s < self.lo or s > self.hi:
+            self.rate = -self.rate
+            s = _reflect(s, self.lo, self.hi)
+        self.sigma = s
+        return s
+
+
+@dataclass(frozen=True)
+class GpsSample:
+    t_sample: float           # when the position was true (s, vehicle time)
+    t_release: float          # when it becomes available (s)
+    pos: tuple                # measured position, paper frame (m)
+    true_pos: tuple           # truth at t_sample, for logs
+    sigma_s: float            # t_release - t_sample
+    vel: tuple = (float("nan"),) * 3     # true velocity at t_sample (the velocity fields of the fix)
+
+
+class DelayedGps:
+    """Samples the true position at `rate_hz` and releases each sample late.
+
+    Call sample_due(t) / take(t, pos) every physics step and release(t) when
+    you want what has arrived.  Kinds other than `paper`: a sample is taken
+    on the rate grid and released sigma later.  `paper`: releases are on the
+    rate grid and each release carries the position of sigma(t_release)
+    earlier; the sample instants are scheduled max_s ahead so no history of
+    the truth is needed.  A dropped sample (probability `dropout`) is taken
+    and never released."""
+
+    def __init__(self, rate_hz: float, delay: DelayModel, rng: np.random.Generator,
+                 noise_std_m: float = 0.0, dropout: float = 0.0):
+        self.period = 1.0 / rate_hz
+        self.delay = delay
+        self.rng = rng
+        self.noise = noise_std_m
+        self.dropout = dropout
+        self._next = 0.0
+        self._queue: list = []
+        self._n = 0
+        self._paper: PaperSigma | None = None
+        self._plan: list = []         # paper: (t_sample, t_release) planned, in order
+        self.dropped = 0
+
+    def reset(self, t: float) -> None:
+        self._next = t
+        self._queue.clear()
+        self._plan.clear()
+        self._paper = None
+
+    def _plan_paper(self, t: float) -> None:
+        """Plan releases up to max_s ahead of t, each sigma(t_release) late."""
+        d = self.delay
+        if self._paper is None:
+            self._paper = PaperSigma(d.min_s, d.max_s, self.rng)
+            self._release_next = t + d.max_s
+        while self._release_next <= t + d.max_s + 1e-9:
+            r = self._release_next
+            sig = self._paper.advance(self.period)
+            self._plan.append((r - sig, r))
+            self._release_next = r + self.period
+
+    def sample_due(self, t: float) -> bool:
+        if self.delay.kind is DelayKind.PAPER:
+            self._plan_paper(t)
+            return bool(self._plan) and t + 1e-9 >= self._plan[0][0]
+        return t + 1e-9 >= self._next
+
+    def take(self, t: float, true_pos, true_vel=None) -> None:
+        """Sample the truth at time t (call when sample_due(t))."""
+        if self.delay.kind is DelayKind.PAPER:
+            _, t_release = self._plan.pop(0)
+            sigma = max(t_release - t, 0.0)
+        else:
+            sigma = self.delay.draw(self.rng)
+            self._next += self.period
+            if self._next <= t:                       # fell behind: resynchronise
+                self._next = t + self.period
+        p = tuple(float(v) for v in true_pos)
+        if self.noise > 0.0:
+            meas = tuple(v + float(self.rng.normal(0.0, self.noise)) for v in p)
+        else:
+            meas = p
+        if self.dropout > 0.0 and float(self.rng.random()) < self.dropout:
+            self.dropped += 1
+            return
+        vel = (float("nan"),) * 3 if true_vel is None else tuple(float(v) for v in true_vel)
+        heapq.heappush(self._queue, (t + sigma, self._n, GpsSample(t, t + sigma, meas, p, sigma, vel)))
+        self._n += 1
+
+    def release(self, t: float) -> list[GpsSample]:
+        """Samples whose delay has elapsed by time t, in release order."""
+        out = []
+        while self._queue and self._queue[0][0] <= t + 1e-9:
+            out.append(heapq.heappop(self._queue)[2])
+        return out
+
+
+class VelocitySensor:
+    """v_meas = v + b + n: n white (std `noise`), b a first-order Gauss-Markov
+    bias with stationary std `bias` and correlation time `bias_tau_s`."""
+
+    def __init__(self, rng: np.random.Generator, noise: float = 0.0, bias: float = 0.0,
+                 bias_tau_s: float = 30.0):
+        self.rng, self.noise, self.bias_std, self.tau = rng, noise, bias, bias_tau_s
+        self.b = rng.normal(0.0, bias, 3) if bias > 0.0 else np.zeros(3)
+        self.t: float | None = None
+        self._last = None
+
+    def measure(self, t: float, vel) -> np.ndarray:
+        """One reading per time: consumers of one instant see the same one."""
+        if self.t == t and self._last is not None:
+            return self._last
+        v = np.asarray(vel, dtype=float)
+        if self.bias_std > 0.0 and self.t is not None and t > self.t:
+            a = math.exp(-(t - self.t) / self.tau)
+            self.b = a * self.b + math.sqrt(1.0 - a * a) * self.bias_std * self.rng.normal(0.0, 1.0, 3)
+        self.t = t
+        if self.noise > 0.0:
+            v = v + self.b + self.rng.normal(0.0, self.noise, 3)
+        else:
+            v = v + self.b
+        self._last = v
+        return v
+
+
+class AttitudeSensor:
+    """Euler angles and Euler rates (paper frame) with white noise; one
+    reading per time, so every consumer of one instant sees the same one."""
+
+    def __init__(self, rng: np.random.Generator, angle_noise: float = 0.0, rate_noise: float = 0.0):
+        self.rng, self.angle_noise, self.rate_noise = rng, angle_noise, rate_noise
+        self._memo = (None, None, None)
+
+    def measure(self, t: float, angles, rates) -> tuple[np.ndarray, np.ndarray]:
+        if self._memo[0] == t:
+            return self._memo[1], self._memo[2]
+        a = np.asarray(angles, dtype=float)
+        r = np.asarray(rates, dtype=float)
+        if self.angle_noise > 0.0:
+            a = a + self.rng.normal(0.0, self.angle_noise, 3)
+        if self.rate_noise > 0.0:
+            r = r + self.rng.normal(0.0, self.rate_noise, 3)
+        self._memo = (t, a, r)
+        return a, r
