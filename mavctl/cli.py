@@ -1,7 +1,10 @@
 """The `mavctl` command line.
 
 Bad input (a parameter file, a connection string, an argument) ends with one
-line on stderr naming what was wrong and exit status 2, never a traceback.
+line on stderr naming what was wrong and exit status 2, never a traceback;
+argparse's own errors are one line too (no usage block).  A run that was set
+up correctly but failed (a comparison flight that diverged or ended early, an
+I/O error while writing results) ends with one line and exit status 1.
 """
 
 from __future__ import annotations
@@ -10,16 +13,32 @@ import argparse
 import sys
 from pathlib import Path
 
+from . import fly_cli
+from .fly_cli import DAY_S, UsageError, prepare_out, seconds, seed_arg
 from .params import ParamError
 
+__all__ = ["UsageError", "OneLineParser", "build_parser", "main"]
 
-class UsageError(Exception):
-    """A user mistake; str() is the line to print."""
+
+class OneLineParser(argparse.ArgumentParser):
+    """argparse whose errors are one line on stderr, naming the option, exit 2.
+    Subparsers made by add_subparsers() are of the same class."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {_one_line(message)}\n")
+
+
+def _one_line(message) -> str:
+    return " ".join(str(message).split())
 
 
 def _compare(args) -> int:
     from . import compare, metrics
+    from .params import load as load_params
 
+    load_params(args.params)                 # a bad file fails first, in one line
+    if args.out:
+        prepare_out(args.out)                # before minutes of flying, not after
     if args.over_mavlink:
         from .mavlink_compare import run_over_mavlink   # the MAVLink edge, imported only here
         doc = run_over_mavlink(args)
@@ -32,22 +51,30 @@ def _compare(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="mavctl", description=__doc__.splitlines()[0])
+    p = OneLineParser(prog="mavctl", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="cmd", required=True)
 
     c = sub.add_parser("compare", help="fly controllers c1-c4 on the paper's scenario and compare them")
     c.add_argument("--params", default="params/paper.toml")
     c.add_argument("--trajectory", default="infinity", choices=("circle", "infinity", "hover", "step"))
-    c.add_argument("--duration", type=float, default=60.0, help="s")
-    c.add_argument("--seed", type=int, default=1)
-    c.add_argument("--settle", type=float, default=5.0, help="s left out of max_abs_error_settled")
+    c.add_argument("--duration", type=seconds(DAY_S), default=60.0, help="s (at most 24 h)")
+    c.add_argument("--seed", type=seed_arg, default=1)
+    c.add_argument("--settle", type=seconds(DAY_S, allow_zero=True), default=5.0,
+                   help="s left out of max_abs_error_settled")
     c.add_argument("--out", default=None, help="directory for metrics.json and figures")
     c.add_argument("--over-mavlink", action="store_true",
                    help="fly them one after another against the built-in simulator in lockstep")
     c.set_defaults(func=_compare)
 
-    from . import fly_cli
     fly_cli.add_commands(sub)
+
+    from . import relay
+    r = sub.add_parser("relay", allow_abbrev=False,
+                       help="a fault-injecting UDP relay between a MAVLink client and a vehicle",
+                       description=relay.__doc__.splitlines()[0])
+    relay.add_arguments(r)
+    relay.one_line_errors(r)
+    r.set_defaults(func=relay.run)
     return p
 
 
@@ -60,13 +87,27 @@ def _edge_errors() -> tuple:
     return (ConnectionStringError, LinkError, NoHeartbeat, FlightConfigError, ReportError, SimulatorError)
 
 
+def _run_failures() -> tuple:
+    """A run that was set up correctly but did not succeed (exit status 1)."""
+    from .compare import CompareError
+    from .mavlink_compare import OverMavlinkError
+    return (CompareError, OverMavlinkError)
+
+
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
     except (ParamError, UsageError, *_edge_errors()) as e:
-        print(f"mavctl: {e}", file=sys.stderr)
+        print(f"mavctl: {_one_line(e)}", file=sys.stderr)
         return 2
+    except _run_failures() as e:
+        print(f"mavctl: {_one_line(e)}", file=sys.stderr)
+        return 1
+    except OSError as e:                     # e.g. the disk filled up while writing results
+        where = f"{e.filename}: " if e.filename else ""
+        print(f"mavctl: {where}{_one_line(e.strerror or e)}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("mavctl: interrupted", file=sys.stderr)
         return 130

@@ -5,12 +5,18 @@ figures like Figs. 3-12."""
 from __future__ import annotations
 
 import json
+import math
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from . import inprocess, metrics, params as params_mod, plots
 
 CONTROLLERS = ("c1", "c2", "c3", "c4")
+
+
+class CompareError(RuntimeError):
+    """A flight of the comparison failed (diverged) or its results could not be
+    written; str() is one line naming the controller or the file."""
 
 
 def _fly(args):
@@ -22,18 +28,38 @@ def run(params_path: str, trajectory: str, duration: float, seed: int, out: Path
         settle: float, controllers=CONTROLLERS, workers: int = 2, figures: bool = True) -> dict:
     params_mod.load(params_path)          # fail early, in this process, with a clear message
     jobs = [(params_path, c, trajectory, duration, seed) for c in controllers]
+    if not (math.isfinite(duration) and duration > 0):
+        raise CompareError(f"duration {duration!r}: must be a positive finite number of seconds")
     if workers > 1 and len(jobs) > 1:
         with ProcessPoolExecutor(max_workers=workers) as ex:
-            logs = dict(zip(controllers, ex.map(_fly, jobs)))
+            futures = {c: ex.submit(_fly, j) for c, j in zip(controllers, jobs)}
+            logs = {c: _result(c, f.result, params_path) for c, f in futures.items()}
     else:
-        logs = {c: _fly(j) for c, j in zip(controllers, jobs)}
+        logs = {c: _result(c, lambda j=j: _fly(j), params_path) for c, j in zip(controllers, jobs)}
     doc = metrics.document(trajectory, duration, seed, settle,
                            {c: metrics.compute(log, settle) for c, log in logs.items()},
                            errors_against="ground truth", mode="in-process")
     if out is not None:
         out = Path(out)
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "metrics.json").write_text(json.dumps(doc, indent=2) + "\n")
-        if figures:
-            plots.all_figures(logs, out, settle=settle)
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+            (out / "metrics.json").write_text(json.dumps(doc, indent=2) + "\n")
+            if figures:
+                plots.all_figures(logs, out, settle=settle)
+        except OSError as e:
+            raise CompareError(f"{e.filename or out}: cannot write the results: {e.strerror or e}") from None
     return doc
+
+
+def _result(controller: str, get, params_path):
+    """One flight's log; a flight that blew up becomes one line naming it."""
+    try:
+        return get()
+    except params_mod.ParamError:
+        raise
+    except (ArithmeticError, ValueError) as e:          # NaN/inf state, eq. 4 given a NaN U_z, ...
+        msg = " ".join(str(e).split())
+        if not msg.startswith(controller):
+            msg = f"{controller}: {msg}"
+        raise CompareError(f"{msg} (the flight diverged: are the gains in {params_path} "
+                           f"too high for its scenario.control_rate?)") from None

@@ -22,30 +22,36 @@ from __future__ import annotations
 
 import csv
 import enum
-import json
 import logging
 import math
+import os
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
-from .control.cascade import Cascade, OuterLoop, kind as controller_kind
+from .control.cascade import kind as controller_kind
+from .control.guard import Guard, tilt_of
 from .control.reference import BUILTIN, RefPoint, Reference, Table, make as make_reference
-from .inprocess import COLUMNS
+from .control_step import ControlStep, SetpointKind
+from .flight_log import LOG_FILES, FlightLogger, nan3
 from .mavlink import codec, connstr
-from .mavlink.errors import ControllerFault, DecodeError, LinkLost, MavlinkError, SessionError
+from .mavlink.errors import ControllerFault, LinkLost, MavlinkError, SessionError
 from .mavlink.session import Command, Session
-from .mavlink.timesync import SampleClock, TimeBase
 from .mavlink.tlog import TlogWriter
 from .params import Params, load as load_params
+from .telemetry import Telemetry, VelocityTrack
+
+__all__ = ["Flight", "FlightConfig", "FlightConfigError", "FlightResult", "Phase", "SetpointKind",
+           "VelocityTrack", "fly"]
 
 log = logging.getLogger("mavctl.fly")
 
 MSG_ATTITUDE = 30
 MSG_ODOMETRY = 331
 LANDED_ON_GROUND = 1
+LEAD_REQUEST_EVERY = 10         # control steps between two lead (TIMESYNC) requests
 
 
 class Phase(enum.IntEnum):          # the "phase" column of flight.csv
@@ -58,47 +64,6 @@ class Phase(enum.IntEnum):          # the "phase" column of flight.csv
     LAND = 6
     DISARM = 7
     DONE = 8
-
-
-class SetpointKind(enum.Enum):
-    ATTITUDE = "attitude"
-    TORQUE = "torque"
-
-
-EXTRA_COLUMNS = ("t_vehicle", "phase", "phi_meas", "theta_meas", "psi_meas",
-                 "vx_meas", "vy_meas", "vz_meas", "late_s", "compute_s")
-CSV_COLUMNS = COLUMNS + EXTRA_COLUMNS
-
-
-class VelocityTrack:
-    """The vehicle's current velocity at the control step's time.
-
-    Eq. 8 differentiates the velocity (d_hat = Z + L v), so a sample a few
-    milliseconds older than the step looks like a disturbance of L a dt.
-    sim-bridge sends ODOMETRY at the ATTITUDE instants; a vehicle that does not
-    (a real PX4) gets its newest sample carried to the step's time along the
-    slope of the last two, at most `max_gap_s` ahead."""
-
-    def __init__(self, max_gap_s: float = 0.05):
-        self.max_gap_s = max_gap_s
-        self.prev = None           # (t, v) before the newest
-        self.last = None           # newest (t, v)
-
-    def add(self, t_s: float, vel) -> None:
-        v = np.asarray(vel, dtype=float)
-        if self.last is not None and t_s <= self.last[0]:
-            return                 # older than the newest: not used
-        self.prev, self.last = self.last, (float(t_s), v)
-
-    def at(self, t_s: float):
-        if self.last is None:
-            return None
-        t1, v1 = self.last
-        gap = t_s - t1
-        if abs(gap) < 1e-4 or self.prev is None or gap < 0:
-            return v1
-        t0, v0 = self.prev
-        return v1 + min(gap, self.max_gap_s) * (v1 - v0) / (t1 - t0)
 
 
 class FlightConfigError(ValueError):
@@ -128,6 +93,7 @@ class FlightConfig:
     settle_s: float | None = None         # default: the params file's scenario.settle
     seed: int | None = None               # the simulator's seed, recorded only
     report: bool = True
+    force: bool = False                   # write into an --out that already holds a flight
 
 
 @dataclass
@@ -238,11 +204,11 @@ class Climb(Reference):
         return RefPoint(self.a + p * d, dp * d, ddp * d, self.yaw)
 
 
-def _nan3():
-    return (math.nan,) * 3
-
-
 class Flight:
+    """The session phases of one flight (module docstring).  Its rooms:
+    Telemetry (the store), ControlStep (the laws and the setpoint),
+    FlightLogger (the logs, as they go) and Guard (the bounds)."""
+
     def __init__(self, cfg: FlightConfig, params: Params | None = None):
         if not cfg.rate_hz > 0 or cfg.rate_hz > 1000:
             raise FlightConfigError(f"--rate {cfg.rate_hz}: must be in (0, 1000] Hz")
@@ -262,27 +228,22 @@ class Flight:
         self.traj = load_trajectory(cfg.trajectory, self.params.scenario.yaw)
         self.settle = self.params.scenario.settle if cfg.settle_s is None else cfg.settle_s
         self.period = 1.0 / cfg.rate_hz
-        self.out = Path(cfg.out) if cfg.out else None
+        self.out = _out_dir(cfg.out, cfg.force) if cfg.out else None
         self._stop: str | None = None
-        self.clock = SampleClock(TimeBase.VEHICLE)            # control runs on vehicle time
-        # latest telemetry (paper frame)
-        self.att: codec.Attitude | None = None
-        self.vel: np.ndarray | None = None          # newest measured velocity (paper frame)
-        self.vel_track = VelocityTrack()
-        self.truth: dict = {}
-        self.sigma_true: dict = {}          # sample time (ms) -> true delay (s)
-        self.pending: list = []             # position samples not yet given to the observer
-        self.newest_sample_t = -math.inf
-        self.latest_sample: codec.PositionSample | None = None
-        self.meas = _nan3()
-        self.meas_t = math.nan
-        self.sig_true = math.nan
-        self.counts = {"position_samples": 0, "superseded": 0, "bad_messages": 0}
+        self.tel = Telemetry(lambda: self.session.target)
+        self.ctl = ControlStep(self.params, kd, cfg.setpoint)
+        self.guard = Guard.from_config(self.params.guard)
+        self.logger: FlightLogger | None = None
         self.stats = LoopStats()
         self.ending = Ending()
-        self.rows: list = []
+        self.rows = 0
+        self.true_settled_max = 0.0         # from the simulator's ground truth, when it sends it
         self._last_sp = None
         self.phase = Phase.PRESTREAM
+
+    @property
+    def att(self):
+        return self.tel.att
 
     # ------------------------------------------------------------ control
     def request_stop(self, reason: str) -> None:
@@ -290,110 +251,20 @@ class Flight:
         if self._stop is None:
             self._stop = reason
 
-    def _make_controller(self):
-        if self.cfg.setpoint is SetpointKind.TORQUE:
-            self.cascade = Cascade(self.params.controller, self.veh, self.kind)
-            self.outer = self.cascade.outer
-        else:
-            self.cascade = None
-            self.outer = OuterLoop(self.params.controller, self.veh, self.kind)
-
-    def _reset_controller(self, t: float) -> None:
-        pos = self.latest_sample.pos
-        vel = self.vel if self.vel is not None else np.zeros(3)
-        self._make_controller()
-        if self.cascade is not None:
-            self.cascade.reset(t, pos, self.att.euler, vel, self.att.euler_rates)
-        else:
-            self.outer.reset(t, pos, vel, self.att.euler)
-        self.newest_sample_t = -math.inf
-        self.pending = [self.latest_sample] + [s for s in self.pending if s.t_s > self.latest_sample.t_s]
-
-    def _feed_samples(self) -> None:
-        """Give the observer every waiting sample taken at or before its own time."""
-        t_obs = self.outer.t
-        ready = sorted((s for s in self.pending if s.t_s <= t_obs + 1e-9), key=lambda s: s.t_s)
-        self.pending = [s for s in self.pending if s.t_s > t_obs + 1e-9]
-        for s in ready:
-            if s.t_s <= self.newest_sample_t:
-                self.counts["superseded"] += 1
-                continue
-            if self.outer.add_position_sample(s.t_s, s.pos):
-                self.newest_sample_t = s.t_s
-                self.meas, self.meas_t = tuple(s.pos), s.t_s
-                self.sig_true = self.sigma_true.get(int(round(s.t_s * 1000)), math.nan)
-            else:
-                self.counts["superseded"] += 1
-
-    def _control(self, t: float, ref: RefPoint):
-        """One step of the laws; returns (setpoint, outer output, inner output or None)."""
-        self._feed_samples()
-        tgt = self.session.target
-        try:
-            if self.cascade is None:
-                o = self.outer.update(t, ref, self.att.euler, self.vel_track.at(t))
-                sp = codec.attitude_target(o.attitude_sp, o.thrust_n, self.veh.thrust_max_n,
-                                           int(round(t * 1000)), *tgt)
-                self.outer.commit(sp.thrust_n)             # the thrust really sent
-                return sp, o, None
-            U, o, i = self.cascade.update(t, ref, self.att.euler, self.att.euler_rates, self.vel_track.at(t))
-            sp = codec.actuator_target(U[:3], U[3], self.veh.torque_max_nm, self.veh.thrust_max_n,
-                                       int(round(t * 1e6)), *tgt)
-            self.cascade.inner.commit(sp.torque_nm)
-            self.cascade.outer.commit(sp.thrust_n)
-            return sp, o, i
-        except ControllerFault:
-            raise
-        except (ValueError, FloatingPointError, ArithmeticError) as e:
-            raise ControllerFault(f"{type(e).__name__}: {e}") from None
+    def _control(self, t: float, ref_at):
+        return self.ctl.step(t, ref_at, self.tel, self.session.target)
 
     def _neutral(self, t: float, thrust_norm: float = 0.0):
-        """Level attitude at the measured yaw (or zero torques) and a fixed thrust."""
-        tgt = self.session.target
-        thrust = thrust_norm * self.veh.thrust_max_n
-        if self.cfg.setpoint is SetpointKind.TORQUE:
-            return codec.actuator_target(np.zeros(3), thrust, self.veh.torque_max_nm, self.veh.thrust_max_n,
-                                         int(round(t * 1e6)), *tgt)
-        yaw = float(self.att.euler[2]) if self.att is not None else 0.0
-        return codec.attitude_target((0.0, 0.0, yaw), thrust, self.veh.thrust_max_n, int(round(t * 1000)), *tgt)
+        return self.ctl.neutral(t, self.tel.att, self.session.target, thrust_norm)
+
+    def _request_lead(self) -> None:
+        """A TIMESYNC stamped with the telemetry this setpoint answers."""
+        if self.stats.steps % LEAD_REQUEST_EVERY == 0 and self.tel.att is not None:
+            self.session.send(codec.timesync(*self.tel.lead.request(int(round(self.tel.att.t_s * 1e9)))))
 
     # ------------------------------------------------------------ messages
     def _handle(self, m) -> bool:
-        """Take one message; True if it is an ATTITUDE."""
-        t = m.get_type()
-        try:
-            if t == "ATTITUDE":
-                if self.session.target and (m.get_srcSystem(), m.get_srcComponent()) != self.session.target:
-                    return False
-                self.att = codec.decode_attitude(m)
-                return True
-            if t == "LOCAL_POSITION_NED":
-                s = codec.decode_local_position(m)
-                s = codec.PositionSample(self.clock.to_control(s.t_s), s.pos, s.vel)
-                self.counts["position_samples"] += 1
-                if self.latest_sample is None or s.t_s > self.latest_sample.t_s:
-                    self.latest_sample = s
-                self.pending.append(s)
-                if len(self.pending) > 200:            # samples far older than any use
-                    self.pending = self.pending[-200:]
-            elif t == "ODOMETRY":
-                od = codec.decode_odometry(m)
-                self.vel = od.vel
-                self.vel_track.add(self.clock.to_control(od.t_s), od.vel)
-            elif t in ("DEBUG_FLOAT_ARRAY", "NAMED_VALUE_FLOAT"):
-                for tr in codec.decode_truth(m):
-                    if tr.name == "GT_SIGMA":
-                        self.sigma_true[int(round(tr.t_s * 1000))] = float(tr.value[0])
-                        if len(self.sigma_true) > 500:
-                            for k in sorted(self.sigma_true)[:250]:
-                                del self.sigma_true[k]
-                    else:
-                        self.truth[tr.name] = tr.value
-        except DecodeError as e:
-            self.counts["bad_messages"] += 1
-            if self.counts["bad_messages"] <= 5:
-                log.warning("ignored a message: %s", e)
-        return False
+        return self.tel.handle(m)
 
     def _wait_attitude(self, t_next: float | None) -> None:
         """Read until an ATTITUDE at or after t_next (vehicle time), then take
@@ -430,17 +301,14 @@ class Flight:
     # ------------------------------------------------------------ flight
     def run(self) -> FlightResult:
         wall0 = time.monotonic()
-        tlog = None
-        if self.out is not None:
-            self.out.mkdir(parents=True, exist_ok=True)
-            tlog = TlogWriter(self.out / "flight.tlog")
-        self.session = Session(self.endpoint, self.cfg.target, tlog)
+        self.session = Session(self.endpoint, self.cfg.target, None)
         fly_wall = [math.nan, math.nan]
         try:
             self.session.open()
             tgt = self.session.wait_heartbeat(self.cfg.timeout_s)    # NoHeartbeat: exit 2
             log.info("connected to system %d component %d (%s)", tgt[0], tgt[1],
                      self.session.state.status.mode_name)
+            self._open_logs()                  # only now that the link is up
             self._rates()
             self._loop(fly_wall)
         except LinkLost as e:
@@ -451,15 +319,42 @@ class Flight:
             self._abort_before_flight()
         finally:
             self.session.close()
-            if tlog is not None:
-                tlog.close()
+            if self.session.tlog is not None:
+                self.session.tlog.close()
+            if self.logger is not None:
+                self.logger.close()
+        self._check_truth()
         wall = time.monotonic() - wall0
         loop = self.stats.summary(self.cfg.rate_hz)
         code = 0 if self.ending.ok else 1
         res = FlightResult(self.out, self.ending, loop, wall, fly_wall[1] - fly_wall[0], code)
-        if self.out is not None:
-            self._write(res)
+        if self.logger is not None:
+            self.logger.info(self._info(res))
         return res
+
+    def _open_logs(self) -> None:
+        if self.out is None:
+            return
+        if str(self.out) != str(self.cfg.out):
+            log.warning("--out %s already holds a flight: this one goes to %s (--force overwrites)",
+                        self.cfg.out, self.out)
+        try:
+            self.out.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise FlightConfigError(f"--out {self.cfg.out}: cannot create it: {e.strerror}") from None
+        self.session.tlog = TlogWriter(self.out / "flight.tlog")
+        self.logger = FlightLogger(self.out)
+        self.logger.info(self._info(None))
+
+    def _check_truth(self) -> None:
+        """A flight whose true settled error (the simulator's ground truth)
+        exceeded the guard's bound did not complete, whatever the estimate said."""
+        bound = self.params.guard.max_error
+        if self.ending.ok and self.true_settled_max > bound:
+            self.ending.reason = "diverged"
+            self.ending.detail = (f"true tracking error {self.true_settled_max:.3f} m after {self.settle:g} s "
+                                  f"exceeds guard.max_error = {bound:g} m")
+            log.warning("ending the flight: %s (%s)", self.ending.reason, self.ending.detail)
 
     def _rates(self) -> None:
         """ATTITUDE and ODOMETRY at the control rate; streams the client does not
@@ -536,7 +431,7 @@ class Flight:
                     return
                 self.phase, t_phase, cmd = Phase.HOLD, tv, s.set_mode_command("hold")
                 self.ending.actions.append("asked for Hold")
-                hold_ref = self._hold_ref()
+                hold_ref = self.ctl.hold_ref(self.att)
 
             sp = o = i = None
             ph = self.phase
@@ -556,29 +451,37 @@ class Flight:
                         cmd = s.arm_command(True)
                         self.phase = Phase.ARM
                     elif cmd.done:
-                        self._reset_controller(tv)
+                        self.ctl.reset(tv, self.tel)
                         r0 = self.traj.at(0.0)
-                        climb = Climb(self.latest_sample.pos, r0.pos, float(self.att.euler[2]),
+                        climb = Climb(self.tel.latest_sample.pos, r0.pos, float(self.att.euler[2]),
                                       cfg.climb_speed_m_s, cfg.hover_s, tv)
                         log.info("armed; climbing to (%.2f, %.2f, %.2f) m in %.1f s", *r0.pos, climb.T)
                         self.phase = Phase.CLIMB
-                        sp, o, i = self._control(tv, climb.at(tv))
+                        sp, o, i = self._control(tv, climb.at)
                 elif ph is Phase.CLIMB:
-                    sp, o, i = self._control(tv, climb.at(tv))
+                    sp, o, i = self._control(tv, climb.at)
                     if tv >= climb.end_t - 1e-9:
                         t0 = tv
+                        self.guard.start(tv)
                         fly_wall[0] = time.monotonic()
                         log.info("flying %s with %s (%s setpoints) for %g s", self.traj.name,
                                  self.kind.name, cfg.setpoint.value, cfg.duration_s)
                         self.phase = Phase.FLY
                 elif ph is Phase.FLY:
-                    sp, o, i = self._control(tv, self.traj.at(tv - t0))
-                    if tv - t0 >= cfg.duration_s - 1e-9:
+                    sp, o, i = self._control(tv, lambda t: self.traj.at(t - t0))
+                    breach = self._watch(tv, o, t0)
+                    if breach is not None:
+                        fly_wall[1] = time.monotonic()
+                        self._end("diverged", str(breach))
+                        self.phase, t_phase, cmd = Phase.HOLD, tv, s.set_mode_command("hold")
+                        self.ending.actions.append("asked for Hold (guard)")
+                        hold_ref = None
+                    elif tv - t0 >= cfg.duration_s - 1e-9:
                         fly_wall[1] = time.monotonic()
                         self._end("completed", f"{cfg.duration_s:g} s of {self.traj.name}")
                         self.phase, t_phase, cmd = Phase.HOLD, tv, s.set_mode_command("hold")
                         self.ending.actions.append("asked for Hold")
-                        hold_ref = self._hold_ref()
+                        hold_ref = self.ctl.hold_ref(self.att)
                 elif ph is Phase.HOLD:
                     sp, o, i = self._control_or_hover(tv, hold_ref)
                     if cmd.done and tv - t_phase >= cfg.hold_s:
@@ -629,6 +532,7 @@ class Flight:
             if sp is None:
                 sp = self._neutral(tv)
             s.send(sp.msg)
+            self._request_lead()
             self._last_sp = sp
             now = s.wall()
             self.stats.steps += 1
@@ -672,16 +576,19 @@ class Flight:
         r = self.session.refusal(c)
         self.ending.refused.append({"command": r.command, "result": r.result, "reason": r.reason})
 
-    def _hold_ref(self):
-        p = self.outer.obs.pos.copy() if self.kind.delay_observer else np.asarray(self.outer.raw_pos)
-        if not np.all(np.isfinite(p)):
-            return None
-        return RefPoint(p, np.zeros(3), np.zeros(3), float(self.att.euler[2]))
+    def _watch(self, tv: float, o, t0: float):
+        """The guard's look at this step: estimated error against the
+        reference, measured tilt, the delay observer's innovation."""
+        ref = self.traj.at(tv + self.ctl.lead_s - t0)
+        err = self.ctl.position_estimate() - ref.pos
+        phi, theta = float(self.att.euler[0]), float(self.att.euler[1])
+        innov = o.observer.innovation if self.kind.delay_observer else None
+        return self.guard.update(tv, err, tilt_of(phi, theta), innov)
 
     def _control_or_hover(self, tv, ref):
         if ref is None:
             return self._neutral(tv, self.veh.hover_thrust_norm), None, None
-        return self._control(tv, ref)
+        return self._control(tv, lambda t: ref)
 
     def _landed(self) -> bool:
         st = self.session.state
@@ -689,9 +596,9 @@ class Flight:
             return True
         if st.landed_state is not None:
             return st.landed_state == LANDED_ON_GROUND
-        gt = self.truth.get("GT_POS")
-        z = gt[2] if gt is not None else (self.latest_sample.pos[2] if self.latest_sample else math.nan)
-        return z < 0.05 and (self.vel is None or abs(self.vel[2]) < 0.1)
+        gt = self.tel.truth.get("GT_POS")
+        z = gt[2] if gt is not None else (self.tel.latest_sample.pos[2] if self.tel.latest_sample else math.nan)
+        return z < 0.05 and (self.tel.vel is None or abs(self.tel.vel[2]) < 0.1)
 
     def _ready(self, tv: float, t_stream0: float) -> bool:
         """Health and position check, and enough setpoints streamed."""
@@ -699,7 +606,7 @@ class Flight:
             return False
         st = self.session.state
         missing = []
-        if self.latest_sample is None:
+        if self.tel.latest_sample is None:
             missing.append("a position (LOCAL_POSITION_NED)")
         if st.sensors_present is not None and st.sensors_health is not None:
             bad = st.sensors_present & ~st.sensors_health & (1 | 2 | 32)   # gyro, accel, GPS
@@ -714,63 +621,84 @@ class Flight:
 
     # ------------------------------------------------------------ logs
     def _row(self, tv, t, ph, sp, o, i, compute_s) -> None:
-        tr = self.truth
-        g = lambda k: tuple(tr[k]) if k in tr else _nan3()   # noqa: E731
+        tel, ctl = self.tel, self.ctl
+        g = tel.truth3
         att = self.att
-        vel = tuple(self.vel) if self.vel is not None else _nan3()
+        vel = tuple(tel.vel) if tel.vel is not None else nan3()
         if self.kind.delay_observer:
             sig = o.observer.sigma_s
         else:
-            sig = tv - self.meas_t if math.isfinite(self.meas_t) else math.nan
+            sig = tv - ctl.meas_t if math.isfinite(ctl.meas_t) else math.nan
         if i is not None:
             d_att, S_att = tuple(i.d_hat), tuple(i.law.S)
             U = (*sp.torque_nm, sp.thrust_n)
         else:
-            d_att, S_att = _nan3(), _nan3()
+            d_att, S_att = nan3(), nan3()
             U = (math.nan, math.nan, math.nan, sp.thrust_n)
         ref = (self.traj.at(t) if ph is Phase.FLY else None)
         rp = (*ref.pos, ref.yaw) if ref is not None else (math.nan,) * 4
-        self.rows.append((
-            t, *g("GT_POS"), *g("GT_ATT"), *g("GT_VEL"),
+        gt_pos = g("GT_POS")
+        if ref is not None and t >= self.settle and all(math.isfinite(v) for v in gt_pos):
+            self.true_settled_max = max(self.true_settled_max,
+                                        float(np.max(np.abs(np.asarray(gt_pos) - ref.pos))))
+        if self.logger is None:
+            self.rows += 1
+            return
+        self.logger.row((
+            t, *gt_pos, *g("GT_ATT"), *g("GT_VEL"),
             *rp, *o.attitude_sp, o.thrust_n,
-            *self.meas, sig, self.sig_true,
+            *ctl.meas, sig, ctl.sig_true,
             *o.observer.pos, *o.observer.vel,
             *g("GT_DATT"), *g("GT_DPOS"), *d_att, *o.d_hat,
             *S_att, *o.law.S_hat, *U,
-            tv, int(ph), *att.euler, *vel, float(self.stats.late[-1]) if self.stats.late else 0.0, compute_s))
+            tv, int(ph), *att.euler, *vel, float(self.stats.late[-1]) if self.stats.late else 0.0, compute_s,
+            ctl.lead_s))
+        self.rows += 1
 
-    def _write(self, res: FlightResult) -> None:
-        out = self.out
-        with open(out / "flight.csv", "w", newline="") as f:
-            w = csv.writer(f)
-            w.writerow(CSV_COLUMNS)
-            for r in self.rows:
-                w.writerow([f"{v:.9g}" if isinstance(v, float) else v for v in r])
+    def _info(self, res: FlightResult | None) -> dict:
+        s = self.session
         info = {
             "config": {k: (v.value if isinstance(v, enum.Enum) else v) for k, v in asdict(self.cfg).items()},
             "controller": self.kind.name, "delay_observer": self.kind.delay_observer,
             "trajectory": self.traj.name, "settle_s": self.settle,
-            "vehicle": {"system": self.session.target[0] if self.session.target else None,
-                        "component": self.session.target[1] if self.session.target else None},
-            "ending": asdict(self.ending), "loop": res.loop,
-            "wall_s": res.wall_s, "fly_wall_s": res.fly_wall_s,
-            "timesync": {"offset_s": self.session.sync.offset_s,
-                         "rtt_s": (self.session.sync.rtt_ns or math.nan) * 1e-9,
-                         "samples": self.session.sync.samples, "time_base": self.clock.base.value},
-            "messages": {"rx": self.session.rx, "tx": self.session.tx, "bad": self.session.bad,
-                         **self.counts},
+            "vehicle": {"system": s.target[0] if s.target else None,
+                        "component": s.target[1] if s.target else None},
+            "ending": asdict(self.ending),
+            "guard": {"bounds": asdict(self.params.guard), "worst": self.guard.worst,
+                      "true_settled_max_m": self.true_settled_max},
+            "lead": {"lead_s": self.tel.lead.lead_s, "samples": self.tel.lead.samples,
+                     "about": "TIMESYNC tc1 - ts1 with ts1 the stamp of the telemetry a setpoint answers"},
+            "messages": {"rx": s.rx, "tx": s.tx, "bad": s.bad, **self.tel.counts},
         }
-        (out / "flight.json").write_text(json.dumps(info, indent=2, default=_json_default) + "\n")
+        if res is None:
+            info["ending"]["reason"] = info["ending"]["reason"] or "in flight (or killed)"
+        else:
+            info.update({"loop": res.loop, "wall_s": res.wall_s, "fly_wall_s": res.fly_wall_s,
+                         "exit_code": res.exit_code})
+        return info
 
 
-def _json_default(v):
-    if isinstance(v, (np.floating, np.integer)):
-        return v.item()
-    if isinstance(v, np.ndarray):
-        return v.tolist()
-    if isinstance(v, Path):
-        return str(v)
-    return str(v)
+def _holds_flight(p: Path) -> bool:
+    return p.is_dir() and any((p / f).exists() for f in LOG_FILES)
+
+
+def _out_dir(out: str, force: bool) -> Path:
+    """--out: a directory that holds no flight yet.  One that does is never
+    overwritten unless --force: the flight goes to the next free numbered
+    directory beside it (out/fly.2, out/fly.3, ...).  A file or an unwritable
+    place is refused before anything is opened."""
+    p = Path(out)
+    if p.exists() and not p.is_dir():
+        raise FlightConfigError(f"--out {out}: exists and is not a directory")
+    if _holds_flight(p) and not force:
+        n = 2
+        while _holds_flight(Path(f"{out}.{n}")) or Path(f"{out}.{n}").is_file():
+            n += 1
+        p = Path(f"{out}.{n}")
+    parent = p if p.exists() else next((q for q in p.parents if q.exists()), Path("."))
+    if not os.access(parent, os.W_OK):
+        raise FlightConfigError(f"--out {out}: {parent} is not writable")
+    return p
 
 
 def fly(cfg: FlightConfig) -> FlightResult:

@@ -1,9 +1,18 @@
-"""Subcommands `fly`, `report` and `demo` of the mavctl command line."""
+"""Subcommands `fly`, `report` and `demo` of the mavctl command line.
+
+Every argument is checked before anything connects or starts: numbers are
+finite and within the bounds below, the parameter file, the trajectory and the
+connection string are read and checked, and `--out` is created (or found to
+be a writable directory).  A bad one raises UsageError / ParamError /
+FlightConfigError, which `mavctl` prints as one line with exit status 2.
+"""
 
 from __future__ import annotations
 
 import argparse
 import logging
+import math
+import os
 import signal
 import sys
 from pathlib import Path
@@ -11,24 +20,123 @@ from pathlib import Path
 from .control.reference import BUILTIN
 
 DEMO_PORT = 14541
+DAY_S = 86400.0                 # longest flight or settle time accepted
+MAX_WAIT_S = 3600.0             # longest --timeout / --link-timeout
+MAX_PRESTREAM_S = 60.0
+RATE_HZ = (1.0, 1000.0)         # --rate
+MAX_ABS_TRAJECTORY = 1e6        # largest |value| in a trajectory CSV (m, rad, s)
+SEED_MAX = 2 ** 63 - 1
+
+
+class UsageError(Exception):
+    """A user mistake; str() is the line to print (`mavctl` exits with status 2)."""
+
+
+def number(lo: float, hi: float, unit: str = "", lo_open: bool = False):
+    """An argparse type: a finite number in [lo, hi], or (lo, hi] with lo_open."""
+    interval = f"{'(' if lo_open else '['}{lo:g}, {hi:g}]{' ' + unit if unit else ''}"
+
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+        if not math.isfinite(v):
+            raise argparse.ArgumentTypeError(f"{text!r} is not a finite number (must be in {interval})")
+        if v < lo or (lo_open and v == lo) or v > hi:
+            raise argparse.ArgumentTypeError(f"{text!r} is out of range (must be in {interval})")
+        return v
+    parse.__name__ = "number"
+    return parse
+
+
+def integer(lo: int, hi: int, what: str = "an integer"):
+    """An argparse type: an integer in [lo, hi]."""
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not {what}") from None
+        if not lo <= v <= hi:
+            raise argparse.ArgumentTypeError(f"{text!r} is out of range (must be in [{lo}, {hi}])")
+        return v
+    parse.__name__ = "integer"
+    return parse
+
+
+def seconds(hi: float, allow_zero: bool = False):
+    return number(0.0, hi, "s", lo_open=not allow_zero)
+
+
+seed_arg = integer(0, SEED_MAX)
+port_arg = integer(1, 65535, "a port number")
 
 
 def _target(text: str):
     try:
         a, b = text.split(",") if "," in text else text.split("/")
-        return int(a), int(b)
+        sysid, compid = int(a), int(b)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r}: expected SYSTEM,COMPONENT, e.g. 1,1") from None
+    if not (0 <= sysid <= 255 and 0 <= compid <= 255):
+        raise argparse.ArgumentTypeError(f"{text!r}: SYSTEM and COMPONENT must be in [0, 255]")
+    return sysid, compid
 
 
-def _positive(text: str) -> float:
+def prepare_out(path, option: str = "--out") -> Path:
+    """Create the output directory (or check an existing one is writable)."""
+    out = Path(path)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"{option} {path}: exists and is not a directory")
     try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not v > 0:
-        raise argparse.ArgumentTypeError(f"{text!r} must be positive")
-    return v
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise UsageError(f"{option} {path}: cannot create the directory: {e.strerror or e}") from None
+    if not os.access(out, os.W_OK | os.X_OK):
+        raise UsageError(f"{option} {path}: the directory is not writable")
+    return out
+
+
+def check_trajectory(spec: str, yaw: float = 0.0) -> None:
+    """A trajectory CSV is a readable UTF-8 text file of sane finite numbers."""
+    if spec in BUILTIN:
+        return
+    path = Path(spec)
+    if path.is_dir():
+        raise UsageError(f"--trajectory {spec}: is a directory, not a CSV file")
+    if path.exists():
+        try:
+            data = path.read_bytes()
+        except OSError as e:
+            raise UsageError(f"--trajectory {spec}: cannot read: {e.strerror or e}") from None
+        try:
+            data.decode("utf-8")
+        except UnicodeDecodeError:
+            raise UsageError(f"--trajectory {spec}: not a text file (not UTF-8)") from None
+        if b"\0" in data:
+            raise UsageError(f"--trajectory {spec}: not a text file (contains NUL bytes)")
+    import numpy as np
+    from .fly import load_trajectory
+    ref = load_trajectory(spec, yaw)             # FlightConfigError: one line
+    for name in ("t", "p", "psi"):               # the columns of a Table
+        a = getattr(ref, name, None)
+        if a is not None and np.size(a):
+            big = float(np.max(np.abs(a)))
+            if not big <= MAX_ABS_TRAJECTORY:
+                raise UsageError(f"--trajectory {spec}: values must be within +-{MAX_ABS_TRAJECTORY:g} "
+                                 f"(got {big:g})")
+
+
+def check_flight(args, connect: str | None = None) -> None:
+    """Everything a flight needs, checked before anything connects or starts."""
+    from .params import load as load_params
+    params = load_params(args.params)            # ParamError: one line
+    check_trajectory(args.trajectory, params.scenario.yaw)
+    if connect is not None:
+        from .mavlink import connstr
+        connstr.parse(connect)                   # ConnectionStringError: one line
+    if args.out:
+        prepare_out(args.out)
 
 
 def _flight_args(p: argparse.ArgumentParser, demo: bool = False) -> None:
@@ -38,19 +146,20 @@ def _flight_args(p: argparse.ArgumentParser, demo: bool = False) -> None:
                             "tcp:HOST:PORT, udpin://HOST:PORT, serial:///dev/ttyX:BAUD or /dev/ttyX,BAUD "
                             "(default udp:127.0.0.1:14550, where PX4 SITL and sim-bridge send)")
         p.add_argument("--target", type=_target, default=None, help="SYSTEM,COMPONENT (default: from the heartbeat)")
-        p.add_argument("--timeout", type=_positive, default=10.0, help="s to wait for the first heartbeat")
+        p.add_argument("--timeout", type=seconds(MAX_WAIT_S), default=10.0, help="s to wait for the first heartbeat")
     p.add_argument("--params", default="params/paper.toml")
     p.add_argument("--trajectory", default="infinity",
                    help=f"{', '.join(BUILTIN)} or a CSV of t, x, y, z, psi (paper frame)")
     p.add_argument("--controller", default="c4", choices=("c1", "c2", "c3", "c4"))
-    p.add_argument("--duration", type=_positive, default=60.0, help="s of trajectory")
-    p.add_argument("--rate", type=_positive, default=100.0, help="control rate, Hz")
+    p.add_argument("--duration", type=seconds(DAY_S), default=60.0, help="s of trajectory (at most 24 h)")
+    p.add_argument("--rate", type=number(*RATE_HZ, "Hz"), default=100.0, help="control rate, Hz (1-1000)")
     p.add_argument("--setpoint", default="attitude", choices=("attitude", "torque"))
     p.add_argument("--no-delay-observer", action="store_true",
                    help="feed the raw delayed positions into the position law (baseline)")
-    p.add_argument("--link-timeout", type=_positive, default=3.0, help="s without heartbeat = link lost")
-    p.add_argument("--prestream", type=float, default=1.0, help="s of setpoints before OFFBOARD")
-    p.add_argument("--settle", type=float, default=None, help="s left out of max_abs_error_settled")
+    p.add_argument("--link-timeout", type=seconds(MAX_WAIT_S), default=3.0, help="s without heartbeat = link lost")
+    p.add_argument("--prestream", type=seconds(MAX_PRESTREAM_S, allow_zero=True), default=1.0,
+                   help="s of setpoints before OFFBOARD (0-60)")
+    p.add_argument("--settle", type=seconds(DAY_S, allow_zero=True), default=None, help="s left out of max_abs_error_settled")
     p.add_argument("--out", default="out/demo" if demo else "out/fly", help="directory for logs and report")
     p.add_argument("--no-report", action="store_true")
     p.add_argument("-v", "--verbose", action="store_true")
@@ -125,13 +234,14 @@ def run_flight(cfg) -> int:
 
 
 def _fly(args) -> int:
+    check_flight(args, args.connect)
     _logging(args)
     return run_flight(_config(args, args.connect))
 
 
 def _report(args) -> int:
     from . import metrics, report
-    doc = report.build(Path(args.dir), figures=not args.no_figures)
+    doc = report.build(Path(args.dir), figures=not args.no_figures)     # ReportError: one line
     print(metrics.summary(doc))
     print(f"\nerrors against {doc['errors_against']}; wrote {Path(args.dir) / 'metrics.json'}, "
           f"{Path(args.dir) / 'report.md'}")
@@ -140,9 +250,9 @@ def _report(args) -> int:
 
 def _demo(args) -> int:
     from .mavlink import simulator
+    check_flight(args)
     _logging(args)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = prepare_out(args.out)
     with simulator.start(args.params, port=args.port, seed=args.seed, lockstep=not args.real_time,
                          log_path=out / "sim_bridge.log") as sim:
         code = run_flight(_config(args, sim.connect, seed=args.seed))
@@ -162,7 +272,7 @@ def add_commands(sub) -> None:
 
     d = sub.add_parser("demo", help="start the built-in simulator and fly the paper's infinity with c4")
     _flight_args(d, demo=True)
-    d.add_argument("--port", type=int, default=DEMO_PORT, help="UDP port the client listens on")
-    d.add_argument("--seed", type=int, default=1)
+    d.add_argument("--port", type=port_arg, default=DEMO_PORT, help="UDP port the client listens on")
+    d.add_argument("--seed", type=seed_arg, default=1)
     d.add_argument("--real-time", action="store_true", help="run the simulator in real time, not lockstep")
     d.set_defaults(func=_demo)

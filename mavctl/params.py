@@ -51,57 +51,60 @@ NONNEG = dict(lo=0.0)
 
 SCHEMA: tuple[Spec, ...] = (
     # vehicle: eq. 1 and eq. 2
-    Spec("vehicle.mass", "VEH_MASS", "kg", "float", **POS, desc="total mass m"),
-    Spec("vehicle.gravity", "VEH_GRAVITY", "m/s^2", "float", **POS, desc="gravity g"),
-    Spec("vehicle.arm_length", "VEH_ARM", "m", "float", **POS, desc="rotor-to-centre distance l"),
-    Spec("vehicle.inertia", "VEH_INERTIA", "kg*m^2", "vec3", **POS, desc="I1, I2, I3"),
-    Spec("vehicle.drag_rot", "VEH_DRAG_ROT", "N*s/rad", "vec3", **NONNEG, desc="k1..k3 (eq. 1 uses k*l)"),
-    Spec("vehicle.drag_lin", "VEH_DRAG_LIN", "N*s/m", "vec3", **NONNEG, desc="k4..k6"),
-    Spec("vehicle.k_thrust", "VEH_KT", "N/(rad/s)^2", "float", **POS, desc="thrust coefficient kT (eq. 2)"),
-    Spec("vehicle.k_torque", "VEH_KM", "N*m/(rad/s)^2", "float", **POS, desc="rotor drag torque coefficient kM (eq. 2)"),
-    Spec("vehicle.omega_max", "VEH_W_MAX", "rad/s", "float", **POS, desc="rotor speed limit"),
-    # outer loop: eq. 39-41
-    Spec("position.lambda", "PSMC_LAM", "1/s", "vec3", **POS, desc="sliding surface slope lambda_j (eq. 39)"),
-    Spec("position.K", "PSMC_K", "1/s", "vec3", **POS, desc="reaching gain K_j (eq. 41)"),
+    Spec("vehicle.mass", "VEH_MASS", "kg", "float", **POS, hi=1000.0, desc="total mass m"),
+    Spec("vehicle.gravity", "VEH_GRAVITY", "m/s^2", "float", **POS, hi=100.0, desc="gravity g"),
+    Spec("vehicle.arm_length", "VEH_ARM", "m", "float", **POS, hi=10.0, desc="rotor-to-centre distance l"),
+    Spec("vehicle.inertia", "VEH_INERTIA", "kg*m^2", "vec3", **POS, hi=1000.0, desc="I1, I2, I3"),
+    Spec("vehicle.drag_rot", "VEH_DRAG_ROT", "N*s/rad", "vec3", **NONNEG, hi=100.0, desc="k1..k3 (eq. 1 uses k*l)"),
+    Spec("vehicle.drag_lin", "VEH_DRAG_LIN", "N*s/m", "vec3", **NONNEG, hi=100.0, desc="k4..k6"),
+    Spec("vehicle.k_thrust", "VEH_KT", "N/(rad/s)^2", "float", **POS, hi=1.0, desc="thrust coefficient kT (eq. 2)"),
+    Spec("vehicle.k_torque", "VEH_KM", "N*m/(rad/s)^2", "float", **POS, hi=1.0, desc="rotor drag torque coefficient kM (eq. 2)"),
+    Spec("vehicle.omega_max", "VEH_W_MAX", "rad/s", "float", **POS, hi=1e5, desc="rotor speed limit"),
+    # outer loop: eq. 39-41.  Upper bounds on gains (SI): surface slopes and
+    # reaching gains (poles of the error dynamics) <= 100 1/s, observer gains
+    # <= 1000 1/s, filter bandwidths <= 1000 rad/s: far above what a quadrotor
+    # at 100 Hz can use (eq. 8 stepped at dt needs L dt < 2), and finite.
+    Spec("position.lambda", "PSMC_LAM", "1/s", "vec3", **POS, hi=100.0, desc="sliding surface slope lambda_j (eq. 39)"),
+    Spec("position.K", "PSMC_K", "1/s", "vec3", **POS, hi=100.0, desc="reaching gain K_j (eq. 41)"),
     Spec("position.max_tilt", "PSMC_TILT_MAX", "rad", "float", lo=0.0, hi=math.pi / 2, lo_open=True, hi_open=True,
          desc="largest tilt the position law may ask for"),
-    Spec("position.uz_min", "PSMC_UZ_MIN", "m/s^2", "float", **POS, desc="lower bound on U_z (eq. 4 needs U_z > 0)"),
-    Spec("position_dob.L", "PDOB_L", "1/s", "vec3", **POS, desc="position disturbance observer gain L_j (eq. 8)"),
+    Spec("position.uz_min", "PSMC_UZ_MIN", "m/s^2", "float", **POS, hi=100.0, desc="lower bound on U_z (eq. 4 needs U_z > 0)"),
+    Spec("position_dob.L", "PDOB_L", "1/s", "vec3", **POS, hi=1000.0, desc="position disturbance observer gain L_j (eq. 8)"),
     # delay observer: eq. 17-20
-    Spec("delay_observer.kn", "DOBS_KN", "1/s", "vec3", **POS, default="derived",
+    Spec("delay_observer.kn", "DOBS_KN", "1/s", "vec3", **POS, hi=100.0, default="derived",
          desc="pole kn of eq. 20: k1 = 2 kn, k2 = kn^2"),
-    Spec("delay_observer.k1", "DOBS_K1", "1/s", "vec3", default="derived", desc="k_1j of eq. 18 (instead of kn)"),
-    Spec("delay_observer.k2", "DOBS_K2", "1/s^2", "vec3", default="derived", desc="k_2j of eq. 18 (instead of kn)"),
+    Spec("delay_observer.k1", "DOBS_K1", "1/s", "vec3", hi=200.0, default="derived", desc="k_1j of eq. 18 (instead of kn)"),
+    Spec("delay_observer.k2", "DOBS_K2", "1/s^2", "vec3", hi=1e4, default="derived", desc="k_2j of eq. 18 (instead of kn)"),
     Spec("delay_observer.kv", "DOBS_KV", "1/s", "vec3", lo=0.0, hi=100.0, default=0.0,
          desc="gain on the current-velocity innovation (0: eq. 18 as printed; a departure)"),
     Spec("delay_observer.kb", "DOBS_KB", "1/s", "vec3", lo=0.0, hi=10.0, default=0.0,
          desc="gain of the velocity-bias estimate from the delayed innovation (0: none)"),
-    Spec("delay_observer.max_delay", "DOBS_DLY_MAX", "s", "float", **NONNEG,
+    Spec("delay_observer.max_delay", "DOBS_DLY_MAX", "s", "float", **NONNEG, hi=60.0,
          desc="largest measurement age the observer must handle (nabla of eq. 16)"),
     # inner loop: eq. 28-31
-    Spec("attitude.lambda", "ASMC_LAM", "1/s", "vec3", **POS, desc="surface gain lambda_i (eq. 28)"),
-    Spec("attitude.K", "ASMC_K", "1/s", "vec3", **POS, desc="reaching gain K_i (eq. 31)"),
-    Spec("attitude.eta", "ASMC_ETA", "rad/s^2", "vec3", **POS, desc="switching gain eta_i (eq. 31)"),
-    Spec("attitude.p", "ASMC_P", "", "int", desc="numerator p of p/q (eq. 30), positive odd, p < q"),
-    Spec("attitude.q", "ASMC_Q", "", "int", desc="denominator q of p/q (eq. 30), positive odd"),
+    Spec("attitude.lambda", "ASMC_LAM", "1/s", "vec3", **POS, hi=100.0, desc="surface gain lambda_i (eq. 28)"),
+    Spec("attitude.K", "ASMC_K", "1/s", "vec3", **POS, hi=100.0, desc="reaching gain K_i (eq. 31)"),
+    Spec("attitude.eta", "ASMC_ETA", "rad/s^2", "vec3", **POS, hi=100.0, desc="switching gain eta_i (eq. 31)"),
+    Spec("attitude.p", "ASMC_P", "", "int", lo=1, hi=99, desc="numerator p of p/q (eq. 30), positive odd, p < q"),
+    Spec("attitude.q", "ASMC_Q", "", "int", lo=1, hi=99, desc="denominator q of p/q (eq. 30), positive odd"),
     Spec("attitude.varsigma", "ASMC_VSIG", "rad", "float", lo=0.0, hi=1.0, lo_open=True, hi_open=True,
          desc="exponent switch threshold varsigma (eq. 30)"),
-    Spec("attitude.delta", "ASMC_DELTA", "rad/s", "float", **POS, desc="tanh boundary layer Delta"),
-    Spec("attitude_dob.L", "ADOB_L", "1/s", "vec3", **POS, desc="attitude disturbance observer gain L_i (eq. 7)"),
-    Spec("command_filter.omega", "ACF_OMEGA", "rad/s", "vec3", **POS,
+    Spec("attitude.delta", "ASMC_DELTA", "rad/s", "float", **POS, hi=10.0, desc="tanh boundary layer Delta"),
+    Spec("attitude_dob.L", "ADOB_L", "1/s", "vec3", **POS, hi=1000.0, desc="attitude disturbance observer gain L_i (eq. 7)"),
+    Spec("command_filter.omega", "ACF_OMEGA", "rad/s", "vec3", **POS, hi=1000.0,
          desc="bandwidth of the filter giving the desired angles' derivatives"),
-    Spec("command_filter.zeta", "ACF_ZETA", "", "float", **POS, desc="damping of that filter"),
+    Spec("command_filter.zeta", "ACF_ZETA", "", "float", **POS, hi=10.0, desc="damping of that filter"),
     # scenario of section 4
     Spec("scenario.trajectory", "SCN_TRAJ", "", "str", default="infinity",
          choices=("circle", "infinity", "hover", "step"), desc="reference"),
-    Spec("scenario.duration", "SCN_DURATION", "s", "float", **POS, default=60.0, desc="flight time"),
+    Spec("scenario.duration", "SCN_DURATION", "s", "float", **POS, hi=86400.0, default=60.0, desc="flight time"),
     Spec("scenario.yaw", "SCN_YAW", "rad", "float", lo=-math.pi, hi=math.pi, default=math.pi / 3, desc="psi_d"),
-    Spec("scenario.dist_att", "SCN_DIST_ATT", "rad/s^2", "float", **NONNEG, default=0.1,
+    Spec("scenario.dist_att", "SCN_DIST_ATT", "rad/s^2", "float", **NONNEG, hi=100.0, default=0.1,
          desc="amplitude of d1..d3 = A sin t"),
-    Spec("scenario.dist_pos", "SCN_DIST_POS", "m/s^2", "float", **NONNEG, default=0.1,
+    Spec("scenario.dist_pos", "SCN_DIST_POS", "m/s^2", "float", **NONNEG, hi=100.0, default=0.1,
          desc="amplitude of d4..d6 = B cos t"),
-    Spec("scenario.delay_min", "SCN_DLY_MIN", "s", "float", **NONNEG, default=0.0, desc="smallest GPS delay"),
-    Spec("scenario.delay_max", "SCN_DLY_MAX", "s", "float", **NONNEG, default=1.0, desc="largest GPS delay"),
+    Spec("scenario.delay_min", "SCN_DLY_MIN", "s", "float", **NONNEG, hi=60.0, default=0.0, desc="smallest GPS delay"),
+    Spec("scenario.delay_max", "SCN_DLY_MAX", "s", "float", **NONNEG, hi=60.0, default=1.0, desc="largest GPS delay"),
     Spec("scenario.delay_model", "SCN_DLY_MODEL", "", "str", default="uniform",
          choices=("none", "uniform", "constant", "random_walk", "paper"),
          desc="how sigma(t) is drawn: paper = eq. 16 (the sample in use is sigma(t) old, in order), "
@@ -110,10 +113,10 @@ SCHEMA: tuple[Spec, ...] = (
          desc="RK4 integration rate"),
     Spec("scenario.control_rate", "SCN_CTRL_RATE", "Hz", "float", lo=1.0, hi=2000.0, default=100.0,
          desc="controller rate (outer and inner loop) in process"),
-    Spec("scenario.settle", "SCN_SETTLE", "s", "float", **NONNEG, default=5.0,
+    Spec("scenario.settle", "SCN_SETTLE", "s", "float", **NONNEG, hi=86400.0, default=5.0,
          desc="time left out of max_abs_error_settled"),
     # the controller's robustness (departures from the paper, README)
-    Spec("position_dob.filter", "PDOB_LPF", "rad/s", "float", **NONNEG, default=0.0,
+    Spec("position_dob.filter", "PDOB_LPF", "rad/s", "float", **NONNEG, hi=1000.0, default=0.0,
          desc="first-order low-pass on the eq. 8 estimate (0: none)"),
     # sensors: what the vehicle's estimator publishes (mavctl.sim.sensors)
     Spec("sensors.gps_rate", "SNS_GPS_RATE", "Hz", "float", lo=0.5, hi=100.0, default=30.0,
@@ -222,17 +225,23 @@ def _fail(path, key, rule, value=None) -> ParamError:
 
 def _check_value(path, spec: Spec, value):
     k = spec.key
+
+    def num(v) -> float:            # an integer beyond the float range is not finite
+        try:
+            return float(v)
+        except OverflowError:
+            return math.inf
     if spec.kind == "vec3":
         if isinstance(value, (int, float)) and not isinstance(value, bool):
             value = [value] * 3
         if not (isinstance(value, list) and len(value) == 3
                 and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)):
             raise _fail(path, k, "must be a number or a list of 3 numbers", value)
-        items = [float(v) for v in value]
+        items = [num(v) for v in value]
     elif spec.kind == "float":
         if not isinstance(value, (int, float)) or isinstance(value, bool):
             raise _fail(path, k, "must be a number", value)
-        items = [float(value)]
+        items = [num(value)]
     elif spec.kind == "int":
         if not isinstance(value, int) or isinstance(value, bool):
             raise _fail(path, k, "must be an integer", value)
@@ -243,15 +252,19 @@ def _check_value(path, spec: Spec, value):
         if spec.choices and value not in spec.choices:
             raise _fail(path, k, f"must be one of {', '.join(spec.choices)}", value)
         return value
+    hi = spec.hi
+    if hi is None and k.startswith("plant.") and f"vehicle.{k[6:]}" in SPECS:
+        hi = SPECS[f"vehicle.{k[6:]}"].hi       # a true constant has the bound of the modelled one
     for v in items:
-        if not math.isfinite(v):
+        if spec.kind != "int" and not math.isfinite(v):
             raise _fail(path, k, "must be finite", value)
         if spec.lo is not None and (v < spec.lo or (spec.lo_open and v == spec.lo)):
             rule = "must be positive" if spec.lo == 0.0 and spec.lo_open else \
                 f"must be {'>' if spec.lo_open else '>='} {spec.lo:g}"
             raise _fail(path, k, rule + (f" {spec.unit}" if spec.unit and spec.lo != 0.0 else ""), value)
-        if spec.hi is not None and (v > spec.hi or (spec.hi_open and v == spec.hi)):
-            raise _fail(path, k, f"must be {'<' if spec.hi_open else '<='} {spec.hi:g}", value)
+        if hi is not None and (v > hi or (spec.hi_open and v == hi)):
+            raise _fail(path, k, f"must be {'<' if spec.hi_open else '<='} {hi:g}"
+                        + (f" {spec.unit}" if spec.unit else ""), value)
     return np.array(items) if spec.kind == "vec3" else (items[0] if spec.kind == "float" else value)
 
 

@@ -33,17 +33,24 @@ _ESTIMATE_FOR = {"x": "x_hat", "y": "y_hat", "z": "z_hat", "vx": "vx_hat", "vy":
 
 def read_csv(path: Path) -> dict:
     try:
-        with open(path, newline="") as f:
+        with open(path, newline="", encoding="utf-8") as f:
             r = csv.reader(f)
             head = next(r)
             rows = [[float(v) for v in row] for row in r if row]
     except FileNotFoundError:
         raise ReportError(f"{path}: no such file (not a `mavctl fly` output directory?)") from None
-    except (StopIteration, ValueError) as e:
-        raise ReportError(f"{path}: not a flight log ({e})") from None
+    except UnicodeDecodeError:
+        raise ReportError(f"{path}: not a flight log (not a text file)") from None
+    except OSError as e:
+        raise ReportError(f"{path}: cannot read: {e.strerror or e}") from None
+    except (StopIteration, ValueError, csv.Error) as e:
+        raise ReportError(f"{path}: not a flight log ({' '.join(str(e).split()) or 'empty'})") from None
     missing = [c for c in COLUMNS if c not in head]
     if missing:
         raise ReportError(f"{path}: missing columns {', '.join(missing[:5])}")
+    for n, row in enumerate(rows, 2):
+        if len(row) != len(head):
+            raise ReportError(f"{path}: not a flight log (row {n} has {len(row)} values, the header {len(head)})")
     a = np.asarray(rows, dtype=float).reshape(-1, len(head))
     return {c: a[:, k] for k, c in enumerate(head)}
 
@@ -66,14 +73,31 @@ def flight_log(data: dict, controller: str, trajectory: str, seed) -> FlightLog:
 
 def build(out, figures: bool = True) -> dict:
     out = Path(out)
+    if not out.exists():
+        raise ReportError(f"{out}: no such directory")
+    if not out.is_dir():
+        raise ReportError(f"{out}: not a directory (give the directory `mavctl fly --out` wrote)")
     info_path = out / "flight.json"
     try:
-        info = json.loads(info_path.read_text())
+        info = json.loads(info_path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise ReportError(f"{info_path}: no such file (not a `mavctl fly` output directory?)") from None
+    except UnicodeDecodeError:
+        raise ReportError(f"{info_path}: not valid JSON (not a text file)") from None
+    except OSError as e:
+        raise ReportError(f"{info_path}: cannot read: {e.strerror or e}") from None
     except json.JSONDecodeError as e:
         raise ReportError(f"{info_path}: not valid JSON: {e}") from None
+    if not isinstance(info, dict) or not isinstance(info.get("config", {}), dict):
+        raise ReportError(f"{info_path}: not a `mavctl fly` flight.json (expected an object with a config)")
     data = read_csv(out / "flight.csv")
+    try:
+        return _write(out, info, data, figures)
+    except OSError as e:
+        raise ReportError(f"{e.filename or out}: cannot write the report: {e.strerror or e}") from None
+
+
+def _write(out: Path, info: dict, data: dict, figures: bool) -> dict:
     cfg = info.get("config", {})
     controller = info.get("controller", cfg.get("controller", "c?"))
     log = flight_log(data, controller, info.get("trajectory", "?"), cfg.get("seed"))

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import signal
 import sys
 
@@ -25,8 +26,8 @@ log = logging.getLogger("sim_bridge")
 
 
 class _Parser(argparse.ArgumentParser):
-    def error(self, message):          # one line, status 2
-        self.exit(2, f"sim-bridge: error: {message}\n")
+    def error(self, message):          # one line naming the option, status 2
+        self.exit(2, f"sim-bridge: error: {' '.join(str(message).split())}\n")
 
 
 def _hostport(text: str) -> tuple[str, int]:
@@ -56,23 +57,48 @@ def _port_or_off(text: str):
     return None if text.lower() == "off" else _port(text)
 
 
-def _positive(text: str) -> float:
+def _number(text: str) -> float:
     try:
         v = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not v > 0 or v != v or v == float("inf"):
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"must be finite: {text!r}")
+    return v
+
+
+def _positive(text: str) -> float:
+    v = _number(text)
+    if not v > 0:
         raise argparse.ArgumentTypeError(f"must be positive and finite: {text!r}")
     return v
 
 
+def _positive_upto(hi: float, unit: str = ""):
+    """A positive finite number at most hi."""
+    def parse(text: str) -> float:
+        v = _positive(text)
+        if v > hi:
+            raise argparse.ArgumentTypeError(f"must be at most {hi:g}{' ' + unit if unit else ''}: {text!r}")
+        return v
+    parse.__name__ = "positive"
+    return parse
+
+
 def _nonneg(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not v >= 0 or v == float("inf"):
+    v = _number(text)
+    if not v >= 0:
         raise argparse.ArgumentTypeError(f"must be >= 0 and finite: {text!r}")
+    return v
+
+
+def _seed(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if not 0 <= v < 2 ** 63:
+        raise argparse.ArgumentTypeError(f"must be in [0, 2^63): {text!r}")
     return v
 
 
@@ -97,14 +123,14 @@ def build_parser() -> argparse.ArgumentParser:
                     help="offboard-API link: own address (default 127.0.0.1:14580)")
     ap.add_argument("--api-port", type=_port_or_off, default=14540, metavar="PORT|off",
                     help="offboard-API link: send to 127.0.0.1:PORT until a peer talks (default 14540), or off")
-    ap.add_argument("--seed", type=int, default=1, help="seed of the one random generator (default 1)")
+    ap.add_argument("--seed", type=_seed, default=1, help="seed of the one random generator (default 1)")
     ap.add_argument("--lockstep", action="store_true",
                     help="advance one ATTITUDE interval per setpoint received (docs/link.md)")
-    ap.add_argument("--lockstep-timeout", type=_positive, default=0.5, metavar="S",
+    ap.add_argument("--lockstep-timeout", type=_positive_upto(3600.0, "s"), default=0.5, metavar="S",
                     help="lockstep: run in real time after S wall seconds without a setpoint (default 0.5)")
-    ap.add_argument("--speed", type=_positive, default=1.0, metavar="N", help="real time x N (default 1)")
-    ap.add_argument("--duration", type=_positive, default=None, metavar="S",
-                    help="stop after S seconds of simulated time (default: run until stopped)")
+    ap.add_argument("--speed", type=_positive_upto(1000.0), default=1.0, metavar="N", help="real time x N (default 1)")
+    ap.add_argument("--duration", type=_positive_upto(86400.0, "s"), default=None, metavar="S",
+                    help="stop after S seconds of simulated time, at most 24 h (default: run until stopped)")
     ap.add_argument("--gps-delay", choices=[k.label for k in DelayKind], default=None,
                     help="GPS delay model (default: the params file's scenario.delay_model)")
     ap.add_argument("--gps-delay-min", type=_nonneg, default=None, metavar="S")

@@ -53,7 +53,7 @@ def test_given_arming_refused_then_no_controller_output_is_sent_and_hold_is_aske
     assert res.ending.reason == "refused"
     assert res.ending.refused[0]["command"] == "arm" and res.ending.refused[0]["result"] == "TEMPORARILY_REJECTED"
     assert "not ready" in res.ending.refused[0]["reason"]
-    assert flight.rows == []                       # the laws never ran
+    assert flight.rows == 0                        # the laws never ran
     assert (176, 1.0, 4.0, 3.0) in peer.commands
 
 

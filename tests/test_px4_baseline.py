@@ -140,7 +140,7 @@ def test_step_of_one_metre_in_x(delay):
 
 def test_outputs_stay_within_the_limits():
     rng = np.random.default_rng(7)
-    m, tmax = VEH.mass_kg, VEH.thrust_max_n
+    tmax = VEH.thrust_max_n
     for gains in (Px4PositionGains.px4_defaults(),
                   replace(Px4PositionGains.px4_defaults(), tilt_max=CFG.max_tilt_rad)):
         loop = Px4PositionLoop(CFG, VEH, OBS, gains)

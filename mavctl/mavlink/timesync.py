@@ -102,3 +102,48 @@ class SampleClock:
         if self.base is TimeBase.VEHICLE:
             return t_vehicle_s                    # one clock: the identity
         return self.sync.vehicle_to_client_s(t_vehicle_s)
+
+
+class LeadEstimator:
+    """The link's round trip as the controller needs it: from the stamp of
+    the newest telemetry to the moment a setpoint sent in answer takes effect.
+
+    A TIMESYNC request whose ts1 is the vehicle stamp (ns) of the telemetry
+    the setpoint was computed from, sent with that setpoint, is answered with
+    tc1 = the vehicle's time when the request arrived; tc1 - ts1 is then the
+    downlink latency plus our compute time plus the uplink latency, in the
+    vehicle's own clock: the same in real time and in lockstep.  The estimate
+    is the median of the last `window` samples."""
+
+    def __init__(self, window: int = 9, max_s: float = 1.0):
+        self.window, self.max_ns = window, int(max_s * 1e9)
+        self._pending: deque = deque(maxlen=64)
+        self._samples: deque = deque(maxlen=window)
+        self.rejected = 0
+
+    def request(self, stamp_ns: int) -> tuple[int, int]:
+        ts1 = max(int(stamp_ns), 1)
+        self._pending.append(ts1)
+        return 0, ts1
+
+    def on_reply(self, tc1: int, ts1: int) -> bool:
+        if tc1 == 0 or ts1 not in self._pending:
+            return False
+        self._pending.remove(ts1)
+        d = int(tc1) - int(ts1)
+        if d < 0 or d > self.max_ns:
+            self.rejected += 1
+            return False
+        self._samples.append(d)
+        return True
+
+    @property
+    def samples(self) -> int:
+        return len(self._samples)
+
+    @property
+    def lead_s(self) -> float:
+        """0 until the first sample."""
+        if not self._samples:
+            return 0.0
+        return sorted(self._samples)[len(self._samples) // 2] * 1e-9

@@ -1,0 +1,85 @@
+"""The client's watch on its own flight: bounds on the estimated tracking
+error, the tilt and the delay observer's innovation, each of which must be
+exceeded for `persist` seconds before it counts (one noisy sample does not).
+
+Pure: time is an argument.  The bounds come from the params file's [guard].
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Breach:
+    what: str            # "tracking error", "tilt", "innovation", "non-finite estimate"
+    detail: str          # one line: value, bound, since when
+    t: float             # when the bound was first crossed (s)
+
+    def __str__(self) -> str:
+        return f"{self.what}: {self.detail}"
+
+
+class Guard:
+    def __init__(self, max_error: float, max_tilt: float, max_innovation: float, persist: float,
+                 grace: float = 0.0):
+        self.max_error, self.max_tilt, self.max_innovation = max_error, max_tilt, max_innovation
+        self.persist, self.grace = persist, grace
+        self._since: dict[str, float] = {}
+        self.t_start: float | None = None
+        self.worst = {"error": 0.0, "tilt": 0.0, "innovation": 0.0}
+
+    @classmethod
+    def from_config(cls, g) -> "Guard":
+        return cls(g.max_error, g.max_tilt, g.max_innovation, g.persist, g.grace)
+
+    def start(self, t: float) -> None:
+        """The trajectory begins: the error bound applies after the grace time."""
+        self.t_start = t
+
+    def _check(self, key: str, t: float, over: bool, detail: str) -> Breach | None:
+        if not over:
+            self._since.pop(key, None)
+            return None
+        t0 = self._since.setdefault(key, t)
+        if t - t0 >= self.persist - 1e-9:
+            return Breach(key, f"{detail} for {t - t0:.2f} s (since t = {t0:.2f} s)", t0)
+        return None
+
+    def update(self, t: float, err_est, tilt_rad: float, innovation) -> Breach | None:
+        """err_est: estimated position minus reference (m, per axis), or None
+        when no trajectory is flown; tilt: measured (rad); innovation: the
+        delay observer's y(t - s) - x_hat(t - s) (m)."""
+        vals = [tilt_rad, *(innovation if innovation is not None else ())]
+        if err_est is not None:
+            vals += list(err_est)
+        if not all(math.isfinite(float(v)) for v in vals):
+            return Breach("non-finite estimate", "NaN or inf in the estimates", t)
+        tilt = abs(float(tilt_rad))
+        self.worst["tilt"] = max(self.worst["tilt"], tilt)
+        b = self._check("tilt", t, tilt > self.max_tilt, f"{tilt:.2f} rad > {self.max_tilt:g} rad")
+        if b:
+            return b
+        if innovation is not None:
+            inn = np.abs(np.asarray(innovation, dtype=float))
+            k = int(np.argmax(inn))
+            self.worst["innovation"] = max(self.worst["innovation"], float(inn[k]))
+            b = self._check("innovation", t, inn[k] > self.max_innovation,
+                            f"{'xyz'[k]} {inn[k]:.2f} m > {self.max_innovation:g} m")
+            if b:
+                return b
+        if err_est is not None and self.t_start is not None and t - self.t_start >= self.grace:
+            e = np.abs(np.asarray(err_est, dtype=float))
+            k = int(np.argmax(e))
+            self.worst["error"] = max(self.worst["error"], float(e[k]))
+            return self._check("tracking error", t, e[k] > self.max_error,
+                               f"{'xyz'[k]} {e[k]:.2f} m > {self.max_error:g} m")
+        return None
+
+
+def tilt_of(phi: float, theta: float) -> float:
+    """Angle between the body z axis and the vertical."""
+    return math.acos(max(-1.0, min(1.0, math.cos(phi) * math.cos(theta))))

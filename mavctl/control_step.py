@@ -1,0 +1,110 @@
+"""The control step of a flight over MAVLink: the laws of one controller
+kind, fed from the telemetry store, turned into one setpoint message.
+
+Knows no session or phase: fly.Flight decides when to step, this decides
+what to send.  Link latency: every step runs its laws for the time the
+setpoint will take effect, the newest telemetry's stamp plus the round trip
+that TIMESYNC measures (telemetry.lead, mavlink.timesync.LeadEstimator).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+
+import numpy as np
+
+from .control.cascade import Cascade, make_outer
+from .control.reference import RefPoint
+from .mavlink import codec
+from .mavlink.errors import ControllerFault
+
+
+class SetpointKind(enum.Enum):
+    ATTITUDE = "attitude"
+    TORQUE = "torque"
+
+
+class ControlStep:
+    def __init__(self, params, kind, setpoint: SetpointKind):
+        self.params, self.kind, self.setpoint = params, kind, setpoint
+        self.veh = params.vehicle
+        self.cascade = self.outer = None
+        self.newest_sample_t = -math.inf
+        self.meas = (math.nan,) * 3
+        self.meas_t = math.nan
+        self.sig_true = math.nan
+        self.lead_s = 0.0
+
+    def reset(self, t: float, tel) -> None:
+        """New laws, started from the newest sample and attitude."""
+        pos = tel.latest_sample.pos
+        vel = tel.vel if tel.vel is not None else np.zeros(3)
+        cfg = self.params.controller
+        if self.setpoint is SetpointKind.TORQUE:
+            self.cascade = Cascade(cfg, self.veh, self.kind)
+            self.outer = self.cascade.outer
+            self.cascade.reset(t, pos, tel.att.euler, vel, tel.att.euler_rates)
+        else:
+            self.cascade = None
+            self.outer = make_outer(cfg, self.veh, self.kind)
+            self.outer.reset(t, pos, vel, tel.att.euler)
+        self.newest_sample_t = -math.inf
+        tel.pending = [tel.latest_sample] + [s for s in tel.pending if s.t_s > tel.latest_sample.t_s]
+
+    def _feed(self, tel) -> None:
+        """Give the observer every waiting sample taken at or before its own time."""
+        for s in tel.ready_samples(self.outer.t):
+            if s.t_s <= self.newest_sample_t or not self.outer.add_position_sample(s.t_s, s.pos):
+                tel.counts["superseded"] += 1
+                continue
+            self.newest_sample_t = s.t_s
+            self.meas, self.meas_t = tuple(s.pos), s.t_s
+            self.sig_true = tel.true_sigma(s.t_s)
+
+    def step(self, t: float, ref_at, tel, target):
+        """One step of the laws at telemetry time t; ref_at(t) is the
+        reference.  Returns (setpoint, outer output, inner output or None)."""
+        self._feed(tel)
+        self.lead_s = lead = tel.lead.lead_s
+        ref = ref_at(t + lead)
+        att = tel.att
+        vel = tel.vel_track.at(t)
+        try:
+            if self.cascade is None:
+                o = self.outer.update(t, ref, att.euler, vel, lead)
+                sp = codec.attitude_target(o.attitude_sp, o.thrust_n, self.veh.thrust_max_n,
+                                           int(round(t * 1000)), *target)
+                self.outer.commit(sp.thrust_n)             # the thrust really sent
+                return sp, o, None
+            U, o, i = self.cascade.update(t, ref, att.euler, att.euler_rates, vel, lead)
+            sp = codec.actuator_target(U[:3], U[3], self.veh.torque_max_nm, self.veh.thrust_max_n,
+                                       int(round(t * 1e6)), *target)
+            self.cascade.inner.commit(sp.torque_nm)
+            self.cascade.outer.commit(sp.thrust_n)
+            return sp, o, i
+        except ControllerFault:
+            raise
+        except (ValueError, FloatingPointError, ArithmeticError) as e:
+            raise ControllerFault(f"{type(e).__name__}: {e}") from None
+
+    def neutral(self, t: float, att, target, thrust_norm: float = 0.0):
+        """Level attitude at the measured yaw (or zero torques) and a fixed thrust."""
+        thrust = thrust_norm * self.veh.thrust_max_n
+        if self.setpoint is SetpointKind.TORQUE:
+            return codec.actuator_target(np.zeros(3), thrust, self.veh.torque_max_nm, self.veh.thrust_max_n,
+                                         int(round(t * 1e6)), *target)
+        yaw = float(att.euler[2]) if att is not None else 0.0
+        return codec.attitude_target((0.0, 0.0, yaw), thrust, self.veh.thrust_max_n, int(round(t * 1000)), *target)
+
+    def hold_ref(self, att) -> RefPoint | None:
+        """Where the vehicle is, by the estimate: the point to hold."""
+        if self.outer is None:
+            return None
+        p = self.outer.obs.pos.copy() if self.kind.delay_observer else np.asarray(self.outer.raw_pos)
+        if not np.all(np.isfinite(p)):
+            return None
+        return RefPoint(p, np.zeros(3), np.zeros(3), float(att.euler[2]))
+
+    def position_estimate(self) -> np.ndarray:
+        return self.outer.obs.pos if self.kind.delay_observer else np.asarray(self.outer.raw_pos)

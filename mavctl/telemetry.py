@@ -1,0 +1,120 @@
+"""The telemetry store of a flight: the newest attitude, the velocity at any
+step's time, the position samples waiting for the observer, the ground truth
+the simulator publishes, and the link's lead (mavlink.timesync.LeadEstimator).
+
+It takes decoded messages and knows nothing of control laws; frames are
+already converted (codec).  Vehicle timestamps map onto the control clock
+through SampleClock.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+
+import numpy as np
+
+from .mavlink import codec
+from .mavlink.errors import DecodeError
+from .mavlink.timesync import LeadEstimator, SampleClock, TimeBase
+
+log = logging.getLogger("mavctl.telemetry")
+
+
+class VelocityTrack:
+    """The vehicle's current velocity at the control step's time.
+
+    Eq. 8 differentiates the velocity (d_hat = Z + L v), so a sample a few
+    milliseconds older than the step looks like a disturbance of L a dt.
+    sim-bridge sends ODOMETRY at the ATTITUDE instants; a vehicle that does not
+    (a real PX4) gets its newest sample carried to the step's time along the
+    slope of the last two, at most `max_gap_s` ahead."""
+
+    def __init__(self, max_gap_s: float = 0.05):
+        self.max_gap_s = max_gap_s
+        self.prev = None           # (t, v) before the newest
+        self.last = None           # newest (t, v)
+
+    def add(self, t_s: float, vel) -> None:
+        v = np.asarray(vel, dtype=float)
+        if self.last is not None and t_s <= self.last[0]:
+            return                 # older than the newest: not used
+        self.prev, self.last = self.last, (float(t_s), v)
+
+    def at(self, t_s: float):
+        if self.last is None:
+            return None
+        t1, v1 = self.last
+        gap = t_s - t1
+        if abs(gap) < 1e-4 or self.prev is None or gap < 0:
+            return v1
+        t0, v0 = self.prev
+        return v1 + min(gap, self.max_gap_s) * (v1 - v0) / (t1 - t0)
+
+
+class Telemetry:
+    def __init__(self, target_fn):
+        self.target_fn = target_fn                   # () -> (system, component) or None
+        self.clock = SampleClock(TimeBase.VEHICLE)   # control runs on vehicle time
+        self.att: codec.Attitude | None = None
+        self.vel: np.ndarray | None = None           # newest measured velocity (paper frame)
+        self.vel_track = VelocityTrack()
+        self.truth: dict = {}
+        self.sigma_true: dict = {}                   # sample time (ms) -> true delay (s)
+        self.pending: list = []                      # position samples not yet given to the observer
+        self.latest_sample: codec.PositionSample | None = None
+        self.lead = LeadEstimator()
+        self.counts = {"position_samples": 0, "superseded": 0, "bad_messages": 0}
+
+    def handle(self, m) -> bool:
+        """Take one message; True if it is the target's ATTITUDE."""
+        t = m.get_type()
+        try:
+            if t == "ATTITUDE":
+                tgt = self.target_fn()
+                if tgt and (m.get_srcSystem(), m.get_srcComponent()) != tgt:
+                    return False
+                self.att = codec.decode_attitude(m)
+                return True
+            if t == "LOCAL_POSITION_NED":
+                s = codec.decode_local_position(m)
+                s = codec.PositionSample(self.clock.to_control(s.t_s), s.pos, s.vel)
+                self.counts["position_samples"] += 1
+                if self.latest_sample is None or s.t_s > self.latest_sample.t_s:
+                    self.latest_sample = s
+                self.pending.append(s)
+                if len(self.pending) > 200:            # samples far older than any use
+                    self.pending = self.pending[-200:]
+            elif t == "ODOMETRY":
+                od = codec.decode_odometry(m)
+                self.vel = od.vel
+                self.vel_track.add(self.clock.to_control(od.t_s), od.vel)
+            elif t == "TIMESYNC":
+                self.lead.on_reply(m.tc1, m.ts1)
+            elif t in ("DEBUG_FLOAT_ARRAY", "NAMED_VALUE_FLOAT"):
+                for tr in codec.decode_truth(m):
+                    if tr.name == "GT_SIGMA":
+                        self.sigma_true[int(round(tr.t_s * 1000))] = float(tr.value[0])
+                        if len(self.sigma_true) > 500:
+                            for k in sorted(self.sigma_true)[:250]:
+                                del self.sigma_true[k]
+                    else:
+                        self.truth[tr.name] = tr.value
+        except DecodeError as e:
+            self.counts["bad_messages"] += 1
+            if self.counts["bad_messages"] <= 5:
+                log.warning("ignored a message: %s", e)
+        return False
+
+    def ready_samples(self, t_obs: float) -> list:
+        """The waiting samples taken at or before t_obs, oldest first; the rest wait."""
+        ready = sorted((s for s in self.pending if s.t_s <= t_obs + 1e-9), key=lambda s: s.t_s)
+        self.pending = [s for s in self.pending if s.t_s > t_obs + 1e-9]
+        return ready
+
+    def true_sigma(self, t_sample: float) -> float:
+        return self.sigma_true.get(int(round(t_sample * 1000)), math.nan)
+
+    def truth3(self, name: str) -> tuple:
+        v = self.truth.get(name)
+        return tuple(v) if v is not None else (math.nan,) * 3
