@@ -9,6 +9,8 @@ import math
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
+import numpy as np
+
 from . import inprocess, metrics, params as params_mod, plots
 
 CONTROLLERS = ("c1", "c2", "c3", "c4")
@@ -21,7 +23,8 @@ class CompareError(RuntimeError):
 
 def _fly(args):
     path, name, trajectory, duration, seed = args
-    return inprocess.fly(params_mod.load(path), name, trajectory, duration, seed)
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):   # a diverging flight is reported once
+        return inprocess.fly(params_mod.load(path), name, trajectory, duration, seed)
 
 
 def run(params_path: str, trajectory: str, duration: float, seed: int, out: Path | None,

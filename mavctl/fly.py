@@ -37,7 +37,7 @@ from .control.reference import BUILTIN, RefPoint, Reference, Table, make as make
 from .control_step import ControlStep, SetpointKind
 from .flight_log import LOG_FILES, FlightLogger, nan3
 from .mavlink import codec, connstr
-from .mavlink.errors import ControllerFault, LinkLost, MavlinkError, SessionError
+from .mavlink.errors import ControllerFault, LinkLost, SessionError
 from .mavlink.session import Command, Session
 from .mavlink.tlog import TlogWriter
 from .params import Params, load as load_params
@@ -359,17 +359,28 @@ class Flight:
     def _rates(self) -> None:
         """ATTITUDE and ODOMETRY at the control rate; streams the client does not
         use (ATTITUDE_QUATERNION, HIGHRES_IMU, GPS_RAW_INT: the same samples as
-        LOCAL_POSITION_NED) off, so each step has less to decode."""
+        LOCAL_POSITION_NED) off, so each step has less to decode.  Sent without
+        waiting: setpoints flow meanwhile (a lockstep vehicle with link latency
+        needs them to advance), and the answers are checked before OFFBOARD."""
         s = self.session
         wanted = ((MSG_ATTITUDE, "ATTITUDE", 1e6 / self.cfg.rate_hz), (MSG_ODOMETRY, "ODOMETRY", 1e6 / self.cfg.rate_hz),
                   (31, "ATTITUDE_QUATERNION", -1), (105, "HIGHRES_IMU", -1), (24, "GPS_RAW_INT", -1))
+        self._rate_cmds = []
         for mid, name, interval_us in wanted:
             what = "off" if interval_us < 0 else f"{1e6 / interval_us:g} Hz"
-            try:
-                s.command(511, (mid, interval_us), f"SET_MESSAGE_INTERVAL {name} {what}")
-            except MavlinkError as e:
-                self.ending.refused.append({"command": f"SET_MESSAGE_INTERVAL {name}", "result": str(e)})
-                log.warning("%s; continuing with the vehicle's default rate", e)
+            self._rate_cmds.append(s.start_command(511, (mid, interval_us), f"SET_MESSAGE_INTERVAL {name} {what}"))
+
+    def _rates_answered(self) -> bool:
+        """All rate requests answered; the refused ones noted (the vehicle's default rate stays)."""
+        if any(not c.done for c in self._rate_cmds):
+            return False
+        for c in self._rate_cmds:
+            if not c.accepted:
+                r = c.refusal()
+                self.ending.refused.append({"command": c.label, "result": r.result, "reason": r.reason})
+                log.warning("%s; continuing with the vehicle's default rate", r)
+        self._rate_cmds = []
+        return True
 
     def _end(self, reason: str, detail: str) -> None:
         if not self.ending.reason:
@@ -602,7 +613,7 @@ class Flight:
 
     def _ready(self, tv: float, t_stream0: float) -> bool:
         """Health and position check, and enough setpoints streamed."""
-        if tv - t_stream0 < self.cfg.prestream_s:
+        if tv - t_stream0 < self.cfg.prestream_s or not self._rates_answered():
             return False
         st = self.session.state
         missing = []

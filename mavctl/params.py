@@ -252,19 +252,20 @@ def _check_value(path, spec: Spec, value):
         if spec.choices and value not in spec.choices:
             raise _fail(path, k, f"must be one of {', '.join(spec.choices)}", value)
         return value
+    shown = value if len(repr(value)) <= 120 else None     # not 400 digits of an integer
     hi = spec.hi
     if hi is None and k.startswith("plant.") and f"vehicle.{k[6:]}" in SPECS:
         hi = SPECS[f"vehicle.{k[6:]}"].hi       # a true constant has the bound of the modelled one
     for v in items:
         if spec.kind != "int" and not math.isfinite(v):
-            raise _fail(path, k, "must be finite", value)
+            raise _fail(path, k, "must be finite", shown)
         if spec.lo is not None and (v < spec.lo or (spec.lo_open and v == spec.lo)):
             rule = "must be positive" if spec.lo == 0.0 and spec.lo_open else \
                 f"must be {'>' if spec.lo_open else '>='} {spec.lo:g}"
-            raise _fail(path, k, rule + (f" {spec.unit}" if spec.unit and spec.lo != 0.0 else ""), value)
+            raise _fail(path, k, rule + (f" {spec.unit}" if spec.unit and spec.lo != 0.0 else ""), shown)
         if hi is not None and (v > hi or (spec.hi_open and v == hi)):
             raise _fail(path, k, f"must be {'<' if spec.hi_open else '<='} {hi:g}"
-                        + (f" {spec.unit}" if spec.unit else ""), value)
+                        + (f" {spec.unit}" if spec.unit else ""), shown)
     return np.array(items) if spec.kind == "vec3" else (items[0] if spec.kind == "float" else value)
 
 

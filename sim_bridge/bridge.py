@@ -341,7 +341,7 @@ class Bridge:
                 if clock.waiting_for_first_tick() and wall - idle_hb >= 1.0:
                     idle_hb = wall                   # frozen at t = 0: still say we are here
                     for link in self.links:
-                        link.send(S.heartbeat(v))
+                        link.send_now(S.heartbeat(v))
                     self.flush()
                 if clock.check_timeout(wall, v.t_us):
                     log.warning("lockstep: no tick for %.2f s, running in real time", clock.timeout_s)

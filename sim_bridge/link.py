@@ -99,6 +99,14 @@ class Link:
         self.mav.send(msg)
         self._is_att = False
 
+    def send_now(self, msg) -> None:
+        """Past the delay line: what a vehicle frozen in time still says."""
+        line, self.delay_out = self.delay_out, DelayLine()
+        try:
+            self.send(msg)
+        finally:
+            self.delay_out = line
+
     def fileno(self) -> int:
         return self.sock.fileno()
 
