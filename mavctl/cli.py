@@ -15,7 +15,6 @@ from pathlib import Path
 
 from . import fly_cli
 from .fly_cli import DAY_S, UsageError, prepare_out, seconds, seed_arg
-from .params import ParamError
 
 __all__ = ["UsageError", "OneLineParser", "build_parser", "main"]
 
@@ -33,12 +32,12 @@ def _one_line(message) -> str:
 
 
 def _compare(args) -> int:
-    from . import compare, metrics
     from .params import load as load_params
 
     load_params(args.params)                 # a bad file fails first, in one line
     if args.out:
         prepare_out(args.out)                # before minutes of flying, not after
+    from . import compare, metrics
     if args.over_mavlink:
         from .mavlink_compare import run_over_mavlink   # the MAVLink edge, imported only here
         doc = run_over_mavlink(args)
@@ -78,39 +77,52 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _edge_errors() -> tuple:
-    """The MAVLink edge's user-facing errors (bad --connect, no heartbeat, ...)."""
-    from .fly import FlightConfigError
-    from .mavlink.errors import ConnectionStringError, LinkError, NoHeartbeat
-    from .mavlink.simulator import SimulatorError
-    from .report import ReportError
-    return (ConnectionStringError, LinkError, NoHeartbeat, FlightConfigError, ReportError, SimulatorError)
+def _loaded(*names: str) -> tuple:
+    """Exception classes `module:Class`, of the modules already imported only (an
+    exception of a module never imported cannot have been raised, and importing
+    pymavlink or matplotlib just to print an error line would be slow)."""
+    out = []
+    for name in names:
+        mod, cls = name.split(":")
+        m = sys.modules.get(f"mavctl.{mod}")
+        if m is not None and hasattr(m, cls):
+            out.append(getattr(m, cls))
+    return tuple(out)
+
+
+def _input_errors() -> tuple:
+    """Bad input: a parameter file, and the MAVLink edge's user-facing errors
+    (bad --connect, no heartbeat, ...); exit status 2."""
+    return (UsageError,) + _loaded(
+        "params:ParamError", "mavlink.errors:ConnectionStringError", "mavlink.errors:LinkError",
+        "mavlink.errors:NoHeartbeat", "fly:FlightConfigError", "report:ReportError",
+        "mavlink.simulator:SimulatorError")
 
 
 def _run_failures() -> tuple:
     """A run that was set up correctly but did not succeed (exit status 1)."""
-    from .compare import CompareError
-    from .mavlink_compare import OverMavlinkError
-    return (CompareError, OverMavlinkError)
+    return _loaded("compare:CompareError", "mavlink_compare:OverMavlinkError")
 
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (ParamError, UsageError, *_edge_errors()) as e:
-        print(f"mavctl: {_one_line(e)}", file=sys.stderr)
-        return 2
-    except _run_failures() as e:
-        print(f"mavctl: {_one_line(e)}", file=sys.stderr)
-        return 1
-    except OSError as e:                     # e.g. the disk filled up while writing results
-        where = f"{e.filename}: " if e.filename else ""
-        print(f"mavctl: {where}{_one_line(e.strerror or e)}", file=sys.stderr)
-        return 1
     except KeyboardInterrupt:
         print("mavctl: interrupted", file=sys.stderr)
         return 130
+    except Exception as e:
+        if isinstance(e, _input_errors()):
+            print(f"mavctl: {_one_line(e)}", file=sys.stderr)
+            return 2
+        if isinstance(e, _run_failures()):
+            print(f"mavctl: {_one_line(e)}", file=sys.stderr)
+            return 1
+        if isinstance(e, OSError):           # e.g. the disk filled up while writing results
+            where = f"{e.filename}: " if e.filename else ""
+            print(f"mavctl: {where}{_one_line(e.strerror or e)}", file=sys.stderr)
+            return 1
+        raise
 
 
 if __name__ == "__main__":

@@ -62,7 +62,9 @@ def _result(controller: str, get, params_path):
         raise
     except (ArithmeticError, ValueError) as e:          # NaN/inf state, eq. 4 given a NaN U_z, ...
         msg = " ".join(str(e).split())
+        if "diverged" not in msg:
+            msg = f"the flight diverged: {msg}"
         if not msg.startswith(controller):
             msg = f"{controller}: {msg}"
-        raise CompareError(f"{msg} (the flight diverged: are the gains in {params_path} "
-                           f"too high for its scenario.control_rate?)") from None
+        raise CompareError(f"{msg} (are the gains in {params_path} too high for its scenario.control_rate?)") \
+            from None

@@ -133,6 +133,7 @@ class Ending:
     actions: list = field(default_factory=list)      # what we did about it
     refused: list = field(default_factory=list)      # {"command", "result", "reason"}
     final_mode: str = ""
+    t_hold: float | None = None    # vehicle time the heartbeat first showed Hold after we asked
 
     @property
     def ok(self) -> bool:
@@ -467,25 +468,30 @@ class Flight:
                         climb = Climb(self.tel.latest_sample.pos, r0.pos, float(self.att.euler[2]),
                                       cfg.climb_speed_m_s, cfg.hover_s, tv)
                         log.info("armed; climbing to (%.2f, %.2f, %.2f) m in %.1f s", *r0.pos, climb.T)
+                        self._climb = climb
+                        self.guard.start(tv)
                         self.phase = Phase.CLIMB
                         sp, o, i = self._control(tv, climb.at)
                 elif ph is Phase.CLIMB:
                     sp, o, i = self._control(tv, climb.at)
-                    if tv >= climb.end_t - 1e-9:
+                    breach = self._watch(tv, o, climb.at)
+                    if breach is not None:
+                        self._diverged(breach)
+                        self.phase, t_phase, cmd = Phase.HOLD, tv, s.set_mode_command("hold")
+                        hold_ref = None
+                    elif tv >= climb.end_t - 1e-9:
                         t0 = tv
-                        self.guard.start(tv)
                         fly_wall[0] = time.monotonic()
                         log.info("flying %s with %s (%s setpoints) for %g s", self.traj.name,
                                  self.kind.name, cfg.setpoint.value, cfg.duration_s)
                         self.phase = Phase.FLY
                 elif ph is Phase.FLY:
                     sp, o, i = self._control(tv, lambda t: self.traj.at(t - t0))
-                    breach = self._watch(tv, o, t0)
+                    breach = self._watch(tv, o, lambda t: self.traj.at(t - t0))
                     if breach is not None:
                         fly_wall[1] = time.monotonic()
-                        self._end("diverged", str(breach))
+                        self._diverged(breach)
                         self.phase, t_phase, cmd = Phase.HOLD, tv, s.set_mode_command("hold")
-                        self.ending.actions.append("asked for Hold (guard)")
                         hold_ref = None
                     elif tv - t0 >= cfg.duration_s - 1e-9:
                         fly_wall[1] = time.monotonic()
@@ -495,6 +501,9 @@ class Flight:
                         hold_ref = self.ctl.hold_ref(self.att)
                 elif ph is Phase.HOLD:
                     sp, o, i = self._control_or_hover(tv, hold_ref)
+                    if self.ending.t_hold is None and st is not None and \
+                            (st.main_mode, st.sub_mode) == codec.MODES["hold"]:
+                        self.ending.t_hold = tv
                     if cmd.done and tv - t_phase >= cfg.hold_s:
                         if not cmd.accepted:
                             self._note_refusal(cmd)
@@ -587,11 +596,14 @@ class Flight:
         r = self.session.refusal(c)
         self.ending.refused.append({"command": r.command, "result": r.result, "reason": r.reason})
 
-    def _watch(self, tv: float, o, t0: float):
+    def _diverged(self, breach) -> None:
+        self._end("diverged", str(breach))
+        self.ending.actions.append("asked for Hold (guard)")
+
+    def _watch(self, tv: float, o, ref_at):
         """The guard's look at this step: estimated error against the
         reference, measured tilt, the delay observer's innovation."""
-        ref = self.traj.at(tv + self.ctl.lead_s - t0)
-        err = self.ctl.position_estimate() - ref.pos
+        err = self.ctl.position_estimate() - ref_at(tv).pos
         phi, theta = float(self.att.euler[0]), float(self.att.euler[1])
         innov = o.observer.innovation if self.kind.delay_observer else None
         return self.guard.update(tv, err, tilt_of(phi, theta), innov)
@@ -646,7 +658,7 @@ class Flight:
         else:
             d_att, S_att = nan3(), nan3()
             U = (math.nan, math.nan, math.nan, sp.thrust_n)
-        ref = (self.traj.at(t) if ph is Phase.FLY else None)
+        ref = self.traj.at(t) if ph is Phase.FLY else (self._climb.at(tv) if ph is Phase.CLIMB else None)
         rp = (*ref.pos, ref.yaw) if ref is not None else (math.nan,) * 4
         gt_pos = g("GT_POS")
         if ref is not None and t >= self.settle and all(math.isfinite(v) for v in gt_pos):

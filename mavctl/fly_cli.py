@@ -25,6 +25,7 @@ MAX_WAIT_S = 3600.0             # longest --timeout / --link-timeout
 MAX_PRESTREAM_S = 60.0
 RATE_HZ = (1.0, 1000.0)         # --rate
 MAX_ABS_TRAJECTORY = 1e6        # largest |value| in a trajectory CSV (m, rad, s)
+MAX_TRAJECTORY_BYTES = 256 << 20
 SEED_MAX = 2 ** 63 - 1
 
 
@@ -105,7 +106,11 @@ def check_trajectory(spec: str, yaw: float = 0.0) -> None:
     if path.is_dir():
         raise UsageError(f"--trajectory {spec}: is a directory, not a CSV file")
     if path.exists():
+        if not path.is_file():
+            raise UsageError(f"--trajectory {spec}: not a regular file")
         try:
+            if path.stat().st_size > MAX_TRAJECTORY_BYTES:
+                raise UsageError(f"--trajectory {spec}: larger than {MAX_TRAJECTORY_BYTES >> 20} MiB")
             data = path.read_bytes()
         except OSError as e:
             raise UsageError(f"--trajectory {spec}: cannot read: {e.strerror or e}") from None
@@ -249,8 +254,8 @@ def _report(args) -> int:
 
 
 def _demo(args) -> int:
-    from .mavlink import simulator
     check_flight(args)
+    from .mavlink import simulator
     _logging(args)
     out = prepare_out(args.out)
     with simulator.start(args.params, port=args.port, seed=args.seed, lockstep=not args.real_time,

@@ -31,7 +31,8 @@ def fly_one(params_path: str, controller: str, trajectory: str, duration: float,
     with simulator.start(params_path, seed=seed, lockstep=True, log_path=out / "sim_bridge.log") as sim:
         cfg = FlightConfig(connect=sim.connect, params_path=params_path, trajectory=trajectory,
                            controller=controller, duration_s=duration, rate_hz=rate_hz, setpoint=setpoint,
-                           delay_observer=delay_observer, out=str(out), seed=seed, settle_s=settle, report=False)
+                           delay_observer=delay_observer, out=str(out), seed=seed, settle_s=settle, report=False,
+                           force=True)
         flight = Flight(cfg)
         res = flight.run()
     return flight, res

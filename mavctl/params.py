@@ -149,8 +149,8 @@ SCHEMA: tuple[Spec, ...] = (
          desc="largest delay-observer innovation y(t-s) - x_hat(t-s) (per axis)"),
     Spec("guard.persist", "GRD_PERSIST", "s", "float", lo=0.0, hi=5.0, default=0.3,
          desc="how long a bound must be exceeded before the guard acts"),
-    Spec("guard.grace", "GRD_GRACE", "s", "float", lo=0.0, hi=60.0, default=3.0,
-         desc="error bound not applied for this long after the trajectory starts"),
+    Spec("guard.grace", "GRD_GRACE", "s", "float", lo=0.0, hi=60.0, default=0.0,
+         desc="error bound not applied for this long after the climb starts"),
 )
 
 # [plant]: the simulated vehicle's true constants, each as a value or as a
@@ -242,6 +242,10 @@ def _check_value(path, spec: Spec, value):
         if not isinstance(value, (int, float)) or isinstance(value, bool):
             raise _fail(path, k, "must be a number", value)
         items = [num(value)]
+    elif spec.kind == "bool":
+        if not isinstance(value, bool):
+            raise _fail(path, k, "must be true or false", value)
+        return value
     elif spec.kind == "int":
         if not isinstance(value, int) or isinstance(value, bool):
             raise _fail(path, k, "must be an integer", value)
@@ -366,13 +370,15 @@ def _build(f: dict, path: str) -> Params:
     # and the link's round trip (the outer loop runs at the time its command applies)
     sigma_max = (f["delay_observer.max_delay"] + 1.0 / f["sensors.gps_rate"]
                  + 2.0 * (f["link.latency"] + f["link.jitter"]))
-    for axis, a, b in zip("xyz", k1, k2):
-        margin = delay_margin_s(a, b)
+    kv = np.asarray(f["delay_observer.kv"]) * np.ones(3)
+    for axis, a, b, v in zip("xyz", k1, k2, kv):
+        margin = delay_margin_s(a, b, v)
         if margin <= sigma_max:
             raise _fail(path, "delay_observer.kn" if has_kn else "delay_observer.k1",
                         f"eq. 18 is unstable on {axis} for delays up to {sigma_max:.3f} s "
                         f"(max_delay + one GPS period + the link's round trip): its delay margin is {margin:.3f} s; "
-                        f"lower the gain (kn < {0.6475 / sigma_max:.3f})", [round(float(a), 4), round(float(b), 4)])
+                        + (f"lower the gain (kn < {0.6475 / sigma_max:.3f})" if v <= 0 else
+                           "lower k1/kn or raise kv"), [round(float(a), 4), round(float(b), 4)])
     if f["scenario.delay_max"] < f["scenario.delay_min"]:
         raise _fail(path, "scenario.delay_max", f"must be >= scenario.delay_min = {f['scenario.delay_min']}",
                     f["scenario.delay_max"])

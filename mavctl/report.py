@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import metrics, plots
+from . import metrics
 from .inprocess import COLUMNS, FlightLog
 
 
@@ -113,6 +113,7 @@ def _write(out: Path, info: dict, data: dict, figures: bool) -> dict:
     (out / "metrics.json").write_text(json.dumps(doc, indent=2) + "\n")
     figs = []
     if figures:
+        from . import plots                 # matplotlib: only when figures are drawn
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)     # all-NaN columns (e.g. U1..U3 in attitude mode)
             figs = plots.all_figures({controller: log}, out, settle=settle)

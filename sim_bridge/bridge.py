@@ -6,6 +6,14 @@ lockstep, one quantum of simulated time per setpoint), commands to the
 commander with a COMMAND_ACK to the sender, the PARAM protocol to the PARAM
 table, TIMESYNC answered as PX4 answers it, and MAVLink FTP refused with a
 NAK so that a ground station falls back to the PARAM protocol at once.
+
+Bad input is judged when it arrives (Bridge.handle, Link.receive): an
+unparsable datagram, a message for another system or component, a
+non-finite or out-of-range setpoint, command or parameter value.  Each is
+counted (Bridge.bad_counts, in the summary) and announced by a STATUSTEXT at
+most every 5 s of vehicle time per kind; a bad setpoint is dropped, a bad
+command DENIED (or FAILED, as PX4 answers SET_MESSAGE_INTERVAL), a bad
+PARAM_SET answered with the value kept.
 """
 
 from __future__ import annotations
@@ -21,15 +29,22 @@ import numpy as np
 
 from . import streams as S
 from .clock import Clock
+from .link import addressed_to_us
 from .params import MAV_PARAM_TYPE_INT32, ParamRefused, ParamTable
-from .vehicle import (ACCEPTED, SEV_WARNING, UNSUPPORTED, SetpointError, Vehicle,
-                      decode_actuator_target, decode_attitude_target)
+from .vehicle import (ACCEPTED, CMD_NAV_LAND, CMD_NAV_TAKEOFF, DENIED, FAILED, SEV_NOTICE, SEV_WARNING, TM_THRUST,
+                      UNSUPPORTED, SetpointError, Vehicle, command_problem, decode_actuator_target,
+                      decode_attitude_target)
 
 log = logging.getLogger("sim_bridge.bridge")
 
 M = S.mavlink
 CMD_SET_MESSAGE_INTERVAL, CMD_REQUEST_MESSAGE, CMD_REQUEST_CAPABILITIES = 511, 512, 520
 TICKS = ("SET_ATTITUDE_TARGET", "SET_ACTUATOR_CONTROL_TARGET", "SET_POSITION_TARGET_LOCAL_NED")
+BAD_KINDS = ("datagram", "target", "setpoint", "command", "param")
+QUANTUM_MAX_US = 100_000     # lockstep: one tick runs at most this long, whatever the ATTITUDE interval
+SAY_EVERY_US = 5_000_000     # a STATUSTEXT of one key at most this often (vehicle time)
+# COMMAND_INT frames whose z is above home rather than AMSL (MAV_FRAME_GLOBAL_RELATIVE_ALT[_INT])
+FRAMES_RELATIVE_ALT = (3, 6)
 # MAVLink FTP (opcodes and errors of the FTP microservice)
 FTP_ACK, FTP_NAK = 128, 129
 FTP_TERMINATE, FTP_RESET = 1, 2
@@ -39,6 +54,20 @@ FTP_ERR_FAIL, FTP_ERR_INVALID_SESSION, FTP_ERR_NOT_FOUND = 1, 4, 10
 def for_me(target_system: int, target_component: int) -> bool:
     """Addressed to system 1 component 1; 0 means any (SPEC.md 3)."""
     return target_system in (0, 1) and target_component in (0, 1)
+
+
+def command_params(msg, home_alt_amsl: float) -> list[float]:
+    """param1..7 of a COMMAND_LONG or COMMAND_INT.  COMMAND_INT carries
+    latitude and longitude in degE7 (INT32_MAX: unset) and z in its frame:
+    returned in degrees and, for NAV_TAKEOFF / NAV_LAND, AMSL."""
+    if msg.get_type() != "COMMAND_INT":
+        return [float(msg.param1), float(msg.param2), float(msg.param3), float(msg.param4),
+                float(msg.param5), float(msg.param6), float(msg.param7)]
+    x, y = (math.nan if v == 0x7FFFFFFF else v / 1e7 for v in (msg.x, msg.y))
+    z = float(msg.z)
+    if msg.command in (CMD_NAV_TAKEOFF, CMD_NAV_LAND) and msg.frame in FRAMES_RELATIVE_ALT:
+        z += home_alt_amsl
+    return [float(msg.param1), float(msg.param2), float(msg.param3), float(msg.param4), x, y, z]
 
 
 def ftp_reply(payload) -> list[int] | None:
@@ -88,6 +117,7 @@ class Bridge:
         self.ticks = 0
         self._next_due = 0
         self._warned: dict[str, int] = {}
+        self.bad = dict.fromkeys(BAD_KINDS, 0)      # setpoint, command, param (the links count the rest)
         self.wall_start = time.monotonic()
         # a signal handler writes here (signal.set_wakeup_fd) so that select() returns at once
         self.wake_r, self.wake_w = socket.socketpair()
@@ -107,7 +137,7 @@ class Bridge:
         if self.duration_us is not None:
             t_end_us = min(t_end_us, self.duration_us)
         delayed = [lk for lk in self.links if lk.delayed]
-        while v.t_us < t_end_us:
+        while v.t_us < t_end_us and not self.stop:      # a signal sets stop: a long run ends at once
             released = v.step()
             if delayed:
                 self._deliver(delayed)
@@ -168,30 +198,49 @@ class Bridge:
         """A STATUSTEXT, at most one per key every 5 s of vehicle time."""
         key = key or text
         last = self._warned.get(key)
-        if last is not None and self.v.t_us - last < 5_000_000:
+        if last is not None and self.v.t_us - last < SAY_EVERY_US:
             return
         self._warned[key] = self.v.t_us
         log.warning("%s", text)
         self.v.events.append((sev, text))
         self._flush_events()
 
+    def _reject(self, kind: str, text: str, key: str | None = None) -> None:
+        """Count one bad input of a kind (BAD_KINDS) and say so (rate-limited)."""
+        self.bad[kind] += 1
+        counted = f"{text} [{self.bad_counts()[kind]}]"
+        self._say(SEV_WARNING, counted if len(counted) <= 50 else text[:50], key=key or "bad " + kind)
+
+    def bad_counts(self) -> dict:
+        """Every bad input so far, by kind (BAD_KINDS)."""
+        out = dict(self.bad)
+        out["datagram"] = sum(lk.bad_datagrams for lk in self.links)
+        out["target"] = sum(lk.wrong_target for lk in self.links)
+        return out
+
     def quantum_end_us(self, link) -> int:
         """Lockstep: the tick runs to the next ATTITUDE of the ticking link
-        (one ATTITUDE interval; 10 ms if ATTITUDE is off)."""
+        (one ATTITUDE interval; 10 ms if ATTITUDE is off), at most
+        QUANTUM_MAX_US: a tick never runs for ages."""
         v = self.v
         iv = link.streams.attitude_interval_us()
         if iv <= 0:
             return v.t_us + 10_000
-        return max(link.streams.next_us[S.ATTITUDE], v.t_us + v.h_us)
+        return min(max(link.streams.next_us[S.ATTITUDE], v.t_us + v.h_us), v.t_us + QUANTUM_MAX_US)
 
     # ------------------------------------------------------------ messages
     def handle(self, link, msg, wall: float) -> None:
-        """A message has arrived on a link.  In lockstep a setpoint is a tick:
-        it advances one quantum.  On a link with latency it takes effect
-        when its delivery time comes, during the stepping."""
-        tick = self.clock.lockstep and msg.get_type() in TICKS and \
-            for_me(getattr(msg, "target_system", 0), getattr(msg, "target_component", 0))
-        if link.delayed:
+        """A message has arrived on a link.  It is judged here (bad input is
+        counted on arrival, _judge); in lockstep a setpoint is a tick, good
+        or bad: it advances one quantum.  On a link with latency it takes
+        effect when its delivery time comes, during the stepping."""
+        kind = msg.get_type()
+        target = for_me(getattr(msg, "target_system", 0), getattr(msg, "target_component", 0))
+        tick = self.clock.lockstep and kind in TICKS and target
+        ok = self._judge(link, msg, kind) if target else True
+        if not ok and kind in TICKS:
+            pass                          # a bad setpoint is dropped (still a tick)
+        elif link.delayed:
             link.delay_in.push(self.v.t, msg)
         else:
             self.dispatch(link, msg)
@@ -207,12 +256,73 @@ class Bridge:
                 while link.attitudes_out == n0 and self.v.t_us < limit and not self.stop:
                     self.run_until(min(self.quantum_end_us(link), limit))
 
+    def _judge(self, link, msg, kind: str) -> bool:
+        """Is a message addressed to us good?  A bad one is counted and
+        announced; what dispatch needs is left on the message (_sim_sp: the
+        decoded setpoint, _sim_refusal: (MAV_RESULT, why) of a bad command,
+        _sim_bad: a bad PARAM_SET)."""
+        msg._sim_judged = True
+        try:
+            if kind in ("SET_ATTITUDE_TARGET", "SET_ACTUATOR_CONTROL_TARGET"):
+                try:
+                    msg._sim_sp = self._decode_setpoint(kind, msg)
+                except SetpointError as e:
+                    self._reject("setpoint", str(e))
+                    return False
+            elif kind in ("COMMAND_LONG", "COMMAND_INT"):
+                refusal = self._command_refusal(link, msg)
+                if refusal is not None:
+                    msg._sim_refusal = refusal
+                    self._reject("command", refusal[1], key=f"bad command {msg.command}")
+                    return False
+            elif kind == "PARAM_SET":
+                name = msg.param_id
+                try:
+                    if name not in self.table.defs:
+                        raise ParamRefused(f"no parameter {name}")
+                    self.table.check(name, decode_param_value(msg.param_value, msg.param_type))
+                except ParamRefused as e:
+                    kept = f"; kept {self.table[name]:g}" if name in self.table.defs else ""
+                    msg._sim_bad = True
+                    self._reject("param", f"{e}{kept}", key="param " + name)
+                    return False
+        except (ValueError, TypeError, OverflowError, IndexError) as e:
+            msg._sim_refusal = (DENIED, f"bad {kind}: {e}")
+            self._reject("command" if kind.startswith("COMMAND") else "setpoint", f"bad {kind}: {e}")
+            return False
+        return True
+
+    def _decode_setpoint(self, kind: str, msg):
+        v = self.v
+        if kind == "SET_ATTITUDE_TARGET":
+            tb = getattr(msg, "thrust_body", None)
+            return decode_attitude_target(msg.type_mask, msg.q,
+                                          (msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate),
+                                          msg.thrust, tb, v.setpoint.thrust)
+        return decode_actuator_target(msg.group_mlx, msg.controls, v.torque_max)
+
+    def _command_refusal(self, link, msg):
+        """(MAV_RESULT, why) for a command whose parameters are garbage, or None."""
+        v = self.v
+        p = command_params(msg, v.home_alt_amsl)
+        cmd = msg.command
+        if cmd == CMD_SET_MESSAGE_INTERVAL:
+            # PX4 answers FAILED to every SET_MESSAGE_INTERVAL it does not carry out
+            if not (math.isfinite(p[0]) and p[0] == round(p[0]) and 0 <= p[0] < 1 << 24):
+                return FAILED, f"SET_MESSAGE_INTERVAL: message id {p[0]:g}"
+            why = link.streams.interval_problem(int(p[0]), p[1])
+            if why is not None:
+                return FAILED, f"SET_MESSAGE_INTERVAL: {why}"
+            return None
+        why = command_problem(cmd, p, v.home_alt_amsl)
+        return None if why is None else (DENIED, why)
+
     def dispatch(self, link, msg) -> None:
         """A message takes effect."""
         kind = msg.get_type()
         try:
             if kind in TICKS:
-                if not for_me(msg.target_system, msg.target_component):
+                if not for_me(msg.target_system, msg.target_component) or getattr(msg, "_sim_bad", False):
                     return
                 self._setpoint(kind, msg)
             elif kind in ("COMMAND_LONG", "COMMAND_INT"):
@@ -234,20 +344,17 @@ class Bridge:
 
     def _setpoint(self, kind: str, msg) -> None:
         v = self.v
-        try:
-            if kind == "SET_ATTITUDE_TARGET":
-                tb = getattr(msg, "thrust_body", None)
-                sp = decode_attitude_target(msg.type_mask, msg.q,
-                                            (msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate),
-                                            msg.thrust, tb, v.setpoint.thrust)
-            elif kind == "SET_ACTUATOR_CONTROL_TARGET":
-                sp = decode_actuator_target(msg.group_mlx, msg.controls, v.torque_max)
-            else:
-                self._say(SEV_WARNING, "position setpoints not supported here", key="pos sp")
-                return
-        except SetpointError as e:
-            self._say(SEV_WARNING, str(e)[:50], key=kind)
+        if kind == "SET_POSITION_TARGET_LOCAL_NED":
+            self._say(SEV_WARNING, "position setpoints not supported here", key="pos sp")
             return
+        sp = getattr(msg, "_sim_sp", None)
+        if sp is None or (kind == "SET_ATTITUDE_TARGET" and msg.type_mask & TM_THRUST):
+            # not judged on arrival, or it keeps the thrust in force when it takes effect
+            try:
+                sp = self._decode_setpoint(kind, msg)
+            except SetpointError as e:
+                self._reject("setpoint", str(e))
+                return
         v.offer_setpoint(sp)
 
     def _command(self, link, msg) -> None:
@@ -255,15 +362,23 @@ class Bridge:
             return
         v = self.v
         cmd = msg.command
-        if msg.get_type() == "COMMAND_INT":
-            p = [msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z]
-        else:
-            p = [msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7]
+        refusal = getattr(msg, "_sim_refusal", None)
+        if not getattr(msg, "_sim_judged", False):       # not through handle: judge it now
+            refusal = self._command_refusal(link, msg)
+            if refusal is not None:
+                self._reject("command", refusal[1], key=f"bad command {cmd}")
+        p = command_params(msg, v.home_alt_amsl)
         then = []
-        if cmd == CMD_SET_MESSAGE_INTERVAL:
-            mid = int(p[0]) if math.isfinite(p[0]) else -1
-            if link.streams.known(mid) and math.isfinite(p[1]):
-                iv = link.streams.set_interval(mid, p[1], v.t_us)
+        if refusal is not None:
+            res = refusal[0]                 # counted and announced on arrival
+        elif cmd == CMD_SET_MESSAGE_INTERVAL:
+            mid = int(p[0])
+            if link.streams.known(mid):
+                asked = p[1]
+                iv = link.streams.set_interval(mid, asked, v.t_us)
+                if 0 < asked < iv:
+                    self._say(SEV_NOTICE, f"{S.stream_name(mid)} limited to {1e6 / iv:g} Hz",
+                              key=f"rate limit {mid}")
                 if mid == S.ATTITUDE and iv > 0 and link.streams.next_us[mid] <= v.t_us:
                     link.streams.next_us[mid] += iv     # this instant's ATTITUDE is out already
                 if mid == S.LOCAL_POSITION_NED and iv > 0:
@@ -271,7 +386,7 @@ class Bridge:
                 self._next_due = min(l.streams.next_due_us() for l in self.links)
                 res = ACCEPTED
             else:
-                res = UNSUPPORTED
+                res = FAILED                     # PX4: no such stream
         elif cmd in (CMD_REQUEST_MESSAGE, CMD_REQUEST_CAPABILITIES):
             mid = S.AUTOPILOT_VERSION if cmd == CMD_REQUEST_CAPABILITIES else \
                 (int(p[0]) if math.isfinite(p[0]) else -1)
@@ -311,7 +426,13 @@ class Bridge:
         elif kind == "PARAM_SET":
             name = msg.param_id
             if name not in t.defs:
-                self._say(SEV_WARNING, f"no parameter {name}"[:50])
+                if not getattr(msg, "_sim_bad", False):
+                    self._say(SEV_WARNING, f"no parameter {name}"[:50])
+                return
+            if getattr(msg, "_sim_bad", False):        # refused on arrival: the value kept
+                m = self._param_value(name)
+                for lk in self.links:
+                    lk.send(m)
                 return
             try:
                 t.set(name, decode_param_value(msg.param_value, msg.param_type))
@@ -332,9 +453,8 @@ class Bridge:
         clock.rebase(time.monotonic(), v.t_us)
         self.wall_start = time.monotonic()
         idle_hb = self.wall_start
-        if clock.waiting_for_first_tick():
-            self._send_due()                     # every stream once, at t = 0
-            self.flush()
+        self._send_due()                         # every stream once, at t = 0 (then on its grid)
+        self.flush()
         try:
             while not self.stop:
                 wall = time.monotonic()
@@ -368,7 +488,12 @@ class Bridge:
                         except BlockingIOError:
                             pass
                         continue
-                    for msg in link.receive():
+                    n_bad = link.bad_datagrams
+                    msgs = link.receive()
+                    if link.bad_datagrams != n_bad:
+                        self._say(SEV_WARNING, f"bad datagram ({link.last_bad}) "
+                                               f"[{self.bad_counts()['datagram']}]"[:50], key="bad datagram")
+                    for msg in msgs:
                         self.handle(link, msg, time.monotonic())
                         if self.stop:
                             break
@@ -385,6 +510,7 @@ class Bridge:
         clk = "lockstep" if self.clock.lockstep else f"real time x{self.clock.speed:g}"
         n_in = sum(l.received for l in self.links)
         n_out = sum(l.sent for l in self.links)
+        bad = ", ".join(f"{k} {n}" for k, n in self.bad_counts().items())
         return (f"sim-bridge: stopped at t = {v.t:.3f} s simulated after {wall:.1f} s wall ({clk}, "
                 f"{self.ticks} ticks); {n_in} messages in, {n_out} out; "
-                f"{'armed' if v.armed else 'disarmed'}, {v.mode.label}")
+                f"{'armed' if v.armed else 'disarmed'}, {v.mode.label}; bad input: {bad}")

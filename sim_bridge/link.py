@@ -1,6 +1,11 @@
 """UDP endpoints as PX4 SITL has them: bind a local port, send to a default
 peer port until someone talks, then reply to whoever talked last
 (SPEC.md 3).  One MAVLink 2 codec per link, system 1, component 1.
+
+Every datagram is parsed on its own (a truncated one cannot swallow the
+next), and only a datagram that is MAVLink from end to end and carries a
+message addressed to this vehicle can make its sender the peer: garbage
+from another port is counted, never answered.
 """
 
 from __future__ import annotations
@@ -22,6 +27,51 @@ log = logging.getLogger("sim_bridge.link")
 
 SYSTEM_ID, COMPONENT_ID = 1, 1      # MAV_COMP_ID_AUTOPILOT1
 DATAGRAM_MAX = 1400                 # bytes of MAVLink packets in one UDP datagram
+RECV_BATCH = 256                    # datagrams read per receive(): a flood cannot starve the loop
+RCVBUF_BYTES = 1 << 22              # a burst of datagrams waits in the kernel rather than being dropped
+
+
+def addressed_to_us(msg) -> bool:
+    """Addressed to system 1 component 1; 0 (or no target field) means any (SPEC.md 3)."""
+    return getattr(msg, "target_system", 0) in (0, SYSTEM_ID) and \
+        getattr(msg, "target_component", 0) in (0, COMPONENT_ID)
+
+
+def _reset(parser) -> None:
+    parser.buf = bytearray()
+    parser.buf_index = 0
+    parser.expected_length = mavlink.HEADER_LEN_V1 + 2
+    parser.have_prefix_error = False
+
+
+def parse_datagram(parser, data: bytes) -> tuple[list, str | None]:
+    """The messages of one datagram, parsed on its own: nothing of it is left
+    in the parser for the next one.  Returns (messages, None) for a datagram
+    that is whole MAVLink packets with good checksums, else (the good
+    messages in it, why it is bad).  An unknown message id is bad: its
+    checksum cannot be checked (PX4's parser refuses it on the checksum)."""
+    msgs, why = [], None
+    _reset(parser)
+    parser.buf.extend(data)
+    try:
+        while parser.buf_len() > 0:
+            m = parser.parse_char(b"")
+            if m is None:
+                why = why or f"truncated packet ({parser.buf_len()} bytes)"
+                break
+            if m.get_type() == "BAD_DATA":
+                why = why or ("bad prefix" if m.reason == "Bad prefix" else "bad packet")
+            elif isinstance(m, mavlink.MAVLink_unknown):
+                why = why or f"unknown message id {m.get_type()[8:]}"
+            else:
+                msgs.append(m)
+    except Exception as e:          # pymavlink raises more than MAVError on some garbage
+        why = why or f"unparsable ({type(e).__name__})"
+    finally:
+        _reset(parser)
+    if not data:
+        why = "empty datagram"
+    return msgs, why
 
 
 class LinkError(OSError):
@@ -38,16 +88,24 @@ class Link:
             self.sock.close()
             raise LinkError(f"{name} link: cannot bind {bind[0]}:{bind[1]}: {e.strerror}") from None
         self.sock.setblocking(False)
+        try:
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF_BYTES)
+        except OSError:
+            pass
         self.local = self.sock.getsockname()
         self.peer = default_peer
         self.talked = False
         self.mav = mavlink.MAVLink(self, srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)
-        self.mav.robust_parsing = True
+        self.parser = mavlink.MAVLink(None, srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)
+        self.parser.robust_parsing = True
         self.streams = StreamSet()
         self._out = bytearray()
         self.sent = 0
-        self.received = 0
-        self.bad = 0
+        self.received = 0               # good messages addressed to us
+        self.datagrams = 0
+        self.bad_datagrams = 0          # not MAVLink from end to end (parse_datagram)
+        self.wrong_target = 0           # good messages addressed to another system or component
+        self.last_bad = ""              # what the last bad datagram was, for a STATUSTEXT
         # latency of each direction, in vehicle time (params [link]); the bridge
         # sets the time and releases what is due (mavctl.sim.link.DelayLine)
         self.delay_out = DelayLine()
@@ -110,29 +168,39 @@ class Link:
     def fileno(self) -> int:
         return self.sock.fileno()
 
-    def receive(self) -> list:
-        """Every message waiting on the socket, in arrival order."""
+    def receive(self, max_datagrams: int = RECV_BATCH) -> list:
+        """The messages addressed to us in the datagrams waiting on the
+        socket (at most max_datagrams of them), in arrival order."""
         out = []
-        while True:
+        for _ in range(max_datagrams):
             try:
                 data, addr = self.sock.recvfrom(65536)
             except (BlockingIOError, InterruptedError):
                 break
             except ConnectionRefusedError:
                 continue                 # an earlier send got ICMP port unreachable
-            if addr != self.peer or not self.talked:
-                if addr != self.peer:
-                    log.info("%s link: peer is now %s:%d", self.name, addr[0], addr[1])
-                self.peer = addr
-                self.talked = True
-            msgs = self.mav.parse_buffer(data) or []
+            self.datagrams += 1
+            msgs, why = parse_datagram(self.parser, data)
+            if why is not None:
+                self.bad_datagrams += 1
+                self.last_bad = why
+            mine = 0
             for m in msgs:
-                if m.get_type() == "BAD_DATA":
-                    self.bad += 1
-                    continue
-                self.received += 1
-                out.append(m)
+                if addressed_to_us(m):
+                    mine += 1
+                    out.append(m)
+                else:
+                    self.wrong_target += 1
+            self.received += mine
+            if why is None and mine:
+                self._take_peer(addr)
         return out
+
+    def _take_peer(self, addr) -> None:
+        if addr != self.peer:
+            log.info("%s link: peer is now %s:%d", self.name, addr[0], addr[1])
+            self.peer = addr
+        self.talked = True
 
     def close(self) -> None:
         self.flush()

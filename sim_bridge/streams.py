@@ -35,6 +35,20 @@ DEFAULT_RATES_HZ = {
 EVENT_STREAMS = {LOCAL_POSITION_NED: 30.0, GPS_RAW_INT: 0.0, DEBUG_FLOAT_ARRAY: 0.0, NAMED_VALUE_FLOAT: 0.0}
 ON_REQUEST = {AUTOPILOT_VERSION}
 
+# Bounds of SET_MESSAGE_INTERVAL, after PX4's mavlink module.  PX4 runs its
+# stream loop at most every 1.5 ms (MAVLINK_MIN_INTERVAL) and sends a stream
+# at most once a turn, so no stream of it goes faster than about 667 Hz;
+# here a stream is due on a physics step (1 ms), and 2 ms, the first multiple
+# of it that PX4's bound allows, is the shortest interval: 500 Hz at most.
+# HEARTBEAT is PX4's one constant-rate stream: 1 Hz, SET_MESSAGE_INTERVAL
+# on it is refused (MAV_RESULT_FAILED, as PX4 answers).  -1 disables a
+# stream and 0 restores its default (MAVLink); any other negative, a
+# non-finite interval or one longer than PX4's int32 microseconds is refused.
+MIN_INTERVAL_US = 2_000
+MAX_RATE_HZ = 1e6 / MIN_INTERVAL_US
+MAX_INTERVAL_US = (1 << 31) - 1
+FIXED_RATE = {HEARTBEAT}
+
 HOME_LAT_DEG, HOME_LON_DEG = 47.397742, 8.545594         # PX4 SITL's default home
 EARTH_R_M = 6378137.0
 
@@ -59,10 +73,30 @@ class StreamSet:
     def known(self, msg_id: int) -> bool:
         return msg_id in self.interval_us or msg_id in EVENT_STREAMS
 
+    @staticmethod
+    def interval_problem(msg_id: int, interval_us: float) -> str | None:
+        """Why SET_MESSAGE_INTERVAL(msg_id, interval_us) is refused, or None
+        (the bounds above; an unknown stream is for the caller to say)."""
+        if msg_id in FIXED_RATE:
+            return "HEARTBEAT is always 1 Hz"
+        if not math.isfinite(interval_us):
+            return "interval is not a number"
+        if interval_us < 0 and interval_us != -1:
+            return f"interval {interval_us:g} us (-1 disables)"
+        if interval_us > MAX_INTERVAL_US:
+            return f"interval {interval_us:g} us too long"
+        return None
+
     def set_interval(self, msg_id: int, interval_us: float, now_us: int) -> int:
-        """MAV_CMD_SET_MESSAGE_INTERVAL: -1 disables, 0 restores the default.
-        Returns the interval now in force (us, -1 disabled, 0 as it comes)."""
+        """MAV_CMD_SET_MESSAGE_INTERVAL: -1 disables, 0 restores the default,
+        a positive interval is raised to MIN_INTERVAL_US.  Returns the
+        interval now in force (us, -1 disabled, 0 as it comes).  A refused
+        request (interval_problem) changes nothing."""
+        if self.interval_problem(msg_id, interval_us) is not None:
+            return self.interval_us.get(msg_id, 0)
         iv = int(round(interval_us))
+        if iv > 0:
+            iv = max(iv, MIN_INTERVAL_US)
         if msg_id in EVENT_STREAMS:
             self.enabled_events[msg_id] = iv != -1
             if msg_id == LOCAL_POSITION_NED and iv > 0:
@@ -96,6 +130,11 @@ class StreamSet:
 
     def next_due_us(self) -> int:
         return min((self.next_us[k] for k, iv in self.interval_us.items() if iv > 0), default=1 << 62)
+
+
+def stream_name(msg_id: int) -> str:
+    cls = M.mavlink_map.get(msg_id)
+    return cls.msgname if cls is not None else f"message {msg_id}"
 
 
 def _ms(t_us: int) -> int:

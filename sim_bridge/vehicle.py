@@ -48,6 +48,16 @@ LANDED_ON_GROUND, LANDED_IN_AIR, LANDED_TAKEOFF, LANDED_LANDING = 1, 2, 3, 4
 TM_ROLL_RATE, TM_PITCH_RATE, TM_YAW_RATE = 1, 2, 4
 TM_THRUST_BODY, TM_THRUST, TM_ATTITUDE = 32, 64, 128
 
+# bounds of a setpoint: PX4's largest MC_*RATE_MAX is 1800 deg/s; q must be a
+# unit quaternion (MAVLink), within float32 rounding and a client's care
+RATE_MAX_RAD_S = math.radians(1800.0)
+Q_NORM_TOL = 0.1
+# bounds of a NAV_TAKEOFF / NAV_LAND position (AMSL; nothing flies below the Dead Sea shore)
+ALT_MIN_AMSL_M = -1000.0
+TAKEOFF_MAX_ABOVE_HOME_M = 1000.0
+COMMAND_NAMES = {CMD_NAV_LAND: "NAV_LAND", CMD_NAV_TAKEOFF: "NAV_TAKEOFF", CMD_DO_SET_MODE: "DO_SET_MODE",
+                 CMD_ARM_DISARM: "ARM_DISARM"}
+
 STREAM_GAP_S = 0.5          # "more than 2 Hz"
 STREAM_MIN_S = 0.95         # "for about a second"
 LOGIC_PERIOD_US = 10_000    # commander and internal position controller: 100 Hz
@@ -122,7 +132,9 @@ def decode_attitude_target(type_mask: int, q, rates, thrust: float, thrust_body=
                            prev_thrust: float = 0.0) -> Setpoint:
     """SET_ATTITUDE_TARGET fields -> Setpoint, with PX4's type_mask rules
     (SPEC.md 3).  Attitude mode: bit 128 clear.  Rate mode: bit 128 set and
-    bits 1, 2 clear (an ignored yaw rate means 0)."""
+    bits 1, 2 clear (an ignored yaw rate means 0).  Every field the mask
+    does not ignore must be finite and in range (thrust 0..1, q a unit
+    quaternion, rates within RATE_MAX_RAD_S), else SetpointError."""
     tm = int(type_mask)
     if tm & TM_THRUST:
         t = prev_thrust
@@ -134,33 +146,76 @@ def decode_attitude_target(type_mask: int, q, rates, thrust: float, thrust_body=
         if not _finite(thrust):
             raise SetpointError("SET_ATTITUDE_TARGET: thrust not finite")
         t = float(thrust)
-    t = min(max(t, 0.0), 1.0)
+    if not 0.0 <= t <= 1.0:
+        raise SetpointError(f"SET_ATTITUDE_TARGET: thrust {t:.3g} not in 0..1")
+    used = [i for i, bit in enumerate((TM_ROLL_RATE, TM_PITCH_RATE, TM_YAW_RATE)) if not tm & bit]
+    if not _finite(*(rates[i] for i in used)):
+        raise SetpointError("SET_ATTITUDE_TARGET: body rates not finite")
+    if any(abs(float(rates[i])) > RATE_MAX_RAD_S for i in used):
+        raise SetpointError("SET_ATTITUDE_TARGET: body rate above 1800 deg/s")
     if not tm & TM_ATTITUDE:
         if not _finite(*q):
             raise SetpointError("SET_ATTITUDE_TARGET: q not finite")
-        try:
-            ned = frames.quat_to_euler(q)
-        except ValueError:
-            raise SetpointError("SET_ATTITUDE_TARGET: q is not a rotation") from None
+        n = math.sqrt(sum(float(c) ** 2 for c in q))
+        if abs(n - 1.0) > Q_NORM_TOL:
+            raise SetpointError("SET_ATTITUDE_TARGET: q is not a rotation (|q| %.3g)" % n)
+        ned = frames.quat_to_euler(q)
         return Setpoint(SetpointKind.ATTITUDE, angles=frames.flip(ned), thrust=t)
     if tm & (TM_ROLL_RATE | TM_PITCH_RATE):
         raise SetpointError("SET_ATTITUDE_TARGET: neither attitude nor rates (type_mask %d)" % tm)
     r = [float(rates[0]), float(rates[1]), 0.0 if tm & TM_YAW_RATE else float(rates[2])]
-    if not _finite(*r):
-        raise SetpointError("SET_ATTITUDE_TARGET: body rates not finite")
     return Setpoint(SetpointKind.RATES, rates_frd=np.array(r), thrust=t)
 
 
 def decode_actuator_target(group: int, controls, torque_max_nm) -> Setpoint:
     """SET_ACTUATOR_CONTROL_TARGET group 0: controls[0..2] torques (FRD,
-    normalised by torque_max_nm), controls[3] thrust 0..1 (docs/link.md)."""
+    normalised by torque_max_nm, -1..1), controls[3] thrust 0..1
+    (docs/link.md); anything else is a SetpointError."""
     if int(group) != 0:
         raise SetpointError(f"SET_ACTUATOR_CONTROL_TARGET: group {int(group)} not supported (use 0)")
     c = [float(v) for v in controls[:4]]
     if not _finite(*c):
         raise SetpointError("SET_ACTUATOR_CONTROL_TARGET: controls not finite")
-    tq_frd = np.clip(np.array(c[:3]), -1.0, 1.0) * np.asarray(torque_max_nm)
-    return Setpoint(SetpointKind.ACTUATOR, torque=frames.flip(tq_frd), thrust=min(max(c[3], 0.0), 1.0))
+    if any(abs(v) > 1.0 for v in c[:3]) or not 0.0 <= c[3] <= 1.0:
+        raise SetpointError("SET_ACTUATOR_CONTROL_TARGET: controls out of range")
+    tq_frd = np.array(c[:3]) * np.asarray(torque_max_nm)
+    return Setpoint(SetpointKind.ACTUATOR, torque=frames.flip(tq_frd), thrust=c[3])
+
+
+def command_problem(cmd: int, p, home_alt_amsl: float) -> str | None:
+    """Why the parameters of a commander command are garbage (the command is
+    DENIED), or None.  MAVLink: NaN is an unset parameter (it means 0, or
+    the default: MIS_TAKEOFF_ALT for a NaN takeoff altitude, the current
+    position and yaw for NaN lat/lon/yaw); an infinity means nothing.
+    NAV_TAKEOFF / NAV_LAND: param4 yaw (deg), param5/6 latitude/longitude
+    (deg), param7 altitude (AMSL) must be unset or plausible."""
+    name = COMMAND_NAMES.get(cmd)
+    if name is None:
+        return None
+    for i, v in enumerate(p[:7]):
+        if math.isinf(v):
+            return f"{name} denied: param{i + 1} is infinite"
+    if cmd == CMD_ARM_DISARM:
+        if not (math.isnan(p[0]) or p[0] in (0.0, 1.0)):
+            return f"Arm/disarm: param1 must be 0 or 1, got {p[0]:g}"
+    elif cmd == CMD_DO_SET_MODE:
+        base = 0.0 if math.isnan(p[0]) else p[0]
+        if not int(base) & 1:
+            return "Mode change denied: base mode needs CUSTOM_MODE_ENABLED"
+        main, sub = (0.0 if math.isnan(v) else v for v in p[1:3])
+        if mode_from_main_sub(main, sub) is None:
+            return f"Mode change denied: unknown mode {main:g}/{sub:g}"
+    else:
+        yaw, lat, lon, alt = p[3], p[4], p[5], p[6]
+        if abs(yaw) > 360.0:
+            return f"{name} denied: yaw {yaw:g} deg"
+        if abs(lat) > 90.0 or abs(lon) > 180.0:
+            return f"{name} denied: lat/lon {lat:g}, {lon:g}"
+        if alt < ALT_MIN_AMSL_M:
+            return f"{name} denied: altitude {alt:g} m AMSL"
+        if cmd == CMD_NAV_TAKEOFF and alt - home_alt_amsl > TAKEOFF_MAX_ABOVE_HOME_M:
+            return f"Takeoff denied: {alt - home_alt_amsl:.4g} m above home"
+    return None
 
 
 class OffboardStream:
@@ -550,8 +605,14 @@ class Vehicle:
 
     def command(self, cmd: int, p: list) -> int:
         """COMMAND_LONG/COMMAND_INT handled by the commander; returns MAV_RESULT.
-        Unset (NaN) parameters mean 0 (SPEC.md 3)."""
-        q = [0.0 if not math.isfinite(v) else float(v) for v in p]
+        Unset (NaN) parameters mean 0 (SPEC.md 3); garbage is DENIED
+        (command_problem).  param7 of NAV_TAKEOFF is AMSL."""
+        p = [float(v) for v in p] + [math.nan] * (7 - len(p))
+        why = command_problem(cmd, p, self.home_alt_amsl)
+        if why is not None:
+            self._say(SEV_WARNING, why)
+            return DENIED
+        q = [0.0 if not math.isfinite(v) else v for v in p]
         if cmd == CMD_ARM_DISARM:
             return self._cmd_arm(q[0], int(q[1]) == FORCE_MAGIC)
         if cmd == CMD_DO_SET_MODE:

@@ -47,18 +47,33 @@ class DisturbanceObserver:
         return self.d_hat
 
 
-def delay_margin_s(k1: float, k2: float) -> float:
+def delay_margin_s(k1: float, k2: float, kv: float = 0.0) -> float:
     """Largest constant measurement delay for which eq. 18's error dynamics
-    p~'' + (k1 p~' + k2 p~)(t - tau) = 0 stay stable.
+    stay stable.
 
-    The loop (k1 s + k2)/s^2 crosses unit gain at w^2 = (k1^2 + sqrt(k1^4 + 4 k2^2))/2,
+    kv = 0 (eq. 18 as printed): p~'' + (k1 p~' + k2 p~)(t - tau) = 0.  The loop
+    (k1 s + k2)/s^2 crosses unit gain at w^2 = (k1^2 + sqrt(k1^4 + 4 k2^2))/2,
     with phase margin atan2(k1 w, k2); the delay margin is that margin over w.
     For k1 = 2kn, k2 = kn^2 it is 0.6475/kn.
+    kv > 0 (the current-velocity innovation): p~' = v~ - k1 p~(t - tau),
+    v~' = -kv v~ - k2 p~(t - tau); the loop (k1 s + k1 kv + k2)/(s (s + kv)),
+    whose crossover is found by bisection.  (The slow bias estimate kb is
+    left out.)
     """
     if k1 <= 0.0 or k2 <= 0.0:
         return 0.0
-    w = math.sqrt((k1 * k1 + math.sqrt(k1 ** 4 + 4.0 * k2 * k2)) / 2.0)
-    return math.atan2(k1 * w, k2) / w
+    if kv <= 0.0:
+        w = math.sqrt((k1 * k1 + math.sqrt(k1 ** 4 + 4.0 * k2 * k2)) / 2.0)
+        return math.atan2(k1 * w, k2) / w
+    c = k1 * kv + k2
+    gain = lambda w: math.hypot(k1 * w, c) / (w * math.hypot(w, kv))   # noqa: E731
+    lo, hi = 1e-6, 1e6
+    for _ in range(200):                       # |L| falls monotonically with w
+        mid = math.sqrt(lo * hi)
+        lo, hi = (mid, hi) if gain(mid) > 1.0 else (lo, mid)
+    w = math.sqrt(lo * hi)
+    pm = math.pi / 2 + math.atan2(k1 * w, c) - math.atan2(w, kv)
+    return pm / w
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,97 @@
+"""The realistic world (params/sitl.toml): the paper's controller must fly
+it, in process and over MAVLink with the link's latency, and the short
+versions of the long studies (`mavctl seeds`, `mavctl robustness`) run.
+
+The issue's bounds (settled max |e| <= 0.05 m and RMS <= 0.02 m per axis as
+the mean over seeds 1-10) are a study, `mavctl seeds`, whose table the README
+quotes; here one seed each, with bounds that catch a regression."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from mavctl import inprocess, params as P, study
+from mavctl.control.observers import delay_margin_s
+
+SITL = "params/sitl.toml"
+
+
+def test_delay_margin_with_the_current_velocity_gain_is_where_the_loop_goes_unstable():
+    # p~' = v~ - k1 p~(t - tau), v~' = -kv v~ - k2 p~(t - tau): integrate just
+    # below and just above the computed margin
+    k1, k2, kv = 1.0, 0.25, 15.0
+    m = delay_margin_s(k1, k2, kv)
+
+    def peak(tau):
+        h = 0.001
+        n = int(tau / h)
+        p = np.zeros(n + 60000)
+        p[: n + 1] = 1.0
+        v = 0.0
+        for k in range(n, len(p) - 1):
+            pd = p[k - n]
+            v += h * (-kv * v - k2 * pd)
+            p[k + 1] = p[k] + h * (v - k1 * pd)
+        return np.abs(p[-5000:]).max()
+    assert peak(0.9 * m) < 0.05 and peak(1.1 * m) > 1.0
+    assert delay_margin_s(1.2, 0.36) == pytest.approx(0.6475 / 0.6, rel=1e-3)     # kv = 0: eq. 18
+
+
+def test_sitl_in_process_c4_flies_within_regression_bounds():
+    p = P.load(SITL)
+    log = inprocess.fly(p, "c4", "infinity", 60.0, seed=1)
+    s = study.summarize(log, p.scenario.settle, p.guard.max_error, "c4", "infinity", 1)
+    print("settled max", s.max_abs, "rms", s.rms)
+    assert not s.diverged
+    assert max(s.max_abs) < 0.09 and max(s.rms) < 0.03
+    psi = np.abs(((log["psi"] - log["psi_ref"]) + math.pi) % (2 * math.pi) - math.pi)[log["t"] >= 5.0]
+    assert psi.max() < 0.15                                   # the yaw is no longer lost
+
+
+def test_each_sitl_ingredient_is_in_the_flight():
+    """The world really is the realistic one: noise, plant error, paper delay."""
+    p = P.load(SITL)
+    log = inprocess.fly(p, "c4", "hover", 12.0, seed=2)
+    late = log["sigma_meas"][log["t"] > 3.0]
+    late = late[np.isfinite(late)]
+    assert 0.25 < late.mean() < 0.8                           # the paper's delay, not the network's
+    assert np.nanstd(np.diff(log["x_meas"][log["t"] > 3.0])) > 0.0
+    # the disturbance estimate holds the plant's extra 10 % of mass: about -g/11 on z
+    assert np.mean(log["d6_hat"][log["t"] > 6.0]) == pytest.approx(-9.8 * (1 - 1 / 1.1), abs=0.15)
+
+
+def test_seeds_study_short_version_has_every_controller_and_c4_never_diverges():
+    doc = study.seeds_study(SITL, ["c1", "c2", "c3", "c4", "px4"], ["infinity"], [1], duration=20.0)
+    table = study.seeds_table(doc)
+    print("\n" + table)
+    rows = {r["controller"]: r for r in doc["rows"]}
+    assert set(rows) == {"c1", "c2", "c3", "c4", "px4"}
+    assert rows["c4"]["diverged"] == 0
+    assert rows["c4"]["mean_max"][0] < rows["c3"]["mean_max"][0] or rows["c3"]["diverged"]
+
+
+@pytest.mark.network
+@pytest.mark.slow
+def test_robustness_short_version_says_where_it_breaks(tmp_path):
+    doc = study.robustness(SITL, seeds=(1,), duration=20.0, quick=True, directory=tmp_path)
+    table = study.robustness_table(doc)
+    print("\n" + table)
+    by = {(r["condition"], r["value"]): r for r in doc["rows"]}
+    for key in [("velocity noise", "0 m/s"), ("velocity noise", "0.05 m/s"), ("one-way latency", "0 ms"),
+                ("one-way latency", "50 ms"), ("delay kind", "paper"), ("delay kind", "uniform")]:
+        assert by[key]["flights"] == 1 and by[key]["diverged"] == 0, (key, by[key])
+    assert len(table.splitlines()) == len(doc["rows"]) + 2
+
+
+@pytest.mark.network
+@pytest.mark.slow
+def test_sitl_over_mavlink_with_its_link_latency_flies_with_attitude_setpoints(tmp_path):
+    """Lockstep, 25 +- 5 ms each way: the lead (TIMESYNC) is measured and
+    compensated, and the flight completes within the regression bounds."""
+    s = study.fly_mavlink((SITL, "c4", "infinity", 1, 40.0, "attitude"))
+    print("over MAVLink: settled max", s.max_abs, "rms", s.rms, s.detail)
+    assert not s.diverged, s.detail
+    assert max(s.max_abs) < 0.09 and max(s.rms) < 0.03

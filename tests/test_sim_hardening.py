@@ -1,0 +1,340 @@
+"""The vehicle against bad input, over real UDP on 127.0.0.1 (and its pure
+parts without sockets): garbage cannot take the link, each datagram is
+parsed on its own, message intervals have PX4's bounds, garbage setpoints,
+commands and parameter values are refused and counted, and SIGTERM ends
+the vehicle in every mode."""
+
+import math
+import os
+import re
+import signal
+import socket
+import time
+
+import numpy as np
+import pytest
+
+from mavctl import params as mparams
+from sim_bridge import streams as S
+from sim_bridge.link import parse_datagram
+from sim_bridge.params import ParamTable
+from sim_bridge.peer import M, Peer
+from sim_bridge.vehicle import (ACCEPTED, DENIED, SetpointError, Vehicle, command_problem,
+                                decode_actuator_target, decode_attitude_target)
+
+ROOT = os.path.join(os.path.dirname(__file__), "..")
+KEEP = ("ATTITUDE", "HEARTBEAT", "STATUSTEXT", "COMMAND_ACK", "PARAM_VALUE")
+FAILED = 4
+LOITER, TAKEOFF, LAND = 50593792, 33816576, 100925440
+HOME_AMSL = Vehicle.home_alt_amsl
+
+
+@pytest.fixture
+def peer():
+    p = Peer(keep=KEEP)
+    yield p
+    p.close()
+
+
+@pytest.fixture
+def other():
+    """A second local port: what a stray program (or a fuzzer) sends from."""
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    s.settimeout(0.05)
+    yield s
+    s.close()
+
+
+def packet(msg, sysid=245, compid=191) -> bytes:
+    return msg.pack(M.MAVLink(None, srcSystem=sysid, srcComponent=compid))
+
+
+def bad_counts(summary: str) -> dict:
+    """{kind: n} from the summary line's 'bad input: datagram 3, target 1, ...'."""
+    m = re.search(r"bad input: (.*)$", summary.strip())
+    assert m, summary
+    return {k: int(n) for k, n in (item.split() for item in m.group(1).split(", "))}
+
+
+def stop(peer):
+    code, out, err = peer.stop_vehicle()
+    assert code == 0 and "Traceback" not in err, err
+    return bad_counts(out)
+
+
+def drain_for(sock, seconds: float) -> int:
+    """Datagrams that arrive on sock within seconds."""
+    n, end = 0, time.monotonic() + seconds
+    while time.monotonic() < end:
+        try:
+            sock.recvfrom(65536)
+            n += 1
+        except (socket.timeout, BlockingIOError):
+            pass
+    return n
+
+
+def param_read(peer, index: int, timeout=2.0):
+    peer.send(M.MAVLink_param_request_read_message(1, 1, b"", index))
+    return peer.recv_until(lambda m: m.get_type() == "PARAM_VALUE" and m.param_index == index, timeout)
+
+
+# ---------------------------------------------------------------- the link
+def test_garbage_from_another_port_does_not_take_the_link(peer, other):
+    peer.start_vehicle(cwd=ROOT)                       # real time: telemetry flows to the client
+    dest = peer.vehicle_addr
+    other.sendto(b"\x00\x01garbage, not MAVLink", dest)
+    other.sendto(packet(M.MAVLink_param_request_read_message(1, 1, b"", 0))[:-4], dest)     # truncated
+    other.sendto(packet(M.MAVLink_command_long_message(7, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)), dest)  # not for us
+    flipped = bytearray(packet(M.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3)))
+    flipped[12] ^= 0x10                                                                     # bad checksum
+    other.sendto(bytes(flipped), dest)
+    assert drain_for(other, 0.5) == 0                  # nothing comes to the stray port
+    peer.drain()
+    n = len(peer.log["ATTITUDE"])
+    time.sleep(0.3)
+    peer.drain()
+    assert len(peer.log["ATTITUDE"]) - n > 10          # telemetry still goes to the client
+    # a whole datagram of good MAVLink addressed to us takes the link, as PX4 SITL does
+    other.sendto(packet(M.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3), 255, 190), dest)
+    assert drain_for(other, 0.3) > 0
+    assert stop(peer) == {"datagram": 3, "target": 1, "setpoint": 0, "command": 0, "param": 0}
+
+
+def test_a_truncated_datagram_does_not_swallow_the_next_ones(peer):
+    peer.start_vehicle("--lockstep", cwd=ROOT)
+    cut = packet(M.MAVLink_param_request_read_message(1, 1, b"", 3))[:9]
+    peer.sock.sendto(cut, peer.vehicle_addr)
+    answered = 0
+    for k in range(60):
+        try:
+            param_read(peer, k % 20, timeout=1.0)
+            answered += 1
+        except TimeoutError:
+            pass
+    assert answered == 60
+    assert stop(peer)["datagram"] == 1
+
+
+def test_each_datagram_is_parsed_on_its_own():
+    parser = M.MAVLink(None)
+    parser.robust_parsing = True
+    hb = packet(M.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3))
+    sp = packet(M.MAVLink_set_attitude_target_message(0, 1, 1, 7, [1, 0, 0, 0], 0, 0, 0, 0.5))
+    assert [m.get_type() for m in parse_datagram(parser, hb + sp)[0]] == ["HEARTBEAT", "SET_ATTITUDE_TARGET"]
+    assert parse_datagram(parser, hb + sp)[1] is None
+    msgs, why = parse_datagram(parser, hb + sp[:-3])
+    assert [m.get_type() for m in msgs] == ["HEARTBEAT"] and "truncated" in why
+    # nothing of the cut packet is left over to eat the next datagram
+    assert [m.get_type() for m in parse_datagram(parser, sp)[0]] == ["SET_ATTITUDE_TARGET"]
+    assert parse_datagram(parser, b"")[1] == "empty datagram"
+    assert parse_datagram(parser, b"\xfd" + bytes(range(40)))[1] is not None
+    unknown = bytearray(hb)
+    unknown[7] = 0xC8                          # msgid 200: not in the dialect, its checksum cannot be checked
+    assert parse_datagram(parser, bytes(unknown)) == ([], "unknown message id 200")
+
+
+# ---------------------------------------------------------------- message intervals
+def test_message_interval_bounds_as_px4():
+    st = S.StreamSet()
+    assert S.StreamSet.interval_problem(S.HEARTBEAT, -1) is not None      # PX4 refuses HEARTBEAT
+    assert S.StreamSet.interval_problem(S.HEARTBEAT, 1e6) is not None
+    for bad in (-2, -0.5, math.nan, math.inf, 3e9):
+        assert S.StreamSet.interval_problem(S.ATTITUDE, bad) is not None
+    assert S.StreamSet.interval_problem(S.ATTITUDE, -1) is None
+    assert st.set_interval(S.ATTITUDE, 1, 0) == S.MIN_INTERVAL_US
+    assert st.set_interval(S.ATTITUDE, 0, 0) == 10_000                    # 0: the default
+    assert st.set_interval(S.ATTITUDE, -1, 0) == -1
+    assert st.set_interval(S.HEARTBEAT, -1, 0) == 1_000_000               # unchanged
+    assert st.set_interval(S.LOCAL_POSITION_NED, 1, 0) == S.MIN_INTERVAL_US
+
+
+def streams_per_second(peer, sp, seconds):
+    """Lockstep: tick for `seconds` of vehicle time; messages of each type
+    sent per second of vehicle time."""
+    peer.keep = set(M.mavlink_map[i].msgname for i in S.DEFAULT_RATES_HZ) | {"LOCAL_POSITION_NED"}
+    peer.log.clear()
+    t0 = peer.step(sp).time_boot_ms
+    peer.log.clear()
+    t = t0
+    while t - t0 < seconds * 1000:
+        t = peer.step(sp).time_boot_ms
+    return {k: len(v) / ((t - t0) / 1000) for k, v in peer.log.items()}
+
+
+def test_no_request_makes_a_stream_faster_than_500_hz_or_silences_heartbeat(peer):
+    peer.start_vehicle("--lockstep", "--lockstep-timeout", "5", cwd=ROOT)
+    ids = sorted(S.DEFAULT_RATES_HZ) + [S.LOCAL_POSITION_NED]
+    for mid in ids:                                       # 1 us for every stream (HEARTBEAT too)
+        res = peer.command(511, mid, 1).result
+        assert res == (FAILED if mid == S.HEARTBEAT else ACCEPTED), mid
+    assert peer.command(511, S.HEARTBEAT, -1).result == FAILED
+    for bad in (-5, math.nan, math.inf, 5e9):
+        assert peer.command(511, S.ATTITUDE, bad).result == FAILED
+    assert peer.command(511, 77777, 1000).result == FAILED              # no such stream: FAILED as PX4
+    assert any("limited to 500 Hz" in m.text for m in peer.log["STATUSTEXT"])
+    rates = streams_per_second(peer, peer.actuator(), 2.0)
+    print("\nstream rates with every interval at 1 us (Hz, vehicle time):",
+          {k: round(v) for k, v in sorted(rates.items())})
+    assert 0.5 <= rates["HEARTBEAT"] <= 1.5
+    for name in ("ATTITUDE", "ATTITUDE_QUATERNION", "HIGHRES_IMU", "ODOMETRY", "SYS_STATUS", "TIMESYNC"):
+        assert 450 <= rates[name] <= 501, (name, rates[name])
+    assert rates["LOCAL_POSITION_NED"] <= 550           # sampled at 500 Hz, released sigma later
+    # HEARTBEAT at 1 us and at -1, and the four garbage intervals (an unknown stream is no garbage)
+    assert stop(peer)["command"] == 6
+
+
+# ---------------------------------------------------------------- lockstep and signals
+def test_a_huge_attitude_interval_cannot_hang_a_lockstep_tick(peer):
+    peer.start_vehicle("--lockstep", "--lockstep-timeout", "30", cwd=ROOT)
+    assert peer.command(511, S.ATTITUDE, 1e9).result == ACCEPTED          # 1000 s
+    t0 = time.monotonic()
+    peer.send(peer.actuator())                                            # one tick
+    param_read(peer, 0, timeout=3.0)                                      # answered at once
+    assert time.monotonic() - t0 < 3.0
+    peer.send(M.MAVLink_timesync_message(0, 42))
+    ts = peer.recv_until(lambda m: m.get_type() == "TIMESYNC" and m.ts1 == 42)
+    assert ts.tc1 <= 100_000_000 + 1000                                   # the tick ran 100 ms, not 1000 s
+    t0 = time.monotonic()
+    code, out, _ = peer.stop_vehicle(timeout=5)
+    assert code == 0 and time.monotonic() - t0 < 3.0
+    assert "1 ticks" in out
+
+
+def test_sigterm_right_after_a_tick_with_a_huge_attitude_interval(peer):
+    peer.start_vehicle("--lockstep", "--lockstep-timeout", "30", cwd=ROOT)
+    assert peer.command(511, S.ATTITUDE, 2e9).result == ACCEPTED
+    peer.send(peer.actuator())
+    time.sleep(0.2)
+    t0 = time.monotonic()
+    peer.proc.send_signal(signal.SIGTERM)
+    out, err = peer.proc.communicate(timeout=10)
+    assert peer.proc.returncode == 0 and time.monotonic() - t0 < 3.0, err
+
+
+@pytest.mark.parametrize("args,ticks", [((), 0), (("--lockstep",), 0), (("--lockstep",), 5),
+                                        (("--lockstep", "--lockstep-timeout", "0.1"), 5)])
+def test_sigterm_ends_the_vehicle_in_every_mode(peer, args, ticks):
+    peer.start_vehicle(*args, cwd=ROOT)
+    for _ in range(ticks):
+        peer.step(peer.actuator())
+    time.sleep(0.3)                                          # lockstep: fallen back to real time
+    t0 = time.monotonic()
+    peer.proc.send_signal(signal.SIGTERM)
+    out, err = peer.proc.communicate(timeout=5)
+    assert peer.proc.returncode == 0 and time.monotonic() - t0 < 3.0, err
+    assert out.startswith("sim-bridge: stopped at")
+
+
+def test_sigterm_during_a_flood_of_datagrams(peer, other):
+    peer.start_vehicle(cwd=ROOT)
+    junk = bytes(range(256)) * 4
+    for _ in range(3000):
+        other.sendto(junk, peer.vehicle_addr)
+    t0 = time.monotonic()
+    peer.proc.send_signal(signal.SIGTERM)
+    out, err = peer.proc.communicate(timeout=5)
+    assert peer.proc.returncode == 0 and time.monotonic() - t0 < 3.0, err
+
+
+# ---------------------------------------------------------------- commands
+def test_command_problem_rules():
+    nan, inf = math.nan, math.inf
+    ok = [nan] * 7
+    assert command_problem(22, ok, HOME_AMSL) is None                       # NaN: MIS_TAKEOFF_ALT
+    assert command_problem(22, [0] * 7, HOME_AMSL) is None                  # 0 AMSL: below home, the default
+    assert command_problem(22, [nan] * 6 + [HOME_AMSL + 20], HOME_AMSL) is None
+    assert command_problem(22, [nan] * 6 + [inf], HOME_AMSL)
+    assert command_problem(22, [nan] * 6 + [HOME_AMSL + 1001], HOME_AMSL)
+    assert command_problem(22, [nan] * 6 + [-1e30], HOME_AMSL)
+    assert command_problem(22, [nan] * 4 + [91, 0, nan], HOME_AMSL)
+    assert command_problem(22, [nan] * 3 + [720, nan, nan, nan], HOME_AMSL)
+    assert command_problem(22, [-inf] + [nan] * 6, HOME_AMSL)
+    assert command_problem(21, ok, HOME_AMSL) is None
+    assert command_problem(21, [0, 0, 0, nan, 47.4, 8.5, 0], HOME_AMSL) is None
+    assert command_problem(21, [0, 0, 0, nan, inf, 8.5, 0], HOME_AMSL)
+    assert command_problem(21, [0, 0, 0, nan, 47.4, -181, 0], HOME_AMSL)
+    assert command_problem(400, [inf, 0, 0, 0, 0, 0, 0], HOME_AMSL)         # not "0": garbage
+    assert command_problem(400, [nan, 0, 0, 0, 0, 0, 0], HOME_AMSL) is None  # NaN means 0 (SPEC.md 3)
+    assert command_problem(176, [1, inf, 0, 0, 0, 0, 0], HOME_AMSL)
+    assert command_problem(176, [1, 99, 0, 0, 0, 0, 0], HOME_AMSL)
+
+
+def test_garbage_takeoff_and_land_are_denied_and_change_nothing(peer):
+    peer.start_vehicle("--lockstep", cwd=ROOT)
+    nan, inf = math.nan, math.inf
+    for params in ([0] * 6 + [inf], [0] * 6 + [1e9], [0, 0, 0, 0, inf, 0, nan],
+                   [0, 0, 0, 1e6, nan, nan, nan]):
+        ack = peer.command(22, *params)
+        assert ack.result == DENIED, params
+    for params in ([0, 0, 0, nan, inf, nan, nan], [0, 0, 0, nan, 1000, 8.5, nan], [nan] * 6 + [-inf]):
+        assert peer.command(21, *params).result == DENIED, params
+    texts = [m.text for m in peer.log["STATUSTEXT"]]
+    assert any("Takeoff denied" in t or "NAV_TAKEOFF denied" in t for t in texts), texts
+    assert any("NAV_LAND denied" in t for t in texts), texts
+    hb = peer.recv_until(lambda m: m.get_type() == "HEARTBEAT", timeout=3)
+    assert hb.custom_mode == LOITER                                 # no mode was changed
+    # COMMAND_INT: z above home in a relative frame
+    peer.send(M.MAVLink_command_int_message(1, 1, 6, 22, 0, 0, 0, 0, 0, nan, 0x7FFFFFFF, 0x7FFFFFFF, 2000.0))
+    assert peer.recv_until(lambda m: m.get_type() == "COMMAND_ACK" and m.command == 22).result == DENIED
+    # NaN altitude: MIS_TAKEOFF_ALT, accepted
+    assert peer.command(22, *[nan] * 7).result == ACCEPTED
+    hb = peer.recv_until(lambda m: m.get_type() == "HEARTBEAT" and m.custom_mode == TAKEOFF, timeout=3)
+    assert peer.command(21, *[nan] * 7).result == ACCEPTED
+    assert stop(peer)["command"] == 8
+
+
+def test_vehicle_alone_denies_garbage_commands():
+    v = Vehicle(mparams.load(os.path.join(ROOT, "params/paper.toml")), ParamTable(), 1)
+    assert v.command(22, [0] * 6 + [math.inf]) == DENIED
+    assert v.command(21, [0, 0, 0, 0, math.inf, 0, 0]) == DENIED
+    assert v.mode.custom_mode == LOITER
+    assert v.command(22, [math.nan] * 7) == ACCEPTED
+    assert v.takeoff_alt == v.p["MIS_TAKEOFF_ALT"]
+
+
+# ---------------------------------------------------------------- setpoints and parameters
+def test_setpoint_range_rules():
+    q = (1.0, 0.0, 0.0, 0.0)
+    for args in [(7, q, (0, 0, 0), 1.5), (7, q, (0, 0, 0), -0.1), (7, (2.0, 0, 0, 0), (0, 0, 0), 0.5),
+                 (7, q, (0, 0, 0), math.inf), (128, q, (1e6, 0, 0), 0.5), (128, q, (0, math.nan, 0), 0.5),
+                 (0, q, (math.inf, 0, 0), 0.5)]:
+        with pytest.raises(SetpointError):
+            decode_attitude_target(*args)
+    assert decode_attitude_target(7, q, (math.nan, math.nan, math.nan), 1.0).thrust == 1.0   # rates ignored
+    tmax = np.ones(3)
+    for controls in ([1.5, 0, 0, 0.5], [0, 0, 0, 1.2], [0, 0, 0, -0.1], [math.nan, 0, 0, 0.5]):
+        with pytest.raises(SetpointError):
+            decode_actuator_target(0, controls, tmax)
+    assert decode_actuator_target(0, [1, -1, 1, 1], tmax).thrust == 1.0
+
+
+def test_bad_setpoints_are_dropped_counted_and_still_tick(peer):
+    peer.start_vehicle("--lockstep", cwd=ROOT)
+    good = peer.step(peer.actuator(thrust=0.0)).time_boot_ms
+    bad = [peer.attitude_target(thrust=1.5), peer.attitude_target(q=(math.nan, 0, 0, 0)),
+           peer.attitude_target(type_mask=128, rates=(1e6, 0, 0)), peer.actuator(roll=5.0),
+           peer.actuator(thrust=math.inf),
+           M.MAVLink_set_actuator_control_target_message(0, 3, 1, 1, [0] * 8)]          # group 3
+    for sp in bad:
+        t = peer.step(sp).time_boot_ms                       # a tick all the same
+        assert t > good
+        good = t
+    texts = " ".join(m.text for m in peer.log["STATUSTEXT"])
+    assert "SET_ATTITUDE_TARGET" in texts and "[1]" in texts
+    assert stop(peer)["setpoint"] == len(bad)
+
+
+def test_bad_parameter_values_are_refused_and_counted(peer):
+    peer.start_vehicle("--lockstep", cwd=ROOT)
+    for value in (math.nan, math.inf, -math.inf, 99.0):
+        peer.send(M.MAVLink_param_set_message(1, 1, b"COM_OF_LOSS_T", value, 9))
+        pv = peer.recv_until(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "COM_OF_LOSS_T")
+        assert pv.param_value == 1.0                           # the value kept
+    peer.send(M.MAVLink_param_set_message(1, 1, b"NO_SUCH_PARAM", 1.0, 9))
+    peer.send(M.MAVLink_param_set_message(1, 1, b"COM_OF_LOSS_T", 2.0, 9))
+    pv = peer.recv_until(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "COM_OF_LOSS_T")
+    assert pv.param_value == 2.0
+    assert any("COM_OF_LOSS_T" in m.text for m in peer.log["STATUSTEXT"])
+    assert stop(peer)["param"] == 5
