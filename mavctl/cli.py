@@ -66,6 +66,8 @@ def build_parser() -> argparse.ArgumentParser:
     c.set_defaults(func=_compare)
 
     fly_cli.add_commands(sub)
+    from . import study_cli
+    study_cli.add_commands(sub)
 
     from . import relay
     r = sub.add_parser("relay", allow_abbrev=False,

@@ -13,7 +13,9 @@ import numpy as np
 
 from . import inprocess, metrics, params as params_mod, plots
 
-CONTROLLERS = ("c1", "c2", "c3", "c4")
+# the paper's four, and the baseline a PX4 user would pick (PX4's position
+# control on the same estimates, control/px4.py)
+CONTROLLERS = ("c1", "c2", "c3", "c4", "px4")
 
 
 class CompareError(RuntimeError):

@@ -164,7 +164,8 @@ def _flight_args(p: argparse.ArgumentParser, demo: bool = False) -> None:
     p.add_argument("--link-timeout", type=seconds(MAX_WAIT_S), default=3.0, help="s without heartbeat = link lost")
     p.add_argument("--prestream", type=seconds(MAX_PRESTREAM_S, allow_zero=True), default=1.0,
                    help="s of setpoints before OFFBOARD (0-60)")
-    p.add_argument("--settle", type=seconds(DAY_S, allow_zero=True), default=None, help="s left out of max_abs_error_settled")
+    p.add_argument("--settle", type=seconds(DAY_S, allow_zero=True), default=None,
+                   help="s left out of max_abs_error_settled")
     p.add_argument("--out", default="out/demo" if demo else "out/fly", help="directory for logs and report")
     p.add_argument("--no-report", action="store_true")
     p.add_argument("-v", "--verbose", action="store_true")

@@ -58,7 +58,8 @@ SCHEMA: tuple[Spec, ...] = (
     Spec("vehicle.drag_rot", "VEH_DRAG_ROT", "N*s/rad", "vec3", **NONNEG, hi=100.0, desc="k1..k3 (eq. 1 uses k*l)"),
     Spec("vehicle.drag_lin", "VEH_DRAG_LIN", "N*s/m", "vec3", **NONNEG, hi=100.0, desc="k4..k6"),
     Spec("vehicle.k_thrust", "VEH_KT", "N/(rad/s)^2", "float", **POS, hi=1.0, desc="thrust coefficient kT (eq. 2)"),
-    Spec("vehicle.k_torque", "VEH_KM", "N*m/(rad/s)^2", "float", **POS, hi=1.0, desc="rotor drag torque coefficient kM (eq. 2)"),
+    Spec("vehicle.k_torque", "VEH_KM", "N*m/(rad/s)^2", "float", **POS, hi=1.0,
+         desc="rotor drag torque coefficient kM (eq. 2)"),
     Spec("vehicle.omega_max", "VEH_W_MAX", "rad/s", "float", **POS, hi=1e5, desc="rotor speed limit"),
     # outer loop: eq. 39-41.  Upper bounds on gains (SI): surface slopes and
     # reaching gains (poles of the error dynamics) <= 100 1/s, observer gains
@@ -68,13 +69,17 @@ SCHEMA: tuple[Spec, ...] = (
     Spec("position.K", "PSMC_K", "1/s", "vec3", **POS, hi=100.0, desc="reaching gain K_j (eq. 41)"),
     Spec("position.max_tilt", "PSMC_TILT_MAX", "rad", "float", lo=0.0, hi=math.pi / 2, lo_open=True, hi_open=True,
          desc="largest tilt the position law may ask for"),
-    Spec("position.uz_min", "PSMC_UZ_MIN", "m/s^2", "float", **POS, hi=100.0, desc="lower bound on U_z (eq. 4 needs U_z > 0)"),
-    Spec("position_dob.L", "PDOB_L", "1/s", "vec3", **POS, hi=1000.0, desc="position disturbance observer gain L_j (eq. 8)"),
+    Spec("position.uz_min", "PSMC_UZ_MIN", "m/s^2", "float", **POS, hi=100.0,
+         desc="lower bound on U_z (eq. 4 needs U_z > 0)"),
+    Spec("position_dob.L", "PDOB_L", "1/s", "vec3", **POS, hi=1000.0,
+         desc="position disturbance observer gain L_j (eq. 8)"),
     # delay observer: eq. 17-20
     Spec("delay_observer.kn", "DOBS_KN", "1/s", "vec3", **POS, hi=100.0, default="derived",
          desc="pole kn of eq. 20: k1 = 2 kn, k2 = kn^2"),
-    Spec("delay_observer.k1", "DOBS_K1", "1/s", "vec3", hi=200.0, default="derived", desc="k_1j of eq. 18 (instead of kn)"),
-    Spec("delay_observer.k2", "DOBS_K2", "1/s^2", "vec3", hi=1e4, default="derived", desc="k_2j of eq. 18 (instead of kn)"),
+    Spec("delay_observer.k1", "DOBS_K1", "1/s", "vec3", hi=200.0, default="derived",
+         desc="k_1j of eq. 18 (instead of kn)"),
+    Spec("delay_observer.k2", "DOBS_K2", "1/s^2", "vec3", hi=1e4, default="derived",
+         desc="k_2j of eq. 18 (instead of kn)"),
     Spec("delay_observer.kv", "DOBS_KV", "1/s", "vec3", lo=0.0, hi=100.0, default=0.0,
          desc="gain on the current-velocity innovation (0: eq. 18 as printed; a departure)"),
     Spec("delay_observer.kb", "DOBS_KB", "1/s", "vec3", lo=0.0, hi=10.0, default=0.0,
@@ -90,7 +95,8 @@ SCHEMA: tuple[Spec, ...] = (
     Spec("attitude.varsigma", "ASMC_VSIG", "rad", "float", lo=0.0, hi=1.0, lo_open=True, hi_open=True,
          desc="exponent switch threshold varsigma (eq. 30)"),
     Spec("attitude.delta", "ASMC_DELTA", "rad/s", "float", **POS, hi=10.0, desc="tanh boundary layer Delta"),
-    Spec("attitude_dob.L", "ADOB_L", "1/s", "vec3", **POS, hi=1000.0, desc="attitude disturbance observer gain L_i (eq. 7)"),
+    Spec("attitude_dob.L", "ADOB_L", "1/s", "vec3", **POS, hi=1000.0,
+         desc="attitude disturbance observer gain L_i (eq. 7)"),
     Spec("command_filter.omega", "ACF_OMEGA", "rad/s", "vec3", **POS, hi=1000.0,
          desc="bandwidth of the filter giving the desired angles' derivatives"),
     Spec("command_filter.zeta", "ACF_ZETA", "", "float", **POS, hi=10.0, desc="damping of that filter"),
@@ -278,6 +284,10 @@ def read_raw(path, _seen=()) -> dict:
     (relative to the file) resolved: the other file's sections, then this
     file's keys over them."""
     path = str(path)
+    if Path(path).exists() and not Path(path).is_dir() and not Path(path).is_file():
+        raise ParamError(f"{path}: not a regular file")
+    if Path(path).is_file() and Path(path).stat().st_size > 1 << 20:
+        raise ParamError(f"{path}: larger than 1 MiB: not a parameter file")
     try:
         raw = tomllib.loads(Path(path).read_bytes().decode("utf-8"))
     except FileNotFoundError:
@@ -379,6 +389,12 @@ def _build(f: dict, path: str) -> Params:
                         f"(max_delay + one GPS period + the link's round trip): its delay margin is {margin:.3f} s; "
                         + (f"lower the gain (kn < {0.6475 / sigma_max:.3f})" if v <= 0 else
                            "lower k1/kn or raise kv"), [round(float(a), 4), round(float(b), 4)])
+    dt = 1.0 / f["scenario.control_rate"]
+    for key in ("position_dob.L", "attitude_dob.L"):
+        # eq. 7/8 are stepped at the control rate: Euler is stable for L dt < 2
+        if float(np.max(f[key])) * dt >= 2.0:
+            raise _fail(path, key, f"times the control period ({dt:g} s) must stay below 2 "
+                        f"(the observer's step diverges): L < {2.0 / dt:g} 1/s", float(np.max(f[key])))
     if f["scenario.delay_max"] < f["scenario.delay_min"]:
         raise _fail(path, "scenario.delay_max", f"must be >= scenario.delay_min = {f['scenario.delay_min']}",
                     f["scenario.delay_max"])

@@ -65,8 +65,9 @@ def variant(base: str, overrides: dict, directory: Path) -> str:
 
 
 def _settled(t, e, settle):
-    m = t >= t[0] + settle
-    e = e[m]
+    e = e[t >= t[0] + settle]
+    if e.size == 0:                     # ended before it settled
+        return math.nan, math.nan
     return float(np.max(np.abs(e))), float(np.sqrt(np.mean(e ** 2)))
 
 

@@ -25,11 +25,9 @@ import socket
 import struct
 import time
 
-import numpy as np
 
 from . import streams as S
 from .clock import Clock
-from .link import addressed_to_us
 from .params import MAV_PARAM_TYPE_INT32, ParamRefused, ParamTable
 from .vehicle import (ACCEPTED, CMD_NAV_LAND, CMD_NAV_TAKEOFF, DENIED, FAILED, SEV_NOTICE, SEV_WARNING, TM_THRUST,
                       UNSUPPORTED, SetpointError, Vehicle, command_problem, decode_actuator_target,
@@ -247,14 +245,16 @@ class Bridge:
         if tick:
             self.ticks += 1
             self.clock.tick(wall)
-            n0 = link.attitudes_out
-            self.run_until(self.quantum_end_us(link))
             if link.delayed:
-                # the tick runs on until an ATTITUDE has come out of the delay
-                # line, so that the client always has one to answer (docs/link.md)
+                # with latency a tick runs until the next ATTITUDE comes out of
+                # the delay line (not to the ATTITUDE grid), so that the client
+                # gets one ATTITUDE per setpoint, each as late as the link makes it
+                n0 = link.attitudes_out
                 limit = self.v.t_us + 1_000_000
                 while link.attitudes_out == n0 and self.v.t_us < limit and not self.stop:
-                    self.run_until(min(self.quantum_end_us(link), limit))
+                    self.run_until(self.v.t_us + self.v.h_us)
+            else:
+                self.run_until(self.quantum_end_us(link))
 
     def _judge(self, link, msg, kind: str) -> bool:
         """Is a message addressed to us good?  A bad one is counted and

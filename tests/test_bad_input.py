@@ -183,7 +183,8 @@ CASES = [
     ((*MAVCTL, "report", "{report_list}"), 2, "flight.json"),
     ((*MAVCTL, "report", "{report_csv}"), 2, "flight.csv"),
     # legitimate inputs: they work, or fail in one line (no traceback either)
-    ((*MAVCTL, "compare", "--params", "{diverges.toml}", "--duration", "5"), 1, "diverged"),
+    # L dt >= 2: the schema's cross-field rule refuses it before flying
+    ((*MAVCTL, "compare", "--params", "{diverges.toml}", "--duration", "5"), 2, "position_dob.L"),
     ((*MAVCTL, "--help"), 0, None),
     ((*MAVCTL, "relay", "--help"), 0, None),
     ((*SIM, "--help"), 0, None),
@@ -263,6 +264,8 @@ def test_a_gain_at_its_bound_loads_and_above_it_is_refused(key):
     for value, ok in ((spec.hi, True), (spec.hi * 1.01, False), (math.inf, False), (1e300, False)):
         raw = read_raw(ROOT / "params" / "paper.toml")
         raw[section][name] = value
+        if key.endswith("dob.L"):
+            raw["scenario"]["control_rate"] = 2000.0      # L dt < 2 (the cross-field rule) holds at the bound
         if ok:
             from_dict(raw, "paper.toml")
             continue

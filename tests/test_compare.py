@@ -28,7 +28,7 @@ def test_metrics_json_has_the_schema_and_the_figures_exist(infinity):
     on_disk = json.loads((out / "metrics.json").read_text())
     assert on_disk["trajectory"] == "infinity" and on_disk["seed"] == 1
     assert on_disk["duration_s"] == 60.0 and on_disk["settle_s"] == 5.0
-    assert set(on_disk["controllers"]) == {"c1", "c2", "c3", "c4"}
+    assert set(on_disk["controllers"]) == {"c1", "c2", "c3", "c4", "px4"}
     for m in on_disk["controllers"].values():
         for key in ("iae", "ise", "max_abs_error", "max_abs_error_settled"):
             assert set(m[key]) == {"x", "y", "z", "phi", "theta", "psi"}
@@ -93,3 +93,11 @@ def test_with_delayed_positions_only_it_still_flies_and_says_how_much_it_loses(i
           f"({worst / worst_full:.0f} times worse)")
     assert np.isfinite(worst) and worst < 0.3          # it flies
     assert worst > 10 * worst_full                      # and loses the disturbance rejection
+
+
+def test_the_papers_controller_beats_the_px4_baseline_on_both_paths(infinity, circle):
+    for doc in (infinity[0], circle):
+        c = doc["controllers"]
+        for a in "xyz":
+            assert c["c4"]["iae"][a] < c["px4"]["iae"][a]
+            assert c["c4"]["max_abs_error_settled"][a] < c["px4"]["max_abs_error_settled"][a]

@@ -266,9 +266,9 @@ def test_100k_bad_datagrams_during_a_flight():
     assert -2.8 < z < -2.2                                          # holding at 2.5 m
     assert abs(len(hb_t) - (t_end - t_start)) <= 1.5 and max(gaps) < 1.5 and min(gaps) > 0.5
     # every stream within its rate (the client's 1 us ATTITUDE: 500 Hz): exactly in vehicle time; in
-    # wall time allow for the vehicle catching up (at most 0.25 s) and the client reading in bursts
+    # wall time allow for the vehicle catching up (at most 0.25 s a second) and the client reading in bursts
     assert vrates == {"ATTITUDE": S.MAX_RATE_HZ, "HIGHRES_IMU": S.DEFAULT_RATES_HZ[S.HIGHRES_IMU]}
     wanted = {S.stream_name(mid): hz for mid, hz in S.DEFAULT_RATES_HZ.items()}
     wanted.update(ATTITUDE=S.MAX_RATE_HZ, DEBUG_FLOAT_ARRAY=S.MAX_RATE_HZ)
     for kind, hz in wanted.items():
-        assert rates.get(kind, 0) <= 1.3 * hz + 2, (kind, rates.get(kind))
+        assert rates.get(kind, 0) <= 1.5 * hz + 2, (kind, rates.get(kind))
