@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from .control.cascade import kind as controller_kind
-from .control.guard import Guard, tilt_of
+from .control.guard import Breach, Guard, tilt_of
 from .control.reference import BUILTIN, RefPoint, Reference, Table, make as make_reference
 from .control_step import ControlStep, SetpointKind
 from .flight_log import LOG_FILES, FlightLogger, nan3
@@ -51,6 +51,7 @@ log = logging.getLogger("mavctl.fly")
 MSG_ATTITUDE = 30
 MSG_ODOMETRY = 331
 LANDED_ON_GROUND = 1
+FAILSAFE_STATUS = 5            # MAV_STATE_CRITICAL: PX4 in a failsafe
 LEAD_REQUEST_EVERY = 10         # control steps between two lead (TIMESYNC) requests
 
 
@@ -90,10 +91,16 @@ class FlightConfig:
     hold_s: float = 1.0                   # in Hold before Land
     land_timeout_s: float = 60.0          # vehicle time
     position_timeout_s: float = 10.0      # vehicle time without a position sample before giving up
+    attitude_timeout_s: float = 5.0       # wall: no new ATTITUDE for this long (heartbeats or not) = stale
+    position_gap_s: float = 1.0           # flying on the observer alone beyond the delay bound, then Hold/Land
+    land_repeat_s: float = 1.0            # wall: Land is asked again at this period until landed and disarmed
+    failsafe_wait_s: float = 60.0         # wall: how long the client keeps commanding Land after a failure
+    silent_wait_s: float = 10.0           # wall: ... and how long it does so while the vehicle says nothing
     settle_s: float | None = None         # default: the params file's scenario.settle
     seed: int | None = None               # the simulator's seed, recorded only
     report: bool = True
     force: bool = False                   # write into an --out that already holds a flight
+    signing_key: str | None = None        # file of a 32-byte MAVLink 2 signing key: sign everything we send
 
 
 @dataclass
@@ -230,6 +237,7 @@ class Flight:
         self.settle = self.params.scenario.settle if cfg.settle_s is None else cfg.settle_s
         self.period = 1.0 / cfg.rate_hz
         self.out = _out_dir(cfg.out, cfg.force) if cfg.out else None
+        self._signing_key = read_signing_key(cfg.signing_key) if cfg.signing_key else None
         self._stop: str | None = None
         self.tel = Telemetry(lambda: self.session.target)
         self.ctl = ControlStep(self.params, kd, cfg.setpoint)
@@ -240,6 +248,8 @@ class Flight:
         self.rows = 0
         self.true_settled_max = 0.0         # from the simulator's ground truth, when it sends it
         self._last_sp = None
+        self._t_att_wall = math.inf
+        self._land_now = False
         self.phase = Phase.PRESTREAM
 
     @property
@@ -251,6 +261,10 @@ class Flight:
         """Ask the flight to end safely at its next step (signal-safe)."""
         if self._stop is None:
             self._stop = reason
+
+    def request_land_now(self) -> None:
+        """A second request: skip the Hold, Land at once (signal-safe)."""
+        self._land_now = True
 
     def _control(self, t: float, ref_at):
         return self.ctl.step(t, ref_at, self.tel, self.session.target)
@@ -280,6 +294,7 @@ class Flight:
                     got = True
             s.service()
             if got:
+                self._t_att_wall = s.wall()
                 while True:                          # drain what is already queued
                     msgs = s.recv(0.0)
                     if not msgs:
@@ -289,6 +304,9 @@ class Flight:
                 return
             if s.link_age_s() > self.cfg.link_timeout_s:
                 raise LinkLost(f"no HEARTBEAT from the vehicle for {s.link_age_s():.1f} s")
+            if self.tel.att is not None and s.wall() - self._t_att_wall > self.cfg.attitude_timeout_s:
+                raise LinkLost(f"stale telemetry: no new ATTITUDE for {s.wall() - self._t_att_wall:.1f} s"
+                               + (" (heartbeats still arrive)" if s.link_age_s() < 1.5 else ""))
             if s.wall() >= kick_at:
                 kick_at = s.wall() + 0.25
                 if self._last_sp is None and self.phase is Phase.PRESTREAM:
@@ -302,7 +320,7 @@ class Flight:
     # ------------------------------------------------------------ flight
     def run(self) -> FlightResult:
         wall0 = time.monotonic()
-        self.session = Session(self.endpoint, self.cfg.target, None)
+        self.session = Session(self.endpoint, self.cfg.target, None, signing_key=self._signing_key)
         fly_wall = [math.nan, math.nan]
         try:
             self.session.open()
@@ -313,7 +331,10 @@ class Flight:
             self._rates()
             self._loop(fly_wall)
         except LinkLost as e:
-            self._end("link lost", str(e))
+            self._end("stale telemetry" if "stale" in str(e) else "link lost", str(e))
+            self._land_until_down()
+        except KeyboardInterrupt:
+            self._end("interrupted", "a third signal: Land sent, not waiting")
             self._blind_land()
         except SessionError as e:
             self._end("vehicle not ready", str(e))
@@ -395,14 +416,65 @@ class Flight:
         self._end("refused", str(r))
 
     def _blind_land(self) -> None:
-        """The link is gone: ask for Land a few times, without waiting for answers."""
+        """Last words: ask for Land, without waiting for answers."""
         s = self.session
         if s.conn is None or s.target is None:
             return
         main, sub = codec.MODES["land"]
-        for k in range(3):
-            s.send(codec.set_mode(*s.target, main, sub, confirmation=k))
-        self.ending.actions.append("sent Land (no answer expected: link lost)")
+        s.send(codec.set_mode(*s.target, main, sub))
+        self.ending.actions.append("sent Land (not waiting for an answer)")
+
+    def _operator_took_over(self, st) -> bool:
+        """A mode change we did not ask for, with no failsafe behind it."""
+        ours = {codec.MODES["hold"], codec.MODES["land"], codec.MODES["offboard"]}
+        return (st.main_mode, st.sub_mode) not in ours and st.system_status != FAILSAFE_STATUS \
+            and "failsafe" not in self.session.recent_statustext(5.0).lower()
+
+    def _land_until_down(self) -> None:
+        """After a failure in the air: ask for Land every land_repeat_s until
+        the vehicle is landed and disarmed, or the operator takes over, or the
+        vehicle has not been heard of for failsafe_wait_s."""
+        s = self.session
+        if s.conn is None or s.target is None:
+            return
+        st = s.state.status
+        if st is not None and not st.armed:
+            self.ending.actions.append("the vehicle was disarmed: nothing to land")
+            return
+        main, sub = codec.MODES["land"]
+        t_end = s.wall() + self.cfg.failsafe_wait_s
+        next_land = next_disarm = 0.0
+        asked = 0
+        while s.wall() < t_end:
+            for m in s.recv(0.05):
+                self._handle(m)
+            s.service()
+            if self._last_sp is not None:
+                s.send(self._last_sp.msg)            # keep a lockstep vehicle's time going
+            st = s.state.status
+            now = s.wall()
+            if st is not None and not st.armed:
+                self.ending.actions.append(f"landed and disarmed (Land asked {asked} times)")
+                break
+            if st is not None and self._operator_took_over(st):
+                self.ending.actions.append(f"operator took over ({st.mode_name}): stopped commanding")
+                break
+            if s.link_age_s() > self.cfg.silent_wait_s:
+                self.ending.actions.append(f"vehicle silent for {s.link_age_s():.0f} s: gave up "
+                                           f"(Land asked {asked} times)")
+                break
+            on_ground = s.state.landed_state == LANDED_ON_GROUND
+            if st is not None and on_ground and now >= next_disarm:
+                s.send(codec.command_long(*s.target, 400, (0.0, 0.0)))   # PX4 also auto-disarms
+                next_disarm = now + self.cfg.land_repeat_s
+            elif (st is None or (st.main_mode, st.sub_mode) != (main, sub)) and now >= next_land:
+                s.send(codec.set_mode(*s.target, main, sub, confirmation=asked))
+                asked += 1
+                next_land = now + self.cfg.land_repeat_s
+        else:
+            self.ending.actions.append(f"vehicle not down after {self.cfg.failsafe_wait_s:g} s "
+                                       f"(Land asked {asked} times)")
+        self.ending.final_mode = s.state.status.mode_name if s.state.status else ""
 
     def _loop(self, fly_wall) -> None:
         cfg = self.cfg
@@ -445,6 +517,11 @@ class Flight:
                 self.ending.actions.append("asked for Hold")
                 hold_ref = self.ctl.hold_ref(self.att)
 
+            if self._land_now and Phase.CLIMB <= self.phase < Phase.LAND:
+                self._end(*self._stop_reason())
+                self.phase, t_phase, cmd = Phase.LAND, tv, s.set_mode_command("land")
+                self.ending.actions.append("asked for Land (second signal)")
+                hold_ref = hold_ref or self.ctl.hold_ref(self.att)
             sp = o = i = None
             ph = self.phase
             try:
@@ -512,6 +589,9 @@ class Flight:
                         self.phase, t_phase = Phase.LAND, tv
                 elif ph is Phase.LAND:
                     sp, o, i = self._control_or_hover(tv, hold_ref)
+                    if cmd.done and st is not None and (st.main_mode, st.sub_mode) != codec.MODES["land"] \
+                            and not self._landed() and s.wall() - cmd.t_sent >= cfg.land_repeat_s:
+                        cmd = s.set_mode_command("land")             # again, at a steady rate
                     if cmd.done and not cmd.accepted:
                         self._note_refusal(cmd)
                         self.ending.actions.append("Land refused: leaving the vehicle to its own failsafe")
@@ -546,9 +626,16 @@ class Flight:
                 if st.offboard:
                     offboard_seen = True
                 elif offboard_seen:
-                    self._end("vehicle left OFFBOARD", f"now in {st.mode_name}")
-                    self.ending.actions.append("left the vehicle in its own mode")
-                    self.phase = Phase.DONE
+                    if self._operator_took_over(st):
+                        self._end("operator took over", f"the vehicle is in {st.mode_name}, not asked by us")
+                        self.ending.actions.append("left the vehicle to the operator")
+                        self.phase = Phase.DONE
+                    else:
+                        why = self.session.recent_statustext(5.0) or f"now in {st.mode_name}"
+                        self._end("vehicle left OFFBOARD", f"failsafe: {why}")
+                        self.phase, t_phase, cmd = Phase.LAND, tv, s.set_mode_command("land")
+                        self.ending.actions.append("asked for Land (vehicle failsafe)")
+                        hold_ref = None
             if sp is None:
                 sp = self._neutral(tv)
             s.send(sp.msg)
@@ -602,7 +689,13 @@ class Flight:
 
     def _watch(self, tv: float, o, ref_at):
         """The guard's look at this step: estimated error against the
-        reference, measured tilt, the delay observer's innovation."""
+        reference, measured tilt, the delay observer's innovation; and the
+        position's age: through a gap the observer flies on its own estimate,
+        beyond the delay bound plus position_gap_s the flight ends."""
+        age = tv - self.ctl.newest_sample_t
+        bound = self.params.controller.delay_history_s - 0.5 + self.cfg.position_gap_s
+        if age > bound and math.isfinite(self.ctl.newest_sample_t):
+            return Breach("stale position", f"newest position sample {age:.2f} s old > {bound:.2f} s", tv)
         err = self.ctl.position_estimate() - ref_at(tv).pos
         phi, theta = float(self.att.euler[0]), float(self.att.euler[1])
         innov = o.observer.innovation if self.kind.delay_observer else None
@@ -699,6 +792,23 @@ class Flight:
             info.update({"loop": res.loop, "wall_s": res.wall_s, "fly_wall_s": res.fly_wall_s,
                          "exit_code": res.exit_code})
         return info
+
+
+def read_signing_key(path: str) -> bytes:
+    """--signing-key FILE: 32 raw bytes, or 64 hex digits."""
+    try:
+        data = Path(path).read_bytes()
+    except OSError as e:
+        raise FlightConfigError(f"--signing-key {path}: cannot read: {e.strerror}") from None
+    text = data.strip()
+    if len(text) == 64:
+        try:
+            return bytes.fromhex(text.decode("ascii"))
+        except (UnicodeDecodeError, ValueError):
+            pass
+    if len(data) == 32:
+        return data
+    raise FlightConfigError(f"--signing-key {path}: must hold 32 bytes (or 64 hex digits), got {len(data)} bytes")
 
 
 def _holds_flight(p: Path) -> bool:

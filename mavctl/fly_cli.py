@@ -137,6 +137,9 @@ def check_flight(args, connect: str | None = None) -> None:
     from .params import load as load_params
     params = load_params(args.params)            # ParamError: one line
     check_trajectory(args.trajectory, params.scenario.yaw)
+    if getattr(args, "signing_key", None):
+        from .fly import read_signing_key
+        read_signing_key(args.signing_key)       # FlightConfigError: one line, before the simulator starts
     if connect is not None:
         from .mavlink import connstr
         connstr.parse(connect)                   # ConnectionStringError: one line
@@ -152,7 +155,8 @@ def _flight_args(p: argparse.ArgumentParser, demo: bool = False) -> None:
                             "(default udp:127.0.0.1:14550, where PX4 SITL and sim-bridge send)")
         p.add_argument("--target", type=_target, default=None, help="SYSTEM,COMPONENT (default: from the heartbeat)")
         p.add_argument("--timeout", type=seconds(MAX_WAIT_S), default=10.0, help="s to wait for the first heartbeat")
-    p.add_argument("--params", default="params/paper.toml")
+    # the demo flies the realistic vehicle; the paper's ideal world is --params params/paper.toml
+    p.add_argument("--params", default="params/sitl.toml" if demo else "params/paper.toml")
     p.add_argument("--trajectory", default="infinity",
                    help=f"{', '.join(BUILTIN)} or a CSV of t, x, y, z, psi (paper frame)")
     p.add_argument("--controller", default="c4", choices=("c1", "c2", "c3", "c4"))
@@ -162,10 +166,17 @@ def _flight_args(p: argparse.ArgumentParser, demo: bool = False) -> None:
     p.add_argument("--no-delay-observer", action="store_true",
                    help="feed the raw delayed positions into the position law (baseline)")
     p.add_argument("--link-timeout", type=seconds(MAX_WAIT_S), default=3.0, help="s without heartbeat = link lost")
+    p.add_argument("--silent-wait", type=seconds(MAX_WAIT_S), default=10.0,
+                   help="after a failure in the air: s of silence from the vehicle before giving up commanding Land")
+    p.add_argument("--force", action="store_true", help="write into an --out that already holds a flight")
     p.add_argument("--prestream", type=seconds(MAX_PRESTREAM_S, allow_zero=True), default=1.0,
                    help="s of setpoints before OFFBOARD (0-60)")
     p.add_argument("--settle", type=seconds(DAY_S, allow_zero=True), default=None,
                    help="s left out of max_abs_error_settled")
+    p.add_argument("--signing-key", default=None, metavar="FILE",
+                   help="MAVLink 2 signing: a 32-byte key (raw, or 64 hex digits); sign everything we send and "
+                        "accept only messages signed with it (HEARTBEAT may come unsigned, for discovery only)"
+                        + ("; the simulator gets the same key" if demo else ""))
     p.add_argument("--out", default="out/demo" if demo else "out/fly", help="directory for logs and report")
     p.add_argument("--no-report", action="store_true")
     p.add_argument("-v", "--verbose", action="store_true")
@@ -179,7 +190,8 @@ def _config(args, connect: str, seed=None):
         delay_observer=not args.no_delay_observer, out=args.out,
         timeout_s=getattr(args, "timeout", 10.0), target=getattr(args, "target", None),
         link_timeout_s=args.link_timeout, prestream_s=args.prestream, settle_s=args.settle,
-        seed=seed, report=not args.no_report)
+        silent_wait_s=args.silent_wait, force=args.force,
+        seed=seed, report=not args.no_report, signing_key=args.signing_key)
 
 
 def _logging(args) -> None:
@@ -188,7 +200,9 @@ def _logging(args) -> None:
 
 
 class _Signals:
-    """SIGINT/SIGTERM ask the flight to end safely; a second one exits at once."""
+    """SIGINT/SIGTERM ask the flight to end safely (Hold, Land); a second one
+    lands at once; a third sends Land and exits without waiting (the logs
+    are written either way)."""
 
     def __init__(self, flight):
         self.flight = flight
@@ -200,8 +214,12 @@ class _Signals:
 
     def _on(self, signum, frame):
         self.count += 1
-        if self.count > 1:
+        if self.count > 2:
             raise KeyboardInterrupt
+        if self.count == 2:
+            print("mavctl: again: landing now (once more: send Land and exit)", file=sys.stderr)
+            self.flight.request_land_now()
+            return
         name = "SIGINT (Ctrl-C)" if signum == signal.SIGINT else "SIGTERM"
         print(f"mavctl: {name}: ending the flight (Hold, then Land)", file=sys.stderr)
         self.flight.request_stop(name)
@@ -222,6 +240,11 @@ def run_flight(cfg) -> int:
           f"{', '.join(e.actions) or 'no action'}")
     for r in e.refused:
         print(f"  refused: {r['command']}: {r['result']}{' - ' + r['reason'] if r.get('reason') else ''}")
+    s = getattr(flight, "session", None)
+    if cfg.signing_key and s is not None:
+        rej = s.signing_rejects
+        print(f"signing: on; ignored {s.unsigned_rejected} messages not signed with the key "
+              f"({', '.join(f'{k} {n}' for k, n in rej.items())})")
     lp = res.loop
     print(f"control loop: {lp['steps']} steps at {cfg.rate_hz:g} Hz, {lp['overruns']} overruns "
           f"({lp['overrun_pct']:.2f} %), late max {lp['late_s']['max'] * 1e3:.2f} ms, "
@@ -255,12 +278,14 @@ def _report(args) -> int:
 
 
 def _demo(args) -> int:
+    args.force = True                  # a demo replaces the last demo's logs (fly never does, unless --force)
     check_flight(args)
     from .mavlink import simulator
     _logging(args)
     out = prepare_out(args.out)
+    extra = ["--signing-key", str(Path(args.signing_key).resolve())] if args.signing_key else []
     with simulator.start(args.params, port=args.port, seed=args.seed, lockstep=not args.real_time,
-                         log_path=out / "sim_bridge.log") as sim:
+                         extra=extra, log_path=out / "sim_bridge.log") as sim:
         code = run_flight(_config(args, sim.connect, seed=args.seed))
     print(f"demo done: {out.resolve()} (report.md, metrics.json, figures, flight.tlog, flight.csv)")
     return code
@@ -276,7 +301,7 @@ def add_commands(sub) -> None:
     r.add_argument("--no-figures", action="store_true")
     r.set_defaults(func=_report)
 
-    d = sub.add_parser("demo", help="start the built-in simulator and fly the paper's infinity with c4")
+    d = sub.add_parser("demo", help="start the built-in simulator (params/sitl.toml: a realistic vehicle) and fly the paper's infinity with c4")
     _flight_args(d, demo=True)
     d.add_argument("--port", type=port_arg, default=DEMO_PORT, help="UDP port the client listens on")
     d.add_argument("--seed", type=seed_arg, default=1)

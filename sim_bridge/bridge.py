@@ -14,6 +14,14 @@ counted (Bridge.bad_counts, in the summary) and announced by a STATUSTEXT at
 most every 5 s of vehicle time per kind; a bad setpoint is dropped, a bad
 command DENIED (or FAILED, as PX4 answers SET_MESSAGE_INTERVAL), a bad
 PARAM_SET answered with the value kept.
+
+With MAVLink 2 signing on (`--signing-key`, sim_bridge.link.Signing), a
+message that is not correctly signed with the key (unsigned, a wrong
+signature, or a replay: a timestamp not newer than its stream's last) is
+ignored on arrival, before anything else: no effect, no answer, and in
+lockstep no tick.  Only HEARTBEAT and RADIO_STATUS may come unsigned (the
+spec's allow-unsigned rule), and they change nothing here.  Each kind is
+counted (Bridge.sig_rejects, in the summary) and announced as bad input is.
 """
 
 from __future__ import annotations
@@ -39,6 +47,8 @@ M = S.mavlink
 CMD_SET_MESSAGE_INTERVAL, CMD_REQUEST_MESSAGE, CMD_REQUEST_CAPABILITIES = 511, 512, 520
 TICKS = ("SET_ATTITUDE_TARGET", "SET_ACTUATOR_CONTROL_TARGET", "SET_POSITION_TARGET_LOCAL_NED")
 BAD_KINDS = ("datagram", "target", "setpoint", "command", "param")
+SIG_KINDS = ("unsigned", "badsig", "replay")       # sim_bridge.link verdicts on a message not signed right
+ALLOW_UNSIGNED = ("HEARTBEAT", "RADIO_STATUS")     # may come unsigned when signing is on (they change nothing)
 QUANTUM_MAX_US = 100_000     # lockstep: one tick runs at most this long, whatever the ATTITUDE interval
 SAY_EVERY_US = 5_000_000     # a STATUSTEXT of one key at most this often (vehicle time)
 # COMMAND_INT frames whose z is above home rather than AMSL (MAV_FRAME_GLOBAL_RELATIVE_ALT[_INT])
@@ -101,6 +111,45 @@ def decode_param_value(value: float, param_type: int) -> float:
 SPIN_S = 0.0005          # lockstep: how long to poll before a blocking wait
 
 
+def position_target(msg, v):
+    """SET_POSITION_TARGET_LOCAL_NED or SET_POSITION_TARGET_GLOBAL_INT -> a
+    TRAJECTORY setpoint for vehicle v (vehicle.decode_position_target), read
+    as PX4's mavlink receiver reads them (src/modules/mavlink/
+    mavlink_receiver.cpp).  GLOBAL_INT: the position counts only with none of
+    its x, y, z bits set; lat/lon are projected about home (flat earth,
+    streams.global_to_ned; the local origin is home), alt is AMSL in
+    MAV_FRAME_GLOBAL_INT and above home in MAV_FRAME_GLOBAL_RELATIVE_ALT_INT;
+    MAV_FRAME_GLOBAL_TERRAIN_ALT_INT needs a terrain estimate this vehicle
+    has not (PX4 drops it, here it is refused with a reason); velocity and
+    acceleration are NED.  Raises SetpointError."""
+    from mavctl import frames
+    from .vehicle import FRAME_LOCAL_NED, PT_POS, decode_position_target
+    ned_att = frames.flip(v.attitude_estimate()[0])
+    vel, acc = (msg.vx, msg.vy, msg.vz), (msg.afx, msg.afy, msg.afz)
+    if msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED":
+        return decode_position_target(msg.coordinate_frame, msg.type_mask, (msg.x, msg.y, msg.z), vel, acc,
+                                      msg.yaw, msg.yaw_rate, ned_att)
+    name = "SET_POSITION_TARGET_GLOBAL_INT"
+    tm, frame = int(msg.type_mask), int(msg.coordinate_frame)
+    pos = (math.nan, math.nan, math.nan)
+    if tm & PT_POS:
+        tm |= PT_POS
+    else:
+        if frame == 5:                                # MAV_FRAME_GLOBAL_INT: AMSL
+            z = v.home_alt_amsl - float(msg.alt)
+        elif frame == 6:                              # MAV_FRAME_GLOBAL_RELATIVE_ALT_INT: above home
+            z = -float(msg.alt)
+        elif frame == 11:                             # MAV_FRAME_GLOBAL_TERRAIN_ALT_INT
+            raise SetpointError(f"{name}: no terrain alt")
+        else:
+            raise SetpointError(f"{name}: frame {frame} invalid")
+        lat, lon = msg.lat_int / 1e7, msg.lon_int / 1e7
+        if abs(lat) > 90.0 or abs(lon) > 180.0:
+            raise SetpointError(f"{name}: bad lat/lon")
+        pos = (*S.global_to_ned(lat, lon), z)
+    return decode_position_target(FRAME_LOCAL_NED, tm, pos, vel, acc, msg.yaw, msg.yaw_rate, ned_att, name=name)
+
+
 class Bridge:
     def __init__(self, params, links: list, clock: Clock, seed: int = 1,
                  table: ParamTable | None = None, duration_s: float | None = None):
@@ -116,6 +165,8 @@ class Bridge:
         self._next_due = 0
         self._warned: dict[str, int] = {}
         self.bad = dict.fromkeys(BAD_KINDS, 0)      # setpoint, command, param (the links count the rest)
+        self.sig_rejects = dict.fromkeys(SIG_KINDS, 0)   # messages ignored for their signature (signing on)
+        self.signing = any(getattr(lk, "signing", None) is not None for lk in links)
         self.wall_start = time.monotonic()
         # a signal handler writes here (signal.set_wakeup_fd) so that select() returns at once
         self.wake_r, self.wake_w = socket.socketpair()
@@ -209,6 +260,12 @@ class Bridge:
         counted = f"{text} [{self.bad_counts()[kind]}]"
         self._say(SEV_WARNING, counted if len(counted) <= 50 else text[:50], key=key or "bad " + kind)
 
+    def _reject_signature(self, sig: str, kind: str) -> None:
+        """Count one message ignored for its signature (SIG_KINDS) and say so (rate-limited)."""
+        self.sig_rejects[sig] += 1
+        what = {"unsigned": "unsigned", "badsig": "badly signed", "replay": "replayed"}[sig]
+        self._say(SEV_WARNING, f"{what} {kind} ignored [{self.sig_rejects[sig]}]"[:50], key="signing " + sig)
+
     def bad_counts(self) -> dict:
         """Every bad input so far, by kind (BAD_KINDS)."""
         out = dict(self.bad)
@@ -233,6 +290,10 @@ class Bridge:
         or bad: it advances one quantum.  On a link with latency it takes
         effect when its delivery time comes, during the stepping."""
         kind = msg.get_type()
+        sig = getattr(msg, "_sim_sig", None)
+        if sig is not None and kind not in ALLOW_UNSIGNED:
+            self._reject_signature(sig, kind)
+            return                        # not signed with our key: as if it never came
         target = for_me(getattr(msg, "target_system", 0), getattr(msg, "target_component", 0))
         tick = self.clock.lockstep and kind in TICKS and target
         ok = self._judge(link, msg, kind) if target else True
@@ -344,8 +405,14 @@ class Bridge:
 
     def _setpoint(self, kind: str, msg) -> None:
         v = self.v
-        if kind == "SET_POSITION_TARGET_LOCAL_NED":
-            self._say(SEV_WARNING, "position setpoints not supported here", key="pos sp")
+        if kind.startswith("SET_POSITION_TARGET_"):
+            # decoded when it takes effect: a body-frame one turns with the attitude of then (PX4)
+            try:
+                sp = position_target(msg, v)
+            except SetpointError as e:
+                self._reject("setpoint", str(e))
+                return
+            v.offer_setpoint(sp)
             return
         sp = getattr(msg, "_sim_sp", None)
         if sp is None or (kind == "SET_ATTITUDE_TARGET" and msg.type_mask & TM_THRUST):
@@ -511,6 +578,8 @@ class Bridge:
         n_in = sum(l.received for l in self.links)
         n_out = sum(l.sent for l in self.links)
         bad = ", ".join(f"{k} {n}" for k, n in self.bad_counts().items())
+        signing = ("signing: ignored " + ", ".join(f"{k} {n}" for k, n in self.sig_rejects.items())
+                   if self.signing else "signing off")
         return (f"sim-bridge: stopped at t = {v.t:.3f} s simulated after {wall:.1f} s wall ({clk}, "
                 f"{self.ticks} ticks); {n_in} messages in, {n_out} out; "
-                f"{'armed' if v.armed else 'disarmed'}, {v.mode.label}; bad input: {bad}")
+                f"{'armed' if v.armed else 'disarmed'}, {v.mode.label}; {signing}; bad input: {bad}")

@@ -13,6 +13,7 @@ import logging
 import math
 import signal
 import sys
+from pathlib import Path
 
 from mavctl import params as mparams
 
@@ -112,6 +113,27 @@ def _assignment(text: str):
         raise argparse.ArgumentTypeError(f"{name}: not a number: {value!r}") from None
 
 
+class SigningKeyError(ValueError):
+    """A bad --signing-key file; str() is one line."""
+
+
+def read_signing_key(path: str) -> bytes:
+    """--signing-key FILE: 32 raw bytes, or 64 hex digits (as mavctl reads it)."""
+    try:
+        data = Path(path).read_bytes()
+    except OSError as e:
+        raise SigningKeyError(f"--signing-key {path}: cannot read: {e.strerror or e}") from None
+    text = data.strip()
+    if len(text) == 64:
+        try:
+            return bytes.fromhex(text.decode("ascii"))
+        except (UnicodeDecodeError, ValueError):
+            pass
+    if len(data) == 32:
+        return data
+    raise SigningKeyError(f"--signing-key {path}: must hold 32 bytes (or 64 hex digits), got {len(data)} bytes")
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = _Parser(prog="sim-bridge", description="A MAVLink quadrotor (eq. 1) that behaves like PX4 SITL.")
     ap.add_argument("--params", default="params/paper.toml", help="vehicle and scenario file (default %(default)s)")
@@ -152,6 +174,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="inner loop for attitude/rate setpoints (default nftsmc: the paper's c4)")
     ap.add_argument("--param", type=_assignment, action="append", default=[], metavar="NAME=VALUE",
                     help="set a vehicle PARAM at start (repeatable)")
+    ap.add_argument("--signing-key", default=None, metavar="FILE",
+                    help="MAVLink 2 signing: a 32-byte key (raw, or 64 hex digits); sign everything sent and "
+                         "ignore commands, setpoints and parameter changes not signed with it")
     ap.add_argument("-v", "--verbose", action="store_true", help="debug log output")
     ap.add_argument("-q", "--quiet", action="store_true", help="warnings and errors only")
     return ap
@@ -164,6 +189,11 @@ def main(argv=None) -> int:
     try:
         params = mparams.load(args.params)
     except mparams.ParamError as e:
+        print(f"sim-bridge: error: {e}", file=sys.stderr)
+        return 2
+    try:
+        key = read_signing_key(args.signing_key) if args.signing_key is not None else None
+    except SigningKeyError as e:
         print(f"sim-bridge: error: {e}", file=sys.stderr)
         return 2
     over = overrides_from_params(params)
@@ -193,9 +223,9 @@ def main(argv=None) -> int:
     links = []
     try:
         if args.gcs_port is not None:
-            links.append(Link("gcs", args.bind, ("127.0.0.1", args.gcs_port)))
+            links.append(Link("gcs", args.bind, ("127.0.0.1", args.gcs_port), signing_key=key, link_id=0))
         if args.api_port is not None:
-            links.append(Link("api", args.api_bind, ("127.0.0.1", args.api_port)))
+            links.append(Link("api", args.api_bind, ("127.0.0.1", args.api_port), signing_key=key, link_id=1))
     except LinkError as e:
         for lk in links:
             lk.close()
@@ -213,7 +243,8 @@ def main(argv=None) -> int:
     signal.signal(signal.SIGTERM, _stop)
     signal.set_wakeup_fd(bridge.wake_w.fileno(), warn_on_full_buffer=False)
     for lk in links:
-        log.info("%s link on %s:%d, sending to %s:%d", lk.name, *lk.local, *lk.peer)
+        log.info("%s link on %s:%d, sending to %s:%d%s", lk.name, *lk.local, *lk.peer,
+                 ", MAVLink 2 signing on" if lk.signing is not None else "")
     try:
         bridge.run()
     finally:

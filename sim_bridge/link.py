@@ -10,9 +10,11 @@ from another port is counted, never answered.
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import os
 import socket
+import time
 
 import numpy as np
 
@@ -29,6 +31,81 @@ SYSTEM_ID, COMPONENT_ID = 1, 1      # MAV_COMP_ID_AUTOPILOT1
 DATAGRAM_MAX = 1400                 # bytes of MAVLink packets in one UDP datagram
 RECV_BATCH = 256                    # datagrams read per receive(): a flood cannot starve the loop
 RCVBUF_BYTES = 1 << 22              # a burst of datagrams waits in the kernel rather than being dropped
+
+
+SIGN_EPOCH_S = 1420070400          # signing timestamps: 10 us units since 1 Jan 2015 GMT
+NEW_STREAM_MAX_BEHIND = 6_000_000   # a new stream may start at most one minute behind our timestamp
+IFLAG_SIGNED = 0x01
+SIGNATURE_LEN = 13                  # link id (1), timestamp (6), signature (6)
+LINK_ID_NOW = 0x80                  # added to a link's id for what send_now puts past the delay line
+# verdicts of Signing.check on a message that is not correctly signed
+UNSIGNED, BAD_SIGNATURE, REPLAY = "unsigned", "badsig", "replay"
+
+
+def signing_time_now() -> int:
+    """The signing timestamp the wall clock implies (10 us units since 2015)."""
+    return int((time.time() - SIGN_EPOCH_S) * 100_000)
+
+
+class Signing:
+    """MAVLink 2 signing on one link: outgoing messages signed by the link's
+    codec (pymavlink signs at pack time), incoming ones checked here.  The
+    replay table (last accepted timestamp per (link id, system, component))
+    lives here, across datagrams.  The check is ours rather than pymavlink's
+    parser: pymavlink records a stream's timestamp before it checks the
+    signature, so one forged packet with a huge timestamp would lock the real
+    sender out; here only a correctly signed message moves a stream on."""
+
+    def __init__(self, key: bytes, link_id: int = 0):
+        key = bytes(key)
+        if len(key) != 32:
+            raise ValueError(f"a MAVLink signing key is 32 bytes, not {len(key)}")
+        self.key = key
+        self.link_id = int(link_id) & 0x7F
+        self.streams: dict = {}             # (link id, system, component) -> last accepted timestamp
+        self.codec = None
+
+    def attach(self, codec) -> None:
+        """Sign what `codec` sends, from the wall clock's timestamp on."""
+        self.codec = codec
+        sg = codec.signing
+        sg.secret_key = self.key
+        sg.link_id = self.link_id
+        sg.sign_outgoing = True
+        sg.timestamp = max(sg.timestamp, signing_time_now())
+
+    @property
+    def timestamp(self) -> int:
+        return self.codec.signing.timestamp
+
+    def stamp(self) -> None:
+        """Before a send: our timestamp is at least the wall clock's (it also
+        goes up by one per message, and to any newer one accepted)."""
+        sg = self.codec.signing
+        now = signing_time_now()
+        if now > sg.timestamp:
+            sg.timestamp = now
+
+    def check(self, msg) -> str | None:
+        """None if msg is correctly signed with our key and newer than the last
+        message of its stream; else UNSIGNED, BAD_SIGNATURE or REPLAY."""
+        buf = msg.get_msgbuf()
+        if len(buf) < 12 + SIGNATURE_LEN or buf[0] != 0xFD or not buf[2] & IFLAG_SIGNED:
+            return UNSIGNED
+        if hashlib.sha256(self.key + bytes(buf[:-6])).digest()[:6] != bytes(buf[-6:]):
+            return BAD_SIGNATURE
+        ts = int.from_bytes(buf[-12:-6], "little")
+        stream = (buf[-13], msg.get_srcSystem(), msg.get_srcComponent())
+        last = self.streams.get(stream)
+        if last is not None:
+            if ts <= last:
+                return REPLAY                  # not newer than what this stream already sent
+        elif ts + NEW_STREAM_MAX_BEHIND < self.timestamp:
+            return REPLAY                      # a new stream more than a minute old
+        self.streams[stream] = ts
+        if ts > self.codec.signing.timestamp:
+            self.codec.signing.timestamp = ts
+        return None
 
 
 def addressed_to_us(msg) -> bool:
@@ -79,7 +156,8 @@ class LinkError(OSError):
 
 
 class Link:
-    def __init__(self, name: str, bind: tuple[str, int], default_peer: tuple[str, int]):
+    def __init__(self, name: str, bind: tuple[str, int], default_peer: tuple[str, int],
+                 signing_key: bytes | None = None, link_id: int = 0):
         self.name = name
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
@@ -98,6 +176,11 @@ class Link:
         self.mav = mavlink.MAVLink(self, srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)
         self.parser = mavlink.MAVLink(None, srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)
         self.parser.robust_parsing = True
+        # signing: the codec signs; the parser has no key (pymavlink would check
+        # and drop before we could count what it was), Signing.check judges
+        self.signing = Signing(signing_key, link_id) if signing_key is not None else None
+        if self.signing is not None:
+            self.signing.attach(self.mav)
         self.streams = StreamSet()
         self._out = bytearray()
         self.sent = 0
@@ -154,16 +237,25 @@ class Link:
 
     def send(self, msg) -> None:
         self._is_att = msg.get_msgId() == 30          # ATTITUDE
+        if self.signing is not None:
+            self.signing.stamp()
         self.mav.send(msg)
         self._is_att = False
 
     def send_now(self, msg) -> None:
-        """Past the delay line: what a vehicle frozen in time still says."""
+        """Past the delay line: what a vehicle frozen in time still says.
+        Signed on a link id of its own: it overtakes what waits in the delay
+        line, which would otherwise arrive older than it and look replayed."""
         line, self.delay_out = self.delay_out, DelayLine()
+        sg = self.mav.signing
+        link_id = sg.link_id
+        if self.signing is not None:
+            sg.link_id = self.signing.link_id | LINK_ID_NOW
         try:
             self.send(msg)
         finally:
             self.delay_out = line
+            sg.link_id = link_id
 
     def fileno(self) -> int:
         return self.sock.fileno()
@@ -184,15 +276,20 @@ class Link:
             if why is not None:
                 self.bad_datagrams += 1
                 self.last_bad = why
-            mine = 0
+            mine = signed = 0
+            sg = self.signing
             for m in msgs:
                 if addressed_to_us(m):
                     mine += 1
+                    if sg is not None:
+                        m._sim_sig = sg.check(m)
+                        signed += m._sim_sig is None
                     out.append(m)
                 else:
                     self.wrong_target += 1
             self.received += mine
-            if why is None and mine:
+            # with signing, only a correctly signed message can make its sender the peer
+            if why is None and mine and (sg is None or signed):
                 self._take_peer(addr)
         return out
 

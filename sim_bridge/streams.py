@@ -23,14 +23,18 @@ M = mavlink
 # message ids
 HEARTBEAT, SYS_STATUS, SYSTEM_TIME = 0, 1, 2
 GPS_RAW_INT, ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED = 24, 30, 31, 32
+GLOBAL_POSITION_INT = 33
 HIGHRES_IMU, TIMESYNC, AUTOPILOT_VERSION, HOME_POSITION = 105, 111, 148, 242
 EXTENDED_SYS_STATE, NAMED_VALUE_FLOAT, ODOMETRY, DEBUG_FLOAT_ARRAY = 245, 251, 331, 350
 
-# Hz on PX4's onboard link (SPEC.md 3); 0 = sent as it comes (with its source)
+# Hz on PX4's onboard link (SPEC.md 3; PX4 src/modules/mavlink/mavlink_main.cpp,
+# configure_streams_to_default, MAVLINK_MODE_ONBOARD: GLOBAL_POSITION_INT 50 Hz,
+# GPS_RAW_INT unlimited, i.e. as it comes); 0 = sent as it comes (with its source)
 DEFAULT_RATES_HZ = {
     HEARTBEAT: 1.0, SYS_STATUS: 5.0, SYSTEM_TIME: 1.0, ATTITUDE: 100.0,
     ATTITUDE_QUATERNION: 50.0, HIGHRES_IMU: 50.0, TIMESYNC: 10.0,
     EXTENDED_SYS_STATE: 5.0, HOME_POSITION: 0.5, ODOMETRY: 30.0,
+    GLOBAL_POSITION_INT: 50.0,
 }
 EVENT_STREAMS = {LOCAL_POSITION_NED: 30.0, GPS_RAW_INT: 0.0, DEBUG_FLOAT_ARRAY: 0.0, NAMED_VALUE_FLOAT: 0.0}
 ON_REQUEST = {AUTOPILOT_VERSION}
@@ -52,12 +56,31 @@ FIXED_RATE = {HEARTBEAT}
 HOME_LAT_DEG, HOME_LON_DEG = 47.397742, 8.545594         # PX4 SITL's default home
 EARTH_R_M = 6378137.0
 
+
+def ned_to_global(north: float, east: float) -> tuple[float, float]:
+    """Local north, east (m) -> latitude, longitude (deg): flat earth about home."""
+    lat = HOME_LAT_DEG + math.degrees(north / EARTH_R_M)
+    lon = HOME_LON_DEG + math.degrees(east / (EARTH_R_M * math.cos(math.radians(HOME_LAT_DEG))))
+    return lat, lon
+
+
+def global_to_ned(lat: float, lon: float) -> tuple[float, float]:
+    """Latitude, longitude (deg) -> local north, east (m): ned_to_global's inverse."""
+    north = math.radians(lat - HOME_LAT_DEG) * EARTH_R_M
+    east = math.radians(lon - HOME_LON_DEG) * EARTH_R_M * math.cos(math.radians(HOME_LAT_DEG))
+    return north, east
+
 # SYS_STATUS sensor bits (MAV_SYS_STATUS_SENSOR)
 SENSORS = (1 | 2 | 4 | 8 | 32 | 1024 | 2048 | 4096 | 8192 | 16384 | 32768 | (1 << 21) | (1 << 28))
 MOTORS = 32768
-# AUTOPILOT_VERSION capabilities: PARAM_FLOAT, COMMAND_INT, SET_ATTITUDE_TARGET,
-# SET_POSITION_TARGET_LOCAL_NED, MAVLINK2, PARAM_ENCODE_C_CAST
-CAPABILITIES = 2 | 8 | 128 | 256 | 8192 | 131072
+# AUTOPILOT_VERSION capabilities (MAV_PROTOCOL_CAPABILITY_*): what PX4 advertises
+# (src/modules/mavlink/mavlink_main.cpp, send_autopilot_capabilities): MISSION_FLOAT 1,
+# PARAM_FLOAT 2, MISSION_INT 4, COMMAND_INT 8, FTP 32, SET_ATTITUDE_TARGET 64,
+# SET_POSITION_TARGET_LOCAL_NED 128, SET_ACTUATOR_TARGET 1024 (now RESERVED3), MAVLINK2 8192,
+# MISSION_FENCE 16384, MISSION_RALLY 32768; and, true here though PX4 leaves them out,
+# SET_POSITION_TARGET_GLOBAL_INT 256 and PARAM_ENCODE_C_CAST 131072 (the PARAM encoding
+# bridge.decode_param_value reads first).  MAVSDK refuses a mission upload without MISSION_INT.
+CAPABILITIES = 1 | 2 | 4 | 8 | 32 | 64 | 128 | 256 | 1024 | 8192 | 16384 | 32768 | 131072
 PX4_VERSION = (1 << 24) | (14 << 16) | (0 << 8) | 255       # v1.14.0, official
 
 
@@ -245,14 +268,34 @@ def local_position_ned(sample, vel):
 
 def gps_raw_int(sample, vel, home_alt_amsl: float):
     p, vv = _pos_ned(sample, vel)
-    lat = HOME_LAT_DEG + math.degrees(p[0] / EARTH_R_M)          # flat earth about home
-    lon = HOME_LON_DEG + math.degrees(p[1] / (EARTH_R_M * math.cos(math.radians(HOME_LAT_DEG))))
+    lat, lon = ned_to_global(p[0], p[1])                         # flat earth about home
     alt_mm = int(round((home_alt_amsl - p[2]) * 1000))
     speed = math.hypot(vv[0], vv[1]) if all(math.isfinite(x) for x in vv) else 0.0
     cog = int(round(math.degrees(math.atan2(vv[1], vv[0])) % 360 * 100)) if speed > 0.01 else 65535
     return M.MAVLink_gps_raw_int_message(int(round(sample.t_sample * 1e6)), 3, int(round(lat * 1e7)),
                                          int(round(lon * 1e7)), alt_mm, 100, 100, int(round(speed * 100)),
                                          cog, 10, alt_mm, 500, 500, 100, 0, 0)
+
+
+def global_position_int(v):
+    """The vehicle's position in lat/lon/alt (PX4 streams it from its
+    estimator): here the newest GPS sample released (the one LOCAL_POSITION_NED
+    last carried), with its sample time t_k as time_boot_ms (docs/link.md), and
+    the sample's velocity; before the first sample, home at t = 0.  hdg from
+    the attitude estimate's yaw."""
+    smp = v.last_fix
+    if smp is None:
+        t_ms, p, vv = 0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
+    else:
+        t_ms = int(round(smp.t_sample * 1000))
+        p, vv = _pos_ned(smp, smp.vel)
+    lat, lon = ned_to_global(p[0], p[1])
+    ned, _ = _ned_att(v)
+    cm_s = [max(-32767, min(32767, int(round(x * 100)))) if math.isfinite(x) else 0 for x in vv]
+    return M.MAVLink_global_position_int_message(t_ms & 0xFFFFFFFF, int(round(lat * 1e7)), int(round(lon * 1e7)),
+                                                 int(round((v.home_alt_amsl - p[2]) * 1000)),
+                                                 int(round(-p[2] * 1000)), *cm_s,
+                                                 int(round(math.degrees(ned[2]) % 360.0 * 100)) % 36000)
 
 
 def gt_sigma(sample):
@@ -304,6 +347,8 @@ def build(msg_id: int, v, ctx) -> list:
         return [home_position(v)]
     if msg_id == ODOMETRY:
         return [odometry(v, math.hypot(v.p["SIM_VEL_NOISE"], v.p["SIM_VEL_BIAS"]))]
+    if msg_id == GLOBAL_POSITION_INT:
+        return [global_position_int(v)]
     if msg_id == AUTOPILOT_VERSION:
         return [autopilot_version(v)]
     return []

@@ -1,7 +1,9 @@
 """The simulated PX4 vehicle: eq. 1 with ground contact, the delayed GPS, an
-inner loop for attitude and rate setpoints, an internal position controller
-for the hold, takeoff and land modes, and PX4's commander rules (modes,
-arming, offboard admission and failsafe, auto-disarm).
+inner loop for attitude and rate setpoints, PX4's position controller
+(mavctl.control.px4.Px4PositionControl) for the hold, takeoff and land modes
+and for offboard position / velocity / acceleration setpoints, and PX4's
+commander rules (modes, arming, offboard admission and failsafe,
+auto-disarm).
 
 Pure: no sockets, no clock.  Time is the vehicle's boot clock, an integer
 number of microseconds advanced one physics step at a time by step().
@@ -25,7 +27,7 @@ import numpy as np
 from mavctl import frames
 from mavctl.control.cascade import InnerLoop, kind as controller_kind
 from mavctl.control.mixer import Mixer
-from mavctl.control.position import virtual_to_attitude
+from mavctl.control.px4 import Px4PositionControl, Px4PositionGains, lowpass_derivative
 from mavctl.control.util import wrap_pi
 from mavctl.sim.model import PSI, X, Y
 from mavctl.sim.sensors import DelayKind, DelayModel
@@ -58,9 +60,18 @@ TAKEOFF_MAX_ABOVE_HOME_M = 1000.0
 COMMAND_NAMES = {CMD_NAV_LAND: "NAV_LAND", CMD_NAV_TAKEOFF: "NAV_TAKEOFF", CMD_DO_SET_MODE: "DO_SET_MODE",
                  CMD_ARM_DISARM: "ARM_DISARM"}
 
-STREAM_GAP_S = 0.5          # "more than 2 Hz"
-STREAM_MIN_S = 0.95         # "for about a second"
 LOGIC_PERIOD_US = 10_000    # commander and internal position controller: 100 Hz
+
+# SET_POSITION_TARGET_* type_mask bits (MAVLink POSITION_TARGET_TYPEMASK)
+PT_X, PT_Y, PT_Z, PT_VX, PT_VY, PT_VZ, PT_AX, PT_AY, PT_AZ, PT_FORCE, PT_YAW, PT_YAW_RATE = (1 << i for i in range(12))
+PT_POS, PT_VEL, PT_ACC = PT_X | PT_Y | PT_Z, PT_VX | PT_VY | PT_VZ, PT_AX | PT_AY | PT_AZ
+FRAME_LOCAL_NED, FRAME_BODY_NED = 1, 8       # MAV_FRAME: the two PX4 takes for SET_POSITION_TARGET_LOCAL_NED
+# bounds of a position-target field (garbage beyond: PX4 would fly it, we refuse it)
+POS_MAX_M, VEL_MAX_M_S, ACC_MAX_M_S2 = 100_000.0, 100.0, 100.0
+# PX4 position-control figures the PARAM table does not have (yet): PX4's defaults
+PX4_POS = Px4PositionGains.px4_defaults()   # MPC_*_VEL_I/D_ACC, MPC_XY_VEL_MAX, MPC_Z_VEL_MAX_UP/DN, margin, VELD_LP
+MPC_THR_MIN = 0.12          # lowest collective thrust, fraction of the maximum
+MPC_XY_CRUISE = 5.0         # m/s, horizontal speed limit in the auto modes (hold, takeoff, land)
 
 
 class Mode(enum.Enum):
@@ -109,6 +120,7 @@ class SetpointKind(enum.Enum):
     ATTITUDE = "attitude"       # angles + thrust
     RATES = "rates"             # body rates + thrust
     ACTUATOR = "actuator"       # normalised torques + thrust, applied directly
+    TRAJECTORY = "trajectory"   # position / velocity / acceleration + yaw: the vehicle's position controller
 
 
 @dataclass(frozen=True)
@@ -118,6 +130,12 @@ class Setpoint:
     rates_frd: np.ndarray | None = None    # body rates FRD (rad/s); None entries = hold 0
     thrust: float = 0.0                    # normalised 0..1 (1 = thrust_max_n)
     torque: np.ndarray | None = None       # paper frame U1..U3 (N m), ACTUATOR only
+    # TRAJECTORY only, paper frame, NaN = not set (PX4's trajectory_setpoint)
+    pos: np.ndarray | None = None          # m
+    vel: np.ndarray | None = None          # m/s
+    acc: np.ndarray | None = None          # m/s^2 (feed-forward)
+    yaw: float = math.nan                  # psi, rad
+    yaw_rate: float = math.nan             # psi', rad/s
 
 
 class SetpointError(ValueError):
@@ -182,6 +200,72 @@ def decode_actuator_target(group: int, controls, torque_max_nm) -> Setpoint:
     return Setpoint(SetpointKind.ACTUATOR, torque=frames.flip(tq_frd), thrust=c[3])
 
 
+def _body_to_ned(roll: float, pitch: float, yaw: float, v) -> np.ndarray:
+    """A vector in the body frame (FRD) -> NED, at ZYX angles roll, pitch,
+    yaw (an attitude rotation, not a frame convention: mavctl.frames has the
+    paper <-> NED one)."""
+    cr, sr, cp, sp, cy, sy = (math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch),
+                              math.cos(yaw), math.sin(yaw))
+    R = np.array([[cp * cy, sr * sp * cy - cr * sy, cr * sp * cy + sr * sy],
+                  [cp * sy, sr * sp * sy + cr * cy, cr * sp * sy - sr * cy],
+                  [-sp, sr * cp, cr * cp]])
+    return R @ np.asarray(v, dtype=float)
+
+
+def decode_position_target(frame: int, type_mask: int, pos, vel, acc, yaw: float, yaw_rate: float,
+                           attitude_ned=(0.0, 0.0, 0.0), name: str = "SET_POSITION_TARGET_LOCAL_NED") -> Setpoint:
+    """SET_POSITION_TARGET_LOCAL_NED fields (NED, m, m/s, m/s^2, rad, rad/s)
+    -> a TRAJECTORY Setpoint (paper frame), read as PX4's mavlink receiver
+    reads them (src/modules/mavlink/mavlink_receiver.cpp,
+    handle_message_set_position_target_local_ned): a type_mask bit ignores
+    its field, which becomes "not set" (NaN), and so does a NaN field;
+    MAV_FRAME_LOCAL_NED takes position, velocity and acceleration as they
+    are; MAV_FRAME_BODY_NED takes no position, turns the velocity by the
+    current yaw (vz as it is) and the acceleration by the current attitude
+    (attitude_ned: roll, pitch, yaw), and, as PX4, drops the whole velocity
+    (acceleration) if any of its three bits is set; yaw is absolute in
+    either frame.  Any other frame (LOCAL_OFFSET_NED, BODY_OFFSET_NED, ...)
+    is unsupported, as in PX4.  A setpoint with nothing set, or with FORCE
+    and an acceleration, is refused as PX4 refuses it; an infinite or absurd
+    field (beyond POS_MAX_M, VEL_MAX_M_S, ACC_MAX_M_S2, 2 pi, RATE_MAX_RAD_S)
+    is a SetpointError too."""
+    tm = int(type_mask)
+    nan3 = np.full(3, math.nan)
+
+    def field(vals, bits, limit, what):
+        v = np.array([math.nan if tm & b else float(x) for x, b in zip(vals, bits)])
+        if np.any(np.isinf(v)):
+            raise SetpointError(f"{name}: {what} not finite")
+        if np.any(np.abs(v[np.isfinite(v)]) > limit):
+            raise SetpointError(f"{name}: {what} out of range")
+        return v
+
+    p = field(pos, (PT_X, PT_Y, PT_Z), POS_MAX_M, "position")
+    v = field(vel, (PT_VX, PT_VY, PT_VZ), VEL_MAX_M_S, "velocity")
+    a = field(acc, (PT_AX, PT_AY, PT_AZ), ACC_MAX_M_S2, "acceleration")
+    (y,) = field((yaw,), (PT_YAW,), 2.0 * math.pi, "yaw")
+    (r,) = field((yaw_rate,), (PT_YAW_RATE,), RATE_MAX_RAD_S, "yaw rate")
+    if int(frame) == FRAME_BODY_NED:
+        roll, pitch, yaw_now = (float(x) for x in attitude_ned)
+        p = nan3
+        if tm & PT_VEL:
+            v = nan3
+        else:
+            c, s = math.cos(yaw_now), math.sin(yaw_now)
+            v = np.array([c * v[0] - s * v[1], s * v[0] + c * v[1], v[2]])
+        a = nan3 if tm & PT_ACC else _body_to_ned(roll, pitch, yaw_now, a)
+    elif int(frame) != FRAME_LOCAL_NED:
+        raise SetpointError(f"{name}: coordinate frame {int(frame)} unsupported")
+    has = [bool(np.any(np.isfinite(x))) for x in (p, v, a)]
+    if has[2] and tm & PT_FORCE:
+        raise SetpointError(f"{name}: FORCE is not supported")
+    if not any(has):
+        raise SetpointError(f"{name} invalid: no position, velocity or acceleration")
+    # NED -> paper frame (mavctl.frames); yaw and yaw rate as the third Euler angle (rate)
+    return Setpoint(SetpointKind.TRAJECTORY, pos=frames.flip(p), vel=frames.flip(v), acc=frames.flip(a),
+                    yaw=float(frames.flip((0.0, 0.0, y))[2]), yaw_rate=float(frames.flip((0.0, 0.0, r))[2]))
+
+
 def command_problem(cmd: int, p, home_alt_amsl: float) -> str | None:
     """Why the parameters of a commander command are garbage (the command is
     DENIED), or None.  MAVLink: NaN is an unset parameter (it means 0, or
@@ -219,24 +303,25 @@ def command_problem(cmd: int, p, home_alt_amsl: float) -> str | None:
 
 
 class OffboardStream:
-    """When valid offboard setpoints arrived: PX4 admits OFFBOARD only after
-    setpoints at more than 2 Hz for about a second (SPEC.md 3)."""
+    """When the last valid offboard setpoint arrived.  PX4's commander
+    (src/modules/commander/HealthAndArmingChecks/checks/offboardCheck.cpp)
+    has offboard available while the last setpoint is younger than
+    COM_OF_LOSS_T and lost once it is that old; it asks for no stream
+    before (its docs' "more than a second at > 2 Hz" is not in the code):
+    one setpoint, then the mode switch, as MAVSDK's examples do."""
 
     def __init__(self):
-        self.run_start_us: int | None = None
         self.last_us: int | None = None
 
     def note(self, t_us: int) -> None:
-        if self.last_us is None or t_us - self.last_us > STREAM_GAP_S * 1e6:
-            self.run_start_us = t_us
         self.last_us = t_us
 
     def age_s(self, t_us: int) -> float:
         return math.inf if self.last_us is None else (t_us - self.last_us) * 1e-6
 
-    def established(self, t_us: int) -> bool:
-        return (self.last_us is not None and self.age_s(t_us) <= STREAM_GAP_S
-                and (t_us - self.run_start_us) * 1e-6 >= STREAM_MIN_S)
+    def fresh(self, t_us: int, loss_s: float) -> bool:
+        """Offboard available: a setpoint younger than loss_s (COM_OF_LOSS_T)."""
+        return self.last_us is not None and (t_us - self.last_us) < loss_s * 1e6
 
 
 class Px4Cascade:
@@ -329,6 +414,15 @@ class Vehicle:
         self._pos_cmd = (np.zeros(3), 0.0)      # internal controller: angles (paper), thrust norm
         self._rate_ref = None                   # rate mode through an angle law: integrated reference
         self._inner_wanted = np.zeros(3)
+        # PX4's position controller (mavctl.control.px4), its derivative filter and state
+        self.pos_ctrl = Px4PositionControl(self._pos_gains(), self.m, self.g, self.thrust_max,
+                                           MPC_THR_MIN * self.thrust_max / self.m)
+        self._pc_last_us: int | None = None     # its last run (None: not running)
+        self._pc_vel_prev = np.zeros(3)
+        self._pc_vel_dot = np.zeros(3)
+        self._traj_yaw = 0.0                    # offboard: the yaw setpoint (paper psi)
+        self._pc_warned_us = -(1 << 62)
+        self.last_fix = None                    # the newest GPS sample released (GLOBAL_POSITION_INT)
         self._build_inner()
         self._apply_all_params()
         table.on_change(self._param_changed)
@@ -367,6 +461,22 @@ class Vehicle:
             self._build_inner()
         elif name == "SIM_INNER_DIV":
             self._inner_div = int(value)
+        elif name.startswith("MPC_") and hasattr(self, "pos_ctrl"):
+            try:
+                self.pos_ctrl.set_gains(self._pos_gains())
+            except ValueError:
+                self._say(SEV_WARNING, f"{name} = {value:g} unusable: position control keeps its gains")
+
+    def _pos_gains(self) -> Px4PositionGains:
+        """PX4's position-control gains: the PARAM table's MPC_* where it has
+        them, PX4's defaults (PX4_POS) for the rest."""
+        p = self.p
+        return Px4PositionGains(
+            xy_p=p["MPC_XY_P"], z_p=p["MPC_Z_P"],
+            xy_vel_p=p["MPC_XY_VEL_P"], xy_vel_i=PX4_POS.xy_vel_i, xy_vel_d=PX4_POS.xy_vel_d,
+            z_vel_p=p["MPC_Z_VEL_P"], z_vel_i=PX4_POS.z_vel_i, z_vel_d=PX4_POS.z_vel_d,
+            xy_vel_max=PX4_POS.xy_vel_max, z_vel_max_up=PX4_POS.z_vel_max_up, z_vel_max_dn=PX4_POS.z_vel_max_dn,
+            tilt_max=p["MPC_TILTMAX_AIR"], thr_xy_margin=PX4_POS.thr_xy_margin, veld_lp_hz=PX4_POS.veld_lp_hz)
 
     def _build_inner(self) -> None:
         if self.p.get_int("SIM_INNER_LOOP") == INNER_PX4:
@@ -461,6 +571,9 @@ class Vehicle:
             self._inner_step()
         was_down = self.world.contact
         released = self.world.step()                   # sensors, rotors, eq. 1 and the ground
+        for smp in released:
+            if self.last_fix is None or smp.t_sample >= self.last_fix.t_sample:
+                self.last_fix = smp
         if was_down and not self.world.contact:
             self.has_flown = self.has_flown or self.armed
         elif self.world.contact and not was_down:
@@ -473,6 +586,8 @@ class Vehicle:
             self.world.idle()
             return
         sp = self.setpoint if self.mode is Mode.OFFBOARD else None
+        if sp is not None and sp.kind is SetpointKind.TRAJECTORY:
+            sp = None                                  # flown by the position controller, as hold is
         t = self.t
         if sp is not None and sp.kind is SetpointKind.ACTUATOR:
             self._apply(np.append(sp.torque, sp.thrust * self.thrust_max))
@@ -523,7 +638,7 @@ class Vehicle:
     def _logic(self) -> None:
         t_us = self.t_us
         p = self.p
-        if self.mode is Mode.OFFBOARD and self.offboard.age_s(t_us) > p["COM_OF_LOSS_T"]:
+        if self.mode is Mode.OFFBOARD and not self.offboard.fresh(t_us, p["COM_OF_LOSS_T"]):
             act = p.get_int("COM_OBL_RC_ACT")
             new = {OBL_POSCTL: Mode.POSCTL, OBL_HOLD: Mode.AUTO_LOITER, OBL_LAND: Mode.AUTO_LAND}[act]
             self.failsafe = "offboard lost"
@@ -544,13 +659,23 @@ class Vehicle:
                 if lim >= 0 and (t_us - self.t_armed_us) * 1e-6 >= lim:
                     self._disarm("Disarmed by auto disarm: no takeoff")
         if self.mode is Mode.AUTO_TAKEOFF and self.armed and self.pos[2] >= self.takeoff_alt - 0.1:
-            self._enter(Mode.AUTO_LOITER)
+            # PX4 (src/modules/navigator/takeoff.cpp): the takeoff done, Hold
+            # keeps the takeoff setpoint (not the position where it was judged done)
+            self._enter(Mode.AUTO_LOITER, keep_setpoint=True)
             self._say(SEV_INFO, "Takeoff complete, holding")
-        if self.mode in POSITION_MODES:
+        if self._position_controlled():
             self._pos_cmd = self._position_control()
+        else:
+            self._pc_last_us = None
 
-    def _enter(self, mode: Mode) -> None:
-        if mode in (Mode.POSCTL, Mode.AUTO_LOITER, Mode.AUTO_LAND):
+    def _position_controlled(self) -> bool:
+        """Flown by the position controller: the position modes, and OFFBOARD
+        with a position / velocity / acceleration setpoint."""
+        return self.mode in POSITION_MODES or (self.mode is Mode.OFFBOARD
+                                               and self.setpoint.kind is SetpointKind.TRAJECTORY)
+
+    def _enter(self, mode: Mode, keep_setpoint: bool = False) -> None:
+        if mode in (Mode.POSCTL, Mode.AUTO_LOITER, Mode.AUTO_LAND) and not keep_setpoint:
             self.hold_pos = self.pos.copy()
             self.hold_yaw = float(self.s[PSI])
         if mode is Mode.AUTO_TAKEOFF:
@@ -559,49 +684,97 @@ class Vehicle:
         if mode is Mode.OFFBOARD or self.mode is Mode.OFFBOARD:
             self.inner.reset(self.t, self.angles, self.euler_rates)
             self._rate_ref = None
+        if mode is Mode.OFFBOARD:
+            self._traj_yaw = float(self.s[PSI])        # until a setpoint sets the yaw
         self.mode = mode
-        if mode in POSITION_MODES:
+        if self._position_controlled():
             self._pos_cmd = self._position_control()
 
-    def _position_control(self):
-        """Hold, takeoff and land: P on position giving a velocity, P on
-        velocity giving an acceleration (PX4's mc_pos_control shape), then
-        eq. 4 for the attitude and thrust.  Uses the true state: PX4's own
-        estimator is taken as perfect."""
+    def _position_setpoint(self, dt: float):
+        """What the position controller flies now: (position, velocity,
+        acceleration setpoints with NaN = not set, yaw setpoint, speed limits
+        (horizontal, up, down), wants to leave the ground), paper frame.
+        Offboard: the client's setpoint, PX4's offboard limits (MPC_XY_VEL_MAX,
+        MPC_Z_VEL_MAX_UP/DN); it leaves the ground when the setpoint is above
+        the vehicle or asks to climb (PX4's MulticopterPositionControl.cpp).
+        Hold (and POSCTL without sticks): the hold position.  Takeoff: the
+        takeoff position, climbing at MPC_TKO_SPEED.  Land: the hold x, y,
+        descending at MPC_LAND_SPEED."""
         p = self.p
-        pos, vel = self.pos, self.vel
-        if self.mode is Mode.AUTO_LAND or (self.contact and self.mode is not Mode.AUTO_TAKEOFF):
-            if self.contact:
-                return np.array([0.0, 0.0, self.hold_yaw]), 0.0     # landed: idle
-        e = self.hold_pos - pos
-        v_sp = np.zeros(3)
-        v_sp[:2] = p["MPC_XY_P"] * e[:2]
-        n = float(np.hypot(*v_sp[:2]))
-        if n > 2.0:
-            v_sp[:2] *= 2.0 / n
+        nan = math.nan
+        auto = (MPC_XY_CRUISE, PX4_POS.z_vel_max_up, PX4_POS.z_vel_max_dn)
+        if self.mode is Mode.OFFBOARD:
+            sp = self.setpoint
+            if math.isfinite(sp.yaw):
+                self._traj_yaw = sp.yaw
+            elif math.isfinite(sp.yaw_rate):
+                self._traj_yaw = wrap_pi(self._traj_yaw + sp.yaw_rate * dt)
+            climb = ((math.isfinite(sp.pos[2]) and sp.pos[2] > self.pos[2])
+                     or (math.isfinite(sp.vel[2]) and sp.vel[2] > 0.0)
+                     or (math.isfinite(sp.acc[2]) and sp.acc[2] > 0.0))
+            lim = (PX4_POS.xy_vel_max, PX4_POS.z_vel_max_up, PX4_POS.z_vel_max_dn)
+            return sp.pos, sp.vel, sp.acc, self._traj_yaw, lim, climb
+        none = np.full(3, nan)
         if self.mode is Mode.AUTO_LAND:
-            v_sp[2] = -p["MPC_LAND_SPEED"]
-        else:
-            v_sp[2] = min(max(p["MPC_Z_P"] * e[2], -p["MPC_LAND_SPEED"]), p["MPC_TKO_SPEED"])
-        a = np.array([p["MPC_XY_VEL_P"], p["MPC_XY_VEL_P"], p["MPC_Z_VEL_P"]]) * (v_sp - vel)
-        a_xy_max = self.g * math.tan(p["MPC_TILTMAX_AIR"])
-        n = float(np.hypot(*a[:2]))
-        if n > a_xy_max:
-            a[:2] *= a_xy_max / n
-        c = np.asarray(self.veh.drag_lin) / self.m
-        u = a + c * vel + np.array([0.0, 0.0, self.g])      # eq. 3: U_x, U_y, U_z wanted (eq. 1 drag undone)
-        u[2] = max(u[2], 0.3 * self.g)
-        phi, theta, u4 = virtual_to_attitude(u, float(self.s[PSI]), self.m)      # eq. 4
-        return np.array([phi, theta, self.hold_yaw]), min(u4 / self.thrust_max, 1.0)
+            return (np.array([self.hold_pos[0], self.hold_pos[1], nan]), np.array([nan, nan, -p["MPC_LAND_SPEED"]]),
+                    none, self.hold_yaw, auto, False)
+        if self.mode is Mode.AUTO_TAKEOFF:
+            return self.hold_pos, none, none, self.hold_yaw, (auto[0], p["MPC_TKO_SPEED"], auto[2]), True
+        return self.hold_pos, none, none, self.hold_yaw, auto, False
+
+    def _position_control(self):
+        """Hold, takeoff, land and offboard position / velocity /
+        acceleration setpoints: PX4's PositionControl
+        (mavctl.control.px4.Px4PositionControl: P on position, PID on
+        velocity, tilt and thrust limits, eq. 4) at 100 Hz, on the true state
+        (PX4's own estimator is taken as perfect).  On the ground it idles,
+        its integrator at rest, until the setpoint asks to leave it (PX4's
+        takeoff handling, without its thrust ramp).  A setpoint it cannot
+        fly (an axis with nothing set) gets PX4's failsafe setpoint: stop
+        and wait (zero velocity).  Returns (attitude setpoint, paper frame;
+        thrust 0..1)."""
+        t_us = self.t_us
+        fresh = self._pc_last_us is None
+        dt = 0.0 if fresh else min(max(t_us - self._pc_last_us, 0), 100_000) * 1e-6
+        if fresh:                                       # (re)started: PX4 resets when position control begins
+            self.pos_ctrl.reset()
+            self._pc_vel_prev = self.vel.copy()
+            self._pc_vel_dot = np.zeros(3)
+            self._traj_yaw = float(self.s[PSI])
+        self._pc_last_us = t_us
+        pos_sp, vel_sp, acc_sp, yaw_sp, lim, climb = self._position_setpoint(dt)
+        pos, vel = self.pos, self.vel
+        if self.contact and not climb:
+            self.pos_ctrl.reset()                       # landed: idle, nothing to wind up
+            self._pc_vel_prev = vel.copy()
+            return np.array([0.0, 0.0, yaw_sp]), 0.0
+        if dt > 0.0:
+            self._pc_vel_dot = lowpass_derivative(self._pc_vel_dot, vel, self._pc_vel_prev, dt, dt,
+                                                  self.pos_ctrl.gains.veld_lp_hz)
+        self._pc_vel_prev = vel.copy()
+        psi = float(self.s[PSI])
+        out = self.pos_ctrl.update(dt, pos, vel, self._pc_vel_dot, psi, pos_sp, vel_sp, acc_sp, lim)
+        if out is None:
+            if t_us - self._pc_warned_us >= 2_000_000:        # PX4 warns every 2 s (console only)
+                self._pc_warned_us = t_us
+                log.warning("%.3f s: invalid setpoints, Failsafe: stop and wait", self.t)
+            none = np.full(3, math.nan)
+            out = self.pos_ctrl.update(dt, pos, vel, self._pc_vel_dot, psi, none, np.zeros(3), none,
+                                       (PX4_POS.xy_vel_max, PX4_POS.z_vel_max_up, PX4_POS.z_vel_max_dn))
+        return np.array([out.phi, out.theta, yaw_sp]), min(out.thrust_n / self.thrust_max, 1.0)
 
     # ------------------------------------------------------------ inputs
     def offer_setpoint(self, sp: Setpoint) -> None:
         """A valid setpoint addressed to this vehicle (any mode)."""
-        if self.setpoint.kind is not sp.kind:
+        changed = self.setpoint.kind is not sp.kind
+        if changed:
             self._rate_ref = None
         self.setpoint = sp
         self._actuator_new = sp.kind is SetpointKind.ACTUATOR
         self.offboard.note(self.t_us)
+        if changed and self.mode is Mode.OFFBOARD and sp.kind is SetpointKind.TRAJECTORY:
+            self._pc_last_us = None
+            self._pos_cmd = self._position_control()       # not the last hold's command until the next turn
 
     def command(self, cmd: int, p: list) -> int:
         """COMMAND_LONG/COMMAND_INT handled by the commander; returns MAV_RESULT.
@@ -631,7 +804,7 @@ class Vehicle:
         if what == 1.0:
             if self.armed:
                 return ACCEPTED
-            if not force and self.mode is Mode.OFFBOARD and not self.offboard.age_s(self.t_us) <= STREAM_GAP_S:
+            if not force and self.mode is Mode.OFFBOARD and not self.offboard.fresh(self.t_us, self.p["COM_OF_LOSS_T"]):
                 self._say(SEV_CRITICAL, "Arming denied: no offboard setpoints")
                 return TEMPORARILY_REJECTED
             if not force and self.mode is Mode.AUTO_LAND:
@@ -677,7 +850,7 @@ class Vehicle:
         if mode not in SUPPORTED_MODES:
             self._say(SEV_WARNING, f"Switching to {mode.label} is not supported here")
             return DENIED
-        if mode is Mode.OFFBOARD and not self.offboard.established(self.t_us):
+        if mode is Mode.OFFBOARD and not self.offboard.fresh(self.t_us, self.p["COM_OF_LOSS_T"]):
             self._say(SEV_CRITICAL, "Switching to Offboard is currently not available")
             return TEMPORARILY_REJECTED
         if mode is Mode.AUTO_TAKEOFF and self.takeoff_alt <= 0.0:

@@ -183,7 +183,7 @@ def test_ctrl_c_during_the_flight_ends_in_hold_then_land(tmp_path):
 
 def test_a_lost_link_ends_in_land_or_hold(tmp_path):
     with simulator.start(str(ROOT / PARAMS), seed=1, lockstep=True) as sim:
-        p = _fly_proc(sim.connect, tmp_path, "--link-timeout", "1")
+        p = _fly_proc(sim.connect, tmp_path, "--link-timeout", "1", "--silent-wait", "3")
         _wait_for(p, "flying infinity")
         time.sleep(0.3)
         sim.proc.send_signal(signal.SIGSTOP)             # the vehicle goes silent
@@ -192,7 +192,7 @@ def test_a_lost_link_ends_in_land_or_hold(tmp_path):
         finally:
             sim.proc.send_signal(signal.SIGCONT)
         assert p.returncode == 1, err
-        assert "flight ended: link lost" in out and "sent Land" in out
+        assert "flight ended: link lost" in out and "Land asked" in out and "gave up" in out
         # the vehicle, awake again, says what it did with our Land (or its own offboard-loss failsafe)
         watch = mavutil.mavlink_connection(f"udpin:127.0.0.1:{sim.port}", source_system=246)
         t_end = time.monotonic() + 5

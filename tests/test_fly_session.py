@@ -61,4 +61,5 @@ def test_given_the_heartbeat_stops_then_the_link_is_lost_and_land_is_sent(tmp_pa
     peer, flight, res = fly_against_peer(tmp_path, dict(silent_after_s=0.8), duration_s=30.0, prestream_s=20.0,
                                          link_timeout_s=0.5)
     assert res.ending.reason == "link lost" and "no HEARTBEAT" in res.ending.detail
-    assert any("Land" in a for a in res.ending.actions)
+    # lost before arming: the vehicle was last seen disarmed, so there is nothing to land
+    assert any("nothing to land" in a for a in res.ending.actions)

@@ -20,6 +20,12 @@ thrust estimator) so a vertical disturbance sits in the z integrator: the xy
 anti-windup compares a_xy with the a_xy the limited tilt stands for
 (g T_xy / T_z) rather than T_xy/m, so it acts only when saturated; and after
 the thrust limit the tilt is clamped again, so it never exceeds tilt_max.
+Px4PositionControl is the part of it that is PX4's PositionControl class:
+one step from a position / velocity / acceleration setpoint (any component
+may be NaN, "not set", as in PX4's trajectory_setpoint) and the state to an
+attitude and thrust.  Px4PositionLoop runs it on the observer's estimates;
+sim_bridge's vehicle runs it as its own position controller (hold, takeoff,
+land and offboard position / velocity setpoints).
 Reimplemented from a reading of PX4's sources; nothing is copied.
 """
 
@@ -101,20 +107,141 @@ def _constrain_xy(v0: np.ndarray, v1: np.ndarray, vmax: float) -> np.ndarray:
     return v0 + u * (-m + math.sqrt(m * m - (n0 * n0 - vmax * vmax)))
 
 
+def lowpass_derivative(prev: np.ndarray, vel: np.ndarray, v_prev: np.ndarray, gap: float, dt: float,
+                       cutoff_hz: float) -> np.ndarray:
+    """The velocity's rate through a first-order low-pass (PX4 filters the
+    derivative it feeds the D term with MPC_VELD_LP): gap is the time since
+    v_prev, dt the (bounded) step the filter advances by."""
+    alpha = dt / (dt + 1.0 / (2.0 * math.pi * cutoff_hz)) if cutoff_hz > 0 else 1.0
+    return prev + alpha * ((vel - v_prev) / gap - prev)
+
+
+@dataclass(frozen=True)
+class Px4ControlOutput:
+    """One step of Px4PositionControl (paper frame)."""
+    phi: float                # attitude setpoint from eq. 4 at the given yaw, rad
+    theta: float
+    thrust_n: float           # U4, N
+    thrust_vec: np.ndarray    # thrust vector after the limits, N
+    acc_sp: np.ndarray        # acceleration setpoint before the limits (gravity not included), m/s^2
+    vel_sp: np.ndarray        # velocity setpoint after the limits, m/s (NaN on an axis without one)
+
+
+class Px4PositionControl:
+    """PX4's PositionControl (src/modules/mc_pos_control/PositionControl/
+    PositionControl.cpp) in the paper's frame: P on position -> velocity
+    setpoint (+ feed-forward; the position part has priority within the
+    horizontal limit), PID on velocity -> acceleration setpoint
+    (+ feed-forward), tilt limit, U_z >= uz_min, thrust limit with the
+    horizontal margin, the integrator's anti-windup, then eq. 4.
+
+    Setpoints follow PX4's trajectory_setpoint: a NaN component is "not
+    set".  Where the position is not set, the velocity setpoint is the
+    feed-forward alone; where no velocity setpoint results, the acceleration
+    is the feed-forward alone (and the integrator rests); an axis left with
+    no acceleration at all, or x without y, makes the setpoint invalid:
+    update() returns None and the caller does what PX4's
+    MulticopterPositionControl does (its failsafe setpoint).  The state
+    (pos, vel, vel_dot, yaw) must be finite."""
+
+    def __init__(self, gains: Px4PositionGains, mass_kg: float, gravity_m_s2: float, thrust_max_n: float,
+                 uz_min: float):
+        self.set_gains(gains)
+        self.m, self.g = float(mass_kg), float(gravity_m_s2)
+        self.thrust_max = float(thrust_max_n)
+        self.uz_min = float(uz_min)
+        self.vel_int = np.zeros(3)       # velocity integrator, m/s^2
+        self.vel_sp = np.zeros(3)        # last velocity setpoint, m/s
+
+    def set_gains(self, gains: Px4PositionGains) -> None:
+        """New gains (a parameter change); the integrator is kept."""
+        self.gains = gn = gains
+        self.kp = np.array([gn.xy_p, gn.xy_p, gn.z_p])
+        self.kv = np.array([gn.xy_vel_p, gn.xy_vel_p, gn.z_vel_p])
+        self.ki = np.array([gn.xy_vel_i, gn.xy_vel_i, gn.z_vel_i])
+        self.kd = np.array([gn.xy_vel_d, gn.xy_vel_d, gn.z_vel_d])
+
+    def reset(self) -> None:
+        self.vel_int = np.zeros(3)
+        self.vel_sp = np.zeros(3)
+
+    def update(self, dt: float, pos, vel, vel_dot, yaw: float, pos_sp, vel_ff, acc_ff,
+               vel_max: tuple[float, float, float] | None = None) -> Px4ControlOutput | None:
+        """dt: the step (s, 0 leaves the integrator alone); vel_dot: the
+        velocity's filtered rate (D term); yaw: the yaw eq. 4 uses (the
+        measured one); pos_sp, vel_ff, acc_ff: the setpoint (NaN = not set);
+        vel_max: (horizontal, up, down) speed limits, m/s (default the gains')."""
+        gn = self.gains
+        xy_max, up_max, dn_max = (gn.xy_vel_max, gn.z_vel_max_up, gn.z_vel_max_dn) if vel_max is None else vel_max
+        pos_sp, vel_ff, acc_ff = (np.asarray(a, dtype=float) for a in (pos_sp, vel_ff, acc_ff))
+
+        # position P -> velocity setpoint (position part has priority in xy)
+        v_pos = self.kp * (pos_sp - pos)
+        pos_ok, ff_ok = np.isfinite(v_pos), np.isfinite(vel_ff)
+        v0 = np.where(pos_ok, v_pos, 0.0)
+        v1 = np.where(ff_ok, vel_ff, 0.0)
+        has_v = pos_ok | ff_ok
+        if has_v[0] != has_v[1]:
+            return None                       # x and y come in pairs (PX4)
+        self.vel_sp = vel_sp = np.full(3, math.nan)
+        if has_v[0]:
+            vel_sp[:2] = _constrain_xy(v0[:2], v1[:2], xy_max)
+        if has_v[2]:
+            vel_sp[2] = min(max(v0[2] + v1[2], -dn_max), up_max)
+        # velocity PID -> acceleration setpoint (D on the measured velocity's rate)
+        vel_err = vel_sp - vel
+        a_ff = np.where(np.isfinite(acc_ff), acc_ff, 0.0)
+        acc_sp = a_ff + self.kv * vel_err + self.vel_int - self.kd * vel_dot
+        acc_sp = np.where(np.isfinite(vel_err), acc_sp, acc_ff)
+        if not np.all(np.isfinite(acc_sp)):
+            return None
+
+        # thrust direction from (a_x, a_y, g) (PX4 decouples tilt from a_z), tilt limit
+        tan_max = math.tan(gn.tilt_max)
+        h = acc_sp[:2] / self.g
+        nh = float(np.linalg.norm(h))
+        if nh > tan_max:
+            h *= tan_max / nh
+        uz_raw = self.g + acc_sp[2]
+        uz = max(uz_raw, self.uz_min)
+        T = self.m * uz * np.array([h[0], h[1], 1.0])       # thrust vector, N
+        # thrust limit: vertical first, keeping a horizontal margin (PX4)
+        tmax = self.thrust_max
+        txy = float(np.linalg.norm(T[:2]))
+        T[2] = min(T[2], math.sqrt(tmax ** 2 - min(txy, gn.thr_xy_margin * tmax) ** 2))
+        txy_max = math.sqrt(max(tmax ** 2 - T[2] ** 2, 0.0))
+        txy_max = min(txy_max, T[2] * tan_max)              # keep the tilt limit too
+        if txy > txy_max:
+            T[:2] *= txy_max / txy
+        at_min = uz_raw <= self.uz_min
+        at_max = T[2] < self.m * uz - 1e-9
+
+        # integrator with anti-windup: z freezes at a thrust limit, xy tracks (PX4)
+        if (at_min and vel_err[2] <= 0.0) or (at_max and vel_err[2] >= 0.0):
+            vel_err[2] = 0.0
+        acc_xy_prod = self.g * T[:2] / T[2]   # the a_xy this tilt stands for (module doc)
+        acc_lim = acc_xy_prod if acc_sp[:2] @ acc_sp[:2] > acc_xy_prod @ acc_xy_prod else acc_sp[:2]
+        vel_err[:2] -= 2.0 / gn.xy_vel_p * (acc_sp[:2] - acc_lim)
+        vel_err = np.where(np.isfinite(vel_err), vel_err, 0.0)     # no velocity control: the I term rests
+        self.vel_int = self.vel_int + self.ki * vel_err * dt
+        self.vel_int[2] = min(max(self.vel_int[2], -self.g), self.g)
+
+        # eq. 4 at the given (measured) yaw
+        phi, theta, u4 = virtual_to_attitude(T / self.m, yaw, self.m)
+        return Px4ControlOutput(phi, theta, min(u4, tmax), T, acc_sp, vel_sp)
+
+
 class Px4PositionLoop:
-    """Drop-in for cascade.OuterLoop with PX4's position-control structure."""
+    """Drop-in for cascade.OuterLoop with PX4's position-control structure
+    (Px4PositionControl on the delay observer's estimates)."""
 
     def __init__(self, cfg: ControllerConfig, vehicle: VehicleParams, kind: ControllerKind,
                  gains: Px4PositionGains | None = None):
         self.cfg, self.v, self.kind = cfg, vehicle, kind
         # PX4's gains; the tilt limit is the one every controller here shares
         self.gains = replace(Px4PositionGains.px4_defaults(), tilt_max=cfg.max_tilt_rad) if gains is None else gains
-        gn = self.gains
-        self.kp = np.array([gn.xy_p, gn.xy_p, gn.z_p])
-        self.kv = np.array([gn.xy_vel_p, gn.xy_vel_p, gn.z_vel_p])
-        self.ki = np.array([gn.xy_vel_i, gn.xy_vel_i, gn.z_vel_i])
-        self.kd = np.array([gn.xy_vel_d, gn.xy_vel_d, gn.z_vel_d])
         self.m, self.g = vehicle.mass_kg, vehicle.gravity_m_s2
+        self.core = Px4PositionControl(self.gains, self.m, self.g, vehicle.thrust_max_n, cfg.uz_min)
         self.gvec = np.array([0.0, 0.0, self.g])
         self.c = np.asarray(vehicle.drag_lin) / self.m
         self.obs = DelayObserver(cfg.delay_k1, cfg.delay_k2, self.c, self.gvec, cfg.delay_history_s,
@@ -122,9 +249,17 @@ class Px4PositionLoop:
         self.t: float | None = None
         self.raw_pos: np.ndarray | None = None
         self.samples = 0
-        self.vel_int = np.zeros(3)       # velocity integrator, m/s^2
         self.vel_dot = np.zeros(3)       # filtered derivative of the measured velocity
-        self.vel_sp = np.zeros(3)        # last velocity setpoint, m/s
+
+    @property
+    def vel_int(self) -> np.ndarray:
+        """The velocity integrator, m/s^2."""
+        return self.core.vel_int
+
+    @property
+    def vel_sp(self) -> np.ndarray:
+        """The last velocity setpoint, m/s."""
+        return self.core.vel_sp
 
     def reset(self, t: float, pos, vel=None, attitude=(0.0, 0.0, 0.0)) -> None:
         pos = _finite("pos", pos)
@@ -133,7 +268,8 @@ class Px4PositionLoop:
         self.t = float(_finite("t", t))
         self.obs.reset(self.t, pos, vel)
         self.raw_pos = pos.copy()
-        self.vel_int, self.vel_dot, self.v_prev = np.zeros(3), np.zeros(3), vel.copy()
+        self.core.reset()
+        self.vel_dot, self.v_prev = np.zeros(3), vel.copy()
         self._att = att
         self.history = ThrustHistory()
         self.history.clear(self.t, self.m * self.g)
@@ -177,55 +313,16 @@ class Px4PositionLoop:
         if lead_s > 0.0:                      # link latency, as OuterLoop
             a = attitude_to_virtual(*att, self.history.mean_after(t - lead_s), self.m) - self.gvec
             pos, vel = predict(pos, vel, a, lead_s)
-        gn = self.gains
         if dt > 0.0:                          # velocity derivative, first-order low-pass
-            alpha = dt / (dt + 1.0 / (2.0 * math.pi * gn.veld_lp_hz)) if gn.veld_lp_hz > 0 else 1.0
-            self.vel_dot = self.vel_dot + alpha * ((vel - self.v_prev) / gap - self.vel_dot)
+            self.vel_dot = lowpass_derivative(self.vel_dot, vel, self.v_prev, gap, dt, self.gains.veld_lp_hz)
         self.v_prev = vel.copy()
 
-        # position P -> velocity setpoint (position part has priority in xy)
-        v_pos = self.kp * (p_d - pos)
-        self.vel_sp = vel_sp = np.empty(3)
-        vel_sp[:2] = _constrain_xy(v_pos[:2], v_d[:2], gn.xy_vel_max)
-        vel_sp[2] = min(max(v_pos[2] + v_d[2], -gn.z_vel_max_dn), gn.z_vel_max_up)
-        # velocity PID -> acceleration setpoint (D on the measured velocity's rate)
-        vel_err = vel_sp - vel
-        acc_sp = a_d + self.kv * vel_err + self.vel_int - self.kd * self.vel_dot
-
-        # thrust direction from (a_x, a_y, g) (PX4 decouples tilt from a_z), tilt limit
-        tan_max = math.tan(gn.tilt_max)
-        h = acc_sp[:2] / self.g
-        nh = float(np.linalg.norm(h))
-        if nh > tan_max:
-            h *= tan_max / nh
-        uz_raw = self.g + acc_sp[2]
-        uz = max(uz_raw, self.cfg.uz_min)
-        T = self.m * uz * np.array([h[0], h[1], 1.0])       # thrust vector, N
-        # thrust limit: vertical first, keeping a horizontal margin (PX4)
-        tmax = self.v.thrust_max_n
-        txy = float(np.linalg.norm(T[:2]))
-        T[2] = min(T[2], math.sqrt(tmax ** 2 - min(txy, gn.thr_xy_margin * tmax) ** 2))
-        txy_max = math.sqrt(max(tmax ** 2 - T[2] ** 2, 0.0))
-        txy_max = min(txy_max, T[2] * tan_max)              # keep the tilt limit too
-        if txy > txy_max:
-            T[:2] *= txy_max / txy
-        at_min = uz_raw <= self.cfg.uz_min
-        at_max = T[2] < self.m * uz - 1e-9
-
-        # integrator with anti-windup: z freezes at a thrust limit, xy tracks (PX4)
-        if (at_min and vel_err[2] <= 0.0) or (at_max and vel_err[2] >= 0.0):
-            vel_err[2] = 0.0
-        acc_xy_prod = self.g * T[:2] / T[2]   # the a_xy this tilt stands for (module doc)
-        acc_lim = acc_xy_prod if acc_sp[:2] @ acc_sp[:2] > acc_xy_prod @ acc_xy_prod else acc_sp[:2]
-        vel_err[:2] -= 2.0 / gn.xy_vel_p * (acc_sp[:2] - acc_lim)
-        self.vel_int = self.vel_int + self.ki * vel_err * dt
-        self.vel_int[2] = min(max(self.vel_int[2], -self.g), self.g)
-
-        # eq. 4 with the measured yaw (as OuterLoop)
-        phi, theta, u4 = virtual_to_attitude(T / self.m, att[2], self.m)
-        u4 = min(u4, tmax)
+        out = self.core.update(dt, pos, vel, self.vel_dot, att[2], p_d, v_d, a_d)
+        if out is None:                       # cannot happen: the reference is finite (checked above)
+            raise RuntimeError("Px4PositionControl: invalid setpoint")
+        phi, theta, u4 = out.phi, out.theta, out.thrust_n
         self._att = att
         self.commit(u4)
-        law = PositionOutput(attitude_to_virtual(phi, theta, att[2], u4, self.m), acc_sp + self.gvec,
+        law = PositionOutput(attitude_to_virtual(phi, theta, att[2], u4, self.m), out.acc_sp + self.gvec,
                              phi, theta, u4, pos - p_d, vel - v_d, np.full(3, math.nan))
         return OuterOutput(np.array([phi, theta, float(ref.yaw)]), u4, law, self._state, np.zeros(3))

@@ -6,10 +6,21 @@ retries and acknowledgements, and what the vehicle last said about itself
 calls poll() between control steps, so commands can be in flight while
 setpoints keep streaming.  Deadlines (acks, heartbeats, link loss) are on the
 wall clock; the control loop's time is the vehicle's and lives in fly.py.
+
+MAVLink 2 signing (signing_key, a 32-byte key): everything we send is signed
+(link id 0, timestamps from the wall clock, 10 us since 2015), and every
+message that is not correctly signed with the key, or is not newer than the
+last one of its (link id, system, component) stream, is dropped on arrival
+and counted (unsigned_rejected; by kind in signing_rejects).  HEARTBEAT and
+RADIO_STATUS may come unsigned (the spec's allow-unsigned rule), but an
+unsigned HEARTBEAT only tells us that something is there (the error when no
+signed one comes says so): the target, its mode, armed state and link
+liveness come from signed heartbeats only.
 """
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import time
 from collections import deque
@@ -27,6 +38,56 @@ from .timesync import TimeSync
 from .tlog import TlogWriter
 
 log = logging.getLogger("mavctl.session")
+
+SIGN_EPOCH_S = 1420070400             # signing timestamps: 10 us units since 1 Jan 2015 GMT
+NEW_STREAM_MAX_BEHIND = 6_000_000     # a new stream may start at most a minute behind our timestamp
+ALLOW_UNSIGNED = (mav.MAVLINK_MSG_ID_HEARTBEAT, mav.MAVLINK_MSG_ID_RADIO_STATUS)
+SIGNING_LINK_ID = 0
+
+
+def signing_time_now() -> int:
+    return int((time.time() - SIGN_EPOCH_S) * 100_000)
+
+
+class SigningMAVLink(mav.MAVLink):
+    """pymavlink's MAVLink 2 codec with the incoming signature checked in the
+    spec's order: pymavlink records a stream's timestamp before it checks the
+    signature, so one forged packet with a huge timestamp would lock the
+    vehicle out; here only a correctly signed message moves its stream on.
+    Counts what it refuses by kind (unsigned, badsig, replay)."""
+
+    def __init__(self, *a, **kw):
+        super().__init__(*a, **kw)
+        self.sig_rejects = {"unsigned": 0, "badsig": 0, "replay": 0}
+        self._sig_verdict = "unsigned"
+
+    def check_signature(self, msgbuf, srcSystem: int, srcComponent: int) -> bool:
+        sg = self.signing
+        if hashlib.sha256(sg.secret_key + bytes(msgbuf[:-6])).digest()[:6] != bytes(msgbuf[-6:]):
+            self._sig_verdict = "badsig"
+            return False
+        ts = int.from_bytes(msgbuf[-12:-6], "little")
+        stream = (msgbuf[-13], srcSystem, srcComponent)
+        last = sg.stream_timestamps.get(stream)
+        if (ts <= last) if last is not None else (ts + NEW_STREAM_MAX_BEHIND < sg.timestamp):
+            self._sig_verdict = "replay"
+            return False
+        sg.stream_timestamps[stream] = ts
+        sg.timestamp = max(sg.timestamp, ts)
+        return True
+
+    def decode(self, msgbuf):
+        self._sig_verdict = "unsigned"
+        try:
+            return super().decode(msgbuf)
+        except mav.MAVError as e:
+            if self.signing.secret_key is not None and e.message == "Invalid signature":
+                self.sig_rejects[self._sig_verdict] += 1
+            raise
+
+
+def _allow_unsigned(mavobj, msg_id: int) -> bool:
+    return msg_id in ALLOW_UNSIGNED
 
 
 @dataclass
@@ -65,7 +126,9 @@ class VehicleState:
 class Session:
     def __init__(self, endpoint: Endpoint, target: tuple[int, int] | None = None,
                  tlog: TlogWriter | None = None, wall=time.monotonic,
-                 heartbeat_period_s: float = 1.0, timesync_period_s: float = 0.5):
+                 heartbeat_period_s: float = 1.0, timesync_period_s: float = 0.5,
+                 signing_key: bytes | None = None):
+        self.signing_key = signing_key          # MAVLink 2 signing (set up in open())
         self.endpoint = endpoint
         self.want_target = target
         self.target: tuple[int, int] | None = None
@@ -83,6 +146,8 @@ class Session:
         self.rx = 0
         self.tx = 0
         self.bad = 0
+        self.unsigned_rejected = 0           # signing on: messages dropped for their signature
+        self.unsigned_heartbeats = {}        # signing on: (system, component) -> unsigned HEARTBEATs seen
 
     # ------------------------------------------------------------ transport
     def open(self) -> None:
@@ -94,9 +159,28 @@ class Session:
         except Exception as e:            # OSError, serial.SerialException, socket.gaierror
             raise LinkError(f"cannot open {self.endpoint}: {e}") from None
         # our own MAVLink 2 parser/packer, whatever pymavlink's global dialect is
-        self.mav = mav.MAVLink(self.conn, srcSystem=codec.CLIENT_SYSID, srcComponent=codec.CLIENT_COMPID)
+        self.mav = SigningMAVLink(self.conn, srcSystem=codec.CLIENT_SYSID, srcComponent=codec.CLIENT_COMPID)
         self.mav.robust_parsing = True
-        log.info("opened %s", self.endpoint)
+        if self.signing_key is not None:
+            key = bytes(self.signing_key)
+            if len(key) != 32:
+                raise LinkError(f"a MAVLink signing key is 32 bytes, not {len(key)}")
+            sg = self.mav.signing
+            sg.secret_key = key
+            sg.link_id = SIGNING_LINK_ID
+            sg.sign_outgoing = True
+            sg.allow_unsigned_callback = _allow_unsigned
+            sg.timestamp = signing_time_now()
+        log.info("opened %s%s", self.endpoint, " (MAVLink 2 signing on)" if self.signing_key is not None else "")
+
+    @property
+    def signing(self) -> bool:
+        return self.signing_key is not None
+
+    @property
+    def signing_rejects(self) -> dict:
+        """Messages dropped for their signature, by kind (unsigned, badsig, replay)."""
+        return dict(self.mav.sig_rejects) if self.mav is not None else {}
 
     def close(self) -> None:
         if self.conn is not None:
@@ -107,6 +191,9 @@ class Session:
             self.conn = None
 
     def send(self, msg) -> None:
+        if self.signing_key is not None:
+            sg = self.mav.signing            # at least the wall clock's timestamp (+1 per message)
+            sg.timestamp = max(sg.timestamp, signing_time_now())
         self.mav.send(msg)
         self.tx += 1
         if self.tlog is not None:
@@ -135,9 +222,19 @@ class Session:
             if msgs:
                 for m in msgs:
                     if m.get_type() == "BAD_DATA":
-                        self.bad += 1
+                        if m.reason == "Invalid signature" and self.signing_key is not None:
+                            self.unsigned_rejected += 1
+                        else:
+                            self.bad += 1
                         continue
                     self.rx += 1
+                    if self.signing_key is not None and not m.get_signed():
+                        # HEARTBEAT / RADIO_STATUS let through unsigned: for discovery only
+                        # (counted; kept out of the tlog, whose readers would take it for the vehicle)
+                        if m.get_type() == "HEARTBEAT":
+                            src = (m.get_srcSystem(), m.get_srcComponent())
+                            self.unsigned_heartbeats[src] = self.unsigned_heartbeats.get(src, 0) + 1
+                        continue
                     if self.tlog is not None:
                         self.tlog.write(m.get_msgbuf())
                     self._on_message(m)
@@ -280,6 +377,11 @@ class Session:
             if left <= 0:
                 who = (f"system {self.want_target[0]} component {self.want_target[1]}"
                        if self.want_target else "an autopilot")
+                if self.signing_key is not None and self.unsigned_heartbeats:
+                    srcs = ", ".join(f"{s}/{c}" for s, c in sorted(self.unsigned_heartbeats))
+                    raise NoHeartbeat(f"no HEARTBEAT signed with our key from {who} on {self.endpoint} within "
+                                      f"{timeout_s:g} s (unsigned or wrongly signed ones from {srcs}: "
+                                      f"the vehicle has no key or another one)")
                 raise NoHeartbeat(f"no HEARTBEAT from {who} on {self.endpoint} within {timeout_s:g} s")
             self.recv(min(left, 0.1))
             self.service()
