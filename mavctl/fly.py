@@ -96,6 +96,8 @@ class FlightConfig:
     land_repeat_s: float = 1.0            # wall: Land is asked again at this period until landed and disarmed
     failsafe_wait_s: float = 60.0         # wall: how long the client keeps commanding Land after a failure
     silent_wait_s: float = 10.0           # wall: ... and how long it does so while the vehicle says nothing
+    kick_s: float = 0.25                  # wall: resend the last setpoint when nothing came back (lockstep)
+    telemetry_gap_s: float = 0.5          # vehicle time between two ATTITUDEs beyond which the flight ends
     settle_s: float | None = None         # default: the params file's scenario.settle
     seed: int | None = None               # the simulator's seed, recorded only
     report: bool = True
@@ -286,7 +288,7 @@ class Flight:
         whatever else is already waiting.  Raises LinkLost."""
         s = self.session
         eps = 0.25 * self.period
-        kick_at = s.wall() + 0.25
+        kick_at = s.wall() + self.cfg.kick_s
         while True:
             got = False
             for m in s.recv(0.02):
@@ -308,7 +310,7 @@ class Flight:
                 raise LinkLost(f"stale telemetry: no new ATTITUDE for {s.wall() - self._t_att_wall:.1f} s"
                                + (" (heartbeats still arrive)" if s.link_age_s() < 1.5 else ""))
             if s.wall() >= kick_at:
-                kick_at = s.wall() + 0.25
+                kick_at = s.wall() + self.cfg.kick_s
                 if self._last_sp is None and self.phase is Phase.PRESTREAM:
                     self._last_sp = self._neutral(0.0)  # disarmed: a level, zero-thrust first tick
                 if self._last_sp is not None:        # a lockstep vehicle waits for a tick
@@ -494,6 +496,7 @@ class Flight:
             wall_att = s.wall()
             tv = self.att.t_s
             # schedule: one step per period of vehicle time
+            gap = tv - t_sched if t_sched is not None else 0.0
             if t_sched is None:
                 t_sched = tv
             else:
@@ -522,6 +525,29 @@ class Flight:
                 self.phase, t_phase, cmd = Phase.LAND, tv, s.set_mode_command("land")
                 self.ending.actions.append("asked for Land (second signal)")
                 hold_ref = hold_ref or self.ctl.hold_ref(self.att)
+            # a gap in the telemetry while flying: the estimates are stale and the
+            # vehicle may be in its offboard-loss failsafe already; bring it down
+            if gap > cfg.telemetry_gap_s and self.phase in (Phase.CLIMB, Phase.FLY):
+                self._end("link gap", f"{gap:.2f} s without telemetry (more than {cfg.telemetry_gap_s:g} s)")
+                self.phase, t_phase, cmd = Phase.LAND, tv, s.set_mode_command("land")
+                self.ending.actions.append("asked for Land (link gap)")
+                hold_ref = None
+            # the vehicle left OFFBOARD on its own (failsafe, pilot): seen before the
+            # laws run, whose estimates a failsafe's gap has made worthless
+            if st is not None and self.phase in (Phase.CLIMB, Phase.FLY):
+                if st.offboard:
+                    offboard_seen = True
+                elif offboard_seen:
+                    if self._operator_took_over(st):
+                        self._end("operator took over", f"the vehicle is in {st.mode_name}, not asked by us")
+                        self.ending.actions.append("left the vehicle to the operator")
+                        self.phase = Phase.DONE
+                    else:
+                        why = self.session.recent_statustext(5.0) or f"now in {st.mode_name}"
+                        self._end("vehicle left OFFBOARD", f"failsafe: {why}")
+                        self.phase, t_phase, cmd = Phase.LAND, tv, s.set_mode_command("land")
+                        self.ending.actions.append("asked for Land (vehicle failsafe)")
+                        hold_ref = None
             sp = o = i = None
             ph = self.phase
             try:
@@ -621,21 +647,6 @@ class Flight:
                     self.phase, t_phase, cmd = Phase.HOLD, tv, s.set_mode_command("hold")
                     self.ending.actions.append("asked for Hold")
                     hold_ref = None
-            # the vehicle left OFFBOARD on its own (failsafe, pilot)
-            if st is not None and ph in (Phase.CLIMB, Phase.FLY):
-                if st.offboard:
-                    offboard_seen = True
-                elif offboard_seen:
-                    if self._operator_took_over(st):
-                        self._end("operator took over", f"the vehicle is in {st.mode_name}, not asked by us")
-                        self.ending.actions.append("left the vehicle to the operator")
-                        self.phase = Phase.DONE
-                    else:
-                        why = self.session.recent_statustext(5.0) or f"now in {st.mode_name}"
-                        self._end("vehicle left OFFBOARD", f"failsafe: {why}")
-                        self.phase, t_phase, cmd = Phase.LAND, tv, s.set_mode_command("land")
-                        self.ending.actions.append("asked for Land (vehicle failsafe)")
-                        hold_ref = None
             if sp is None:
                 sp = self._neutral(tv)
             s.send(sp.msg)

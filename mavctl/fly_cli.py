@@ -169,6 +169,8 @@ def _flight_args(p: argparse.ArgumentParser, demo: bool = False) -> None:
     p.add_argument("--silent-wait", type=seconds(MAX_WAIT_S), default=10.0,
                    help="after a failure in the air: s of silence from the vehicle before giving up commanding Land")
     p.add_argument("--force", action="store_true", help="write into an --out that already holds a flight")
+    p.add_argument("--kick", type=seconds(60.0), default=0.25,
+                   help="s without an answer before the last setpoint is sent again (a lockstep vehicle waits for it)")
     p.add_argument("--prestream", type=seconds(MAX_PRESTREAM_S, allow_zero=True), default=1.0,
                    help="s of setpoints before OFFBOARD (0-60)")
     p.add_argument("--settle", type=seconds(DAY_S, allow_zero=True), default=None,
@@ -190,7 +192,7 @@ def _config(args, connect: str, seed=None):
         delay_observer=not args.no_delay_observer, out=args.out,
         timeout_s=getattr(args, "timeout", 10.0), target=getattr(args, "target", None),
         link_timeout_s=args.link_timeout, prestream_s=args.prestream, settle_s=args.settle,
-        silent_wait_s=args.silent_wait, force=args.force,
+        silent_wait_s=args.silent_wait, force=args.force, kick_s=args.kick,
         seed=seed, report=not args.no_report, signing_key=args.signing_key)
 
 

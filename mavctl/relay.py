@@ -57,7 +57,7 @@ import socket
 import sys
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -396,6 +396,14 @@ class Relay:
             self._wake_w.send(b"x")
         except OSError:
             pass
+
+    def cut_now(self, duration_s: float, directions=None) -> None:
+        """Cut the link from now for duration_s (both directions unless told):
+        for a test that cuts when the flight has reached a point."""
+        start = time.monotonic() - self.started_at
+        for d in directions or DIRECTIONS:
+            f = self.faults[d]
+            self.faults[d] = replace(f, cuts=f.cuts + ((start, float(duration_s)),))
 
     def stop(self, timeout: float = 5.0) -> dict:
         """End the loop, wait for it, close the sockets; returns the final stats."""

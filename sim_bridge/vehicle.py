@@ -240,9 +240,9 @@ def decode_position_target(frame: int, type_mask: int, pos, vel, acc, yaw: float
             raise SetpointError(f"{name}: {what} out of range")
         return v
 
-    p = field(pos, (PT_X, PT_Y, PT_Z), POS_MAX_M, "position")
-    v = field(vel, (PT_VX, PT_VY, PT_VZ), VEL_MAX_M_S, "velocity")
-    a = field(acc, (PT_AX, PT_AY, PT_AZ), ACC_MAX_M_S2, "acceleration")
+    p = field(pos, (PT_X, PT_Y, PT_Z), POS_MAX_M, "pos")
+    v = field(vel, (PT_VX, PT_VY, PT_VZ), VEL_MAX_M_S, "vel")
+    a = field(acc, (PT_AX, PT_AY, PT_AZ), ACC_MAX_M_S2, "acc")
     (y,) = field((yaw,), (PT_YAW,), 2.0 * math.pi, "yaw")
     (r,) = field((yaw_rate,), (PT_YAW_RATE,), RATE_MAX_RAD_S, "yaw rate")
     if int(frame) == FRAME_BODY_NED:
@@ -255,12 +255,12 @@ def decode_position_target(frame: int, type_mask: int, pos, vel, acc, yaw: float
             v = np.array([c * v[0] - s * v[1], s * v[0] + c * v[1], v[2]])
         a = nan3 if tm & PT_ACC else _body_to_ned(roll, pitch, yaw_now, a)
     elif int(frame) != FRAME_LOCAL_NED:
-        raise SetpointError(f"{name}: coordinate frame {int(frame)} unsupported")
+        raise SetpointError(f"{name}: frame {int(frame)} unsupported")
     has = [bool(np.any(np.isfinite(x))) for x in (p, v, a)]
     if has[2] and tm & PT_FORCE:
-        raise SetpointError(f"{name}: FORCE is not supported")
+        raise SetpointError(f"{name}: FORCE not supported")
     if not any(has):
-        raise SetpointError(f"{name} invalid: no position, velocity or acceleration")
+        raise SetpointError(f"{name}: nothing set")
     # NED -> paper frame (mavctl.frames); yaw and yaw rate as the third Euler angle (rate)
     return Setpoint(SetpointKind.TRAJECTORY, pos=frames.flip(p), vel=frames.flip(v), acc=frames.flip(a),
                     yaw=float(frames.flip((0.0, 0.0, y))[2]), yaw_rate=float(frames.flip((0.0, 0.0, r))[2]))

@@ -58,7 +58,7 @@ def test_given_arming_refused_then_no_controller_output_is_sent_and_hold_is_aske
 
 
 def test_given_the_heartbeat_stops_then_the_link_is_lost_and_land_is_sent(tmp_path):
-    peer, flight, res = fly_against_peer(tmp_path, dict(silent_after_s=0.8), duration_s=30.0, prestream_s=20.0,
+    peer, flight, res = fly_against_peer(tmp_path, dict(silent_after_s=0.8), duration_s=30.0, prestream_s=600.0,
                                          link_timeout_s=0.5)
     assert res.ending.reason == "link lost" and "no HEARTBEAT" in res.ending.detail
     # lost before arming: the vehicle was last seen disarmed, so there is nothing to land

@@ -75,3 +75,16 @@ def test_an_unflyable_plant_ends_in_hold_saying_diverged_with_a_nonzero_exit(tmp
     t_hold = info["ending"]["t_hold"]
     print(f"bound crossed at {cross:.2f} s, vehicle in Hold at {t_hold:.2f} s")
     assert t_hold is not None and 0.0 < t_hold - cross <= 2.0
+
+
+def test_no_flight_whose_true_settled_error_exceeds_the_bound_completes():
+    """The guard watches estimates; the simulator's ground truth has the last word."""
+    from mavctl.fly import Ending, Flight, FlightConfig
+    f = Flight(FlightConfig(connect="udpin:127.0.0.1:9", params_path="params/sitl.toml"))
+    f.ending = Ending(reason="completed", detail="60 s of infinity")
+    f.true_settled_max = f.params.guard.max_error * 0.99
+    f._check_truth()
+    assert f.ending.ok
+    f.true_settled_max = f.params.guard.max_error * 1.01
+    f._check_truth()
+    assert not f.ending.ok and f.ending.reason == "diverged" and "true tracking error" in f.ending.detail

@@ -33,6 +33,7 @@ ROOT = Path(__file__).resolve().parent.parent
 PARAMS = str(ROOT / "params/paper.toml")
 SIGN_EPOCH_S = 1420070400
 PER_KIND = 1000                     # of each forged kind, unsigned and wrongly signed
+N_PARAM = 100                       # PARAM_SETs of each, unsigned and wrongly signed
 PER_DATAGRAM = 20                   # MAVLink packets per attacker datagram
 LOITER, OFFBOARD, LAND = 50593792, 393216, 100925440
 FORCE = 21196
@@ -145,14 +146,20 @@ def attacker():
     s.close()
 
 
-def received_any(sock) -> int:
-    n = 0
+def received(sock) -> list:
+    """The messages waiting on sock (what the vehicle sent the attacker)."""
+    rx, out = M.MAVLink(None), []
+    rx.robust_parsing = True
     while True:
         try:
-            sock.recvfrom(65536)
-            n += 1
+            data, _ = sock.recvfrom(65536)
         except (BlockingIOError, InterruptedError):
-            return n
+            return out
+        out += [m for m in rx.parse_buffer(data) or [] if m.get_type() != "BAD_DATA"]
+
+
+def received_any(sock) -> int:
+    return len(received(sock))
 
 
 def signed_monitor(key: bytes, *args, signing=True) -> Peer:
@@ -203,6 +210,7 @@ def test_unsigned_wrongly_signed_and_replayed_commands_are_ignored_and_counted(k
         for cat in ("unsigned", "wrongly signed"):
             sent[cat] = send_all(attacker, vehicle, interleaved({k: v for (c, k), v in pk.items() if c == cat}))
         send_all(attacker, vehicle, hbs)
+        assert sent == {"unsigned": 3 * PER_KIND, "wrongly signed": 3 * PER_KIND}
 
         att = peer.step(sp)                         # behind the attack on the same socket: all of it judged
         assert att.time_boot_ms == t_before + 10, "forged setpoints ticked the lockstep vehicle"
@@ -213,6 +221,16 @@ def test_unsigned_wrongly_signed_and_replayed_commands_are_ignored_and_counted(k
             for kind in ("arm/disarm", "mode", "setpoint"):
                 rows.append((f"{cat} {kind}", PER_KIND, "ignored: still disarmed, AUTO.LOITER, no ACK, no tick"))
         rows.append(("unsigned HEARTBEAT (attacker)", len(hbs), "let through, changes nothing, not made the peer"))
+
+        # parameter changes: COM_OF_LOSS_T (offboard loss timeout) set to 60 s, unsigned and wrongly signed
+        pset = M.MAVLink_param_set_message(1, 1, b"COM_OF_LOSS_T", 60.0, 9)
+        psets = [pack(codec(245, 191), pset) for _ in range(N_PARAM)] + \
+            [pack(codec(245, 191, keys["wrong"]), pset) for _ in range(N_PARAM)]
+        send_all(attacker, vehicle, psets)
+        peer.send(M.MAVLink_param_request_read_message(1, 1, b"COM_OF_LOSS_T", -1))
+        pv = peer.recv_until(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "COM_OF_LOSS_T")
+        assert pv.param_value == 1.0 and pv.get_signed()
+        rows.append(("unsigned + wrongly signed PARAM_SET COM_OF_LOSS_T=60", len(psets), "ignored: still 1 s"))
 
         # the real client's own signed commands still work (forged far-future stamps locked nothing)
         arm, arm_buf = command_raw(peer, M.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0), 400)
@@ -263,7 +281,7 @@ def test_unsigned_wrongly_signed_and_replayed_commands_are_ignored_and_counted(k
     assert code == 0 and "Traceback" not in err, err
     c = summary_counts(out)
     print(c["line"])
-    assert (c["unsigned"], c["badsig"]) == (3 * PER_KIND, 3 * PER_KIND)
+    assert (c["unsigned"], c["badsig"]) == (3 * PER_KIND + N_PARAM, 3 * PER_KIND + N_PARAM)
     assert c["replay"] == len(replays) + 30 + len(stale)
     assert not c["armed"] and "AUTO.LOITER" in c["line"]
     assert set(c["bad"].values()) == {0}
@@ -285,16 +303,18 @@ def test_without_a_key_the_same_unsigned_flood_takes_effect(keys, attacker):
         send_all(attacker, peer.vehicle_addr, interleaved({k: v[:30] for (c, k), v in pk.items() if c == "unsigned"}))
         time.sleep(0.3)
         att = peer.step(sp)
-        hb = heartbeat_after(peer, sp)
+        heartbeat_after(peer, sp)
         code, out, err = peer.stop_vehicle()
     finally:
         peer.close()
+    got = received(attacker)
+    acks = [m for m in got if m.get_type() == "COMMAND_ACK" and m.result == 0]
     assert att.time_boot_ms > t0 + 10               # the forged setpoints ticked it
-    assert received_any(attacker) > 0               # and it answered the attacker (now its peer)
+    assert {a.command for a in acks} == {400, 176}  # forged arm and mode changes ACCEPTED, answered to the attacker
     assert "signing off" in out
     table("control, no key:", [("unsigned arm / mode / setpoint", 90,
-                                f"taken: {att.time_boot_ms - t0 - 10} ms of extra ticks, answered the attacker, "
-                                f"heartbeat mode {hb.custom_mode}")])
+                                f"taken: {att.time_boot_ms - t0 - 10} ms of forged ticks, {len(acks)} forged "
+                                f"commands ACCEPTED, {len(got)} messages sent to the attacker")])
 
 
 def test_signed_demo_flies_normally(keys, tmp_path):
