@@ -68,6 +68,8 @@ def build_parser() -> argparse.ArgumentParser:
     fly_cli.add_commands(sub)
     from . import study_cli
     study_cli.add_commands(sub)
+    from . import params_cli
+    params_cli.add_commands(sub)
 
     from . import relay
     r = sub.add_parser("relay", allow_abbrev=False,

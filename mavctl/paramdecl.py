@@ -309,7 +309,8 @@ def bounds(spec: Spec, specs: dict | None = None) -> tuple[float | None, float |
     """(lo, hi) a file value is checked against: a [plant] value without its
     own upper bound has that of the [vehicle] constant it stands for."""
     hi = spec.hi
-    specs = SPECS if specs is None else specs
+    if hi is None and specs is None:
+        specs = {s.key: s for s in file_specs()}
     if hi is None and spec.key and spec.key.startswith("plant.") and f"vehicle.{spec.key[6:]}" in specs:
         hi = specs[f"vehicle.{spec.key[6:]}"].hi
     return spec.lo, hi
@@ -322,8 +323,6 @@ def range_text(lo, hi, lo_open=False, hi_open=False) -> str:
     return f"{a}, {b}"
 
 
-SCHEMA = file_specs()
-SPECS = {s.key: s for s in SCHEMA}
 
 
 # --------------------------------------------------------------------------- the client's PARAM names
@@ -331,7 +330,7 @@ SPECS = {s.key: s for s in SCHEMA}
 def px4_index(schema: Iterable[Spec] | None = None) -> dict[str, tuple[Spec, int | None]]:
     """PX4-style name -> (spec, axis index or None) over the file keys."""
     out = {}
-    for s in (SCHEMA if schema is None else schema):
+    for s in (file_specs() if schema is None else schema):
         if s.kind == "vec3":
             for i, n in enumerate(s.px4_names):
                 out[n] = (s, i)
@@ -345,7 +344,7 @@ def to_px4(values: dict, schema: Iterable[Spec] | None = None) -> list[tuple[str
     PARAM table: (name, number, MAV_PARAM_TYPE), in declaration order.  A
     string is the index of its value in `choices`; a bool is 0 or 1."""
     out = []
-    for s in (SCHEMA if schema is None else schema):
+    for s in (file_specs() if schema is None else schema):
         if s.key not in values:
             continue
         v = values[s.key]
@@ -394,7 +393,7 @@ def from_px4(named: dict[str, float], schema: Iterable[Spec] | None = None,
             flat[s.key] = bool(round(x)) if s.kind == "bool" else int(round(x))
         else:
             flat[s.key] = float(x)
-    by_key = {t.key: t for t in (SCHEMA if schema is None else schema)}
+    by_key = {t.key: t for t in (file_specs() if schema is None else schema)}
     for key, items in partial.items():
         s = by_key[key]
         if None in items:

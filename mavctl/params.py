@@ -27,12 +27,14 @@ from .control.vehicle import VehicleParams
 from .sim.link import LinkConfig
 from .sim.sensors import DelayKind
 from .sim.world import PlantConfig, SensorConfig
-from .paramdecl import (NONNEG, PLANT_KEYS, POS, RULES, SCHEMA, SPECS, ParamError, Spec,  # noqa: F401
-                        bounds, delay_gains, model, oldest_sample)
+from .paramdecl import (NONNEG, PLANT_KEYS, POS, RULES, ParamError, Spec,  # noqa: F401
+                        bounds, delay_gains, file_specs, model, oldest_sample)
 
 __all__ = ["ParamError", "Spec", "SCHEMA", "SPECS", "SECTIONS", "Params", "Scenario", "GuardConfig",
            "load", "check", "check_raw", "from_dict", "read_raw"]
 
+SCHEMA: tuple[Spec, ...] = file_specs()       # the declaration's file keys, as it is when this is imported
+SPECS = {s.key: s for s in SCHEMA}
 SECTIONS = sorted({s.key.split(".")[0] for s in SCHEMA})
 
 
@@ -116,7 +118,7 @@ def _check_value(path, spec: Spec, value):
             raise _fail(path, k, f"must be one of {', '.join(spec.choices)}", value)
         return value
     shown = value if len(repr(value)) <= 120 else None     # not 400 digits of an integer
-    _, hi = bounds(spec)        # a true constant has the bound of the modelled one
+    _, hi = bounds(spec, SPECS)     # a true constant has the bound of the modelled one
     for v in items:
         if spec.kind != "int" and not math.isfinite(v):
             raise _fail(path, k, "must be finite", shown)

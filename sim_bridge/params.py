@@ -3,22 +3,28 @@ PARAM protocol (PARAM_REQUEST_LIST / _READ / _SET, answered by PARAM_VALUE).
 
 Each parameter has PX4-style metadata: a name of at most 16 characters, a
 type, a unit, a range (or a set of allowed values), a default and a meaning.
-A value outside its range is refused and the old value kept (the caller
-reports it with a PARAM_VALUE carrying the old value and a STATUSTEXT).
-Defaults for the GPS delay and the disturbances come from the params file
-(`[scenario]`), so `sim-bridge --params X` flies what `mavctl` expects.
-Pure: no sockets, no clock.
+DEFS is built from the project's one declaration, mavctl.paramdecl (its
+entries with a `vehicle` name), so the vehicle's table and the params file's
+schema cannot drift apart.  A value outside its range is refused and the old
+value kept (the caller reports it with a PARAM_VALUE carrying the old value
+and a STATUSTEXT).  The SIM_* parameters that mirror a params file key (the
+GPS delay and the disturbances of `[scenario]`, `[sensors]`, `[link]`) take
+their defaults from the file (overrides_from_params), so `sim-bridge
+--params X` flies what `mavctl` expects.  Pure: no sockets, no clock.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Iterable
 
+from mavctl import paramdecl
+from mavctl.paramdecl import INNER_NFTSMC, INNER_PX4, OBL_HOLD, OBL_LAND, OBL_POSCTL  # noqa: F401
 from mavctl.sim.sensors import DelayKind
 
-MAV_PARAM_TYPE_INT32 = 6
-MAV_PARAM_TYPE_REAL32 = 9
+MAV_PARAM_TYPE_INT32 = paramdecl.MAV_PARAM_TYPE_INT32
+MAV_PARAM_TYPE_REAL32 = paramdecl.MAV_PARAM_TYPE_REAL32
 
 
 @dataclass(frozen=True)
@@ -31,76 +37,73 @@ class ParamDef:
     unit: str
     desc: str
     allowed: tuple = ()       # int parameters: the values implemented (empty: any in range)
+    key: str | None = None    # the params file key it mirrors ("scenario.delay_max"), if any
+    choices: tuple = ()       # a mirrored string key: value i is choices[i]
+    lo_open: bool = False
+    hi_open: bool = False
 
     @property
     def mav_type(self) -> int:
         return MAV_PARAM_TYPE_INT32 if self.kind == "int" else MAV_PARAM_TYPE_REAL32
+
+    def encode(self, value) -> float:
+        """A params file value of the mirrored key as this parameter's number."""
+        if self.choices:
+            return self.choices.index(value)
+        return int(value) if self.kind == "int" else float(value)
 
 
 class ParamRefused(ValueError):
     """str() is one line saying why; the old value stays."""
 
 
-# COM_OBL_RC_ACT values, as PX4 numbers them
-OBL_POSCTL, OBL_LAND, OBL_HOLD = 0, 4, 5
-# SIM_INNER_LOOP values
-INNER_NFTSMC, INNER_PX4 = 0, 1
+def _def(spec: paramdecl.Spec) -> ParamDef:
+    lo, hi = spec.vehicle_range or (spec.lo, spec.hi)
+    lo = -math.inf if lo is None else lo
+    hi = math.inf if hi is None else hi
+    if spec.kind == "str":          # an enumeration: the index in choices
+        if not spec.choices:
+            raise ValueError(f"{spec.vehicle}: a string parameter needs choices")
+        codes = ", ".join(f"{i} {c}" for i, c in enumerate(spec.choices))
+        return ParamDef(spec.vehicle, "int", float(spec.choices.index(spec.default)), 0, len(spec.choices) - 1,
+                        spec.unit, f"{spec.desc} ({codes})", key=spec.key, choices=spec.choices)
+    if spec.kind not in ("float", "int", "bool"):
+        raise ValueError(f"{spec.vehicle}: a {spec.kind} cannot be a vehicle parameter (one number each)")
+    kind = "float" if spec.kind == "float" else "int"
+    if spec.kind == "bool":
+        lo, hi = 0, 1
+    default = spec.default
+    if not isinstance(default, (int, float)):
+        raise ValueError(f"{spec.vehicle}: a vehicle parameter needs a number as its default, not {default!r}")
+    return ParamDef(spec.vehicle, kind, float(default), lo, hi, spec.unit, spec.desc, tuple(spec.allowed),
+                    key=spec.key, lo_open=spec.lo_open and spec.vehicle_range is None,
+                    hi_open=spec.hi_open and spec.vehicle_range is None)
 
-DEFS: tuple[ParamDef, ...] = (
-    ParamDef("COM_OF_LOSS_T", "float", 1.0, 0.0, 60.0, "s",
-             "time without offboard setpoints before the offboard-loss failsafe"),
-    ParamDef("COM_OBL_RC_ACT", "int", 0, 0, 7, "",
-             "action on offboard loss: 0 position mode (holds position), 4 land, 5 hold",
-             allowed=(OBL_POSCTL, OBL_LAND, OBL_HOLD)),
-    ParamDef("COM_DISARM_LAND", "float", 2.0, -1.0, 20.0, "s",
-             "auto-disarm this long after landing (< 0: never)"),
-    ParamDef("COM_DISARM_PRFLT", "float", 10.0, -1.0, 60.0, "s",
-             "auto-disarm this long after arming if the vehicle did not take off (< 0: never)"),
-    ParamDef("MIS_TAKEOFF_ALT", "float", 2.5, 0.0, 100.0, "m", "takeoff altitude above home"),
-    ParamDef("MPC_LAND_SPEED", "float", 0.7, 0.1, 3.0, "m/s", "descent speed in land mode"),
-    ParamDef("MPC_TKO_SPEED", "float", 1.5, 0.1, 5.0, "m/s", "climb speed in takeoff mode"),
-    ParamDef("MPC_XY_P", "float", 0.5, 0.0, 5.0, "1/s", "hold/takeoff/land: horizontal position gain"),
-    ParamDef("MPC_Z_P", "float", 1.0, 0.0, 5.0, "1/s", "hold/takeoff/land: vertical position gain"),
-    ParamDef("MPC_XY_VEL_P", "float", 1.0, 0.0, 10.0, "1/s", "horizontal velocity gain (m/s^2 per m/s)"),
-    ParamDef("MPC_Z_VEL_P", "float", 3.0, 0.0, 20.0, "1/s", "vertical velocity gain (m/s^2 per m/s)"),
-    ParamDef("MPC_TILTMAX_AIR", "float", 0.35, 0.05, 1.2, "rad", "largest tilt of the internal position controller"),
-    ParamDef("SIM_GPS_DLY_MODE", "int", 1, 0, 4, "",
-             "GPS delay model: 0 none, 1 uniform per sample, newest used (network), 2 constant max, "
-             "3 bounded random walk, 4 paper (eq. 16: sigma(t) old, in order)"),
-    ParamDef("SIM_GPS_DLY_MIN", "float", 0.0, 0.0, 5.0, "s", "smallest GPS delay"),
-    ParamDef("SIM_GPS_DLY_MAX", "float", 1.0, 0.0, 5.0, "s", "largest GPS delay (the bound)"),
-    ParamDef("SIM_GPS_NOISE", "float", 0.0, 0.0, 10.0, "m", "position noise std"),
-    ParamDef("SIM_GPS_DROP", "float", 0.0, 0.0, 0.9, "", "probability that a position sample is lost"),
-    ParamDef("SIM_VEL_NOISE", "float", 0.0, 0.0, 5.0, "m/s", "white noise std of the published velocity"),
-    ParamDef("SIM_VEL_BIAS", "float", 0.0, 0.0, 5.0, "m/s", "std of the velocity's wandering bias"),
-    ParamDef("SIM_VEL_BIAS_T", "float", 30.0, 0.1, 3600.0, "s", "correlation time of that bias"),
-    ParamDef("SIM_ATT_NOISE", "float", 0.0, 0.0, 0.5, "rad", "attitude noise std"),
-    ParamDef("SIM_RATE_NOISE", "float", 0.0, 0.0, 5.0, "rad/s", "angular rate noise std"),
-    ParamDef("SIM_LINK_LAT", "float", 0.0, 0.0, 1.0, "s", "one-way latency of each direction of every link"),
-    ParamDef("SIM_LINK_JIT", "float", 0.0, 0.0, 0.5, "s", "uniform jitter on that latency"),
-    ParamDef("SIM_DIST_ATT", "float", 0.1, 0.0, 100.0, "rad/s^2", "amplitude A of d1..d3 = A sin t"),
-    ParamDef("SIM_DIST_POS", "float", 0.1, 0.0, 100.0, "m/s^2", "amplitude B of d4..d6 = B cos t"),
-    ParamDef("SIM_INNER_LOOP", "int", INNER_NFTSMC, 0, 1, "",
-             "inner loop for attitude/rate setpoints: 0 NFTSMC + disturbance observer (c4), 1 PX4-style cascade"),
-    # 4: 250 Hz, the rate of PX4's attitude loop.  1 (the physics rate) costs
-    # about 3 s more wall time per 60 s lockstep flight (13.1 s against 9.9 s).
-    ParamDef("SIM_INNER_DIV", "int", 4, 1, 100, "",
-             "the inner loop runs every N physics steps (4 at 1 kHz: 250 Hz; 1: at the physics rate)"),
-    ParamDef("MC_ROLL_P", "float", 4.0, 0.0, 20.0, "1/s", "PX4 cascade: roll angle gain"),
-    ParamDef("MC_PITCH_P", "float", 4.0, 0.0, 20.0, "1/s", "PX4 cascade: pitch angle gain"),
-    ParamDef("MC_YAW_P", "float", 2.0, 0.0, 10.0, "1/s", "PX4 cascade: yaw angle gain"),
-    ParamDef("MC_ROLLRATE_P", "float", 12.0, 0.0, 200.0, "1/s", "PX4 cascade: roll rate P (rad/s^2 per rad/s)"),
-    ParamDef("MC_ROLLRATE_I", "float", 2.0, 0.0, 200.0, "1/s^2", "PX4 cascade: roll rate I"),
-    ParamDef("MC_ROLLRATE_D", "float", 0.0, 0.0, 10.0, "", "PX4 cascade: roll rate D"),
-    ParamDef("MC_PITCHRATE_P", "float", 12.0, 0.0, 200.0, "1/s", "PX4 cascade: pitch rate P"),
-    ParamDef("MC_PITCHRATE_I", "float", 2.0, 0.0, 200.0, "1/s^2", "PX4 cascade: pitch rate I"),
-    ParamDef("MC_PITCHRATE_D", "float", 0.0, 0.0, 10.0, "", "PX4 cascade: pitch rate D"),
-    ParamDef("MC_YAWRATE_P", "float", 8.0, 0.0, 200.0, "1/s", "PX4 cascade: yaw rate P"),
-    ParamDef("MC_YAWRATE_I", "float", 1.0, 0.0, 200.0, "1/s^2", "PX4 cascade: yaw rate I"),
-    ParamDef("MC_YAWRATE_D", "float", 0.0, 0.0, 10.0, "", "PX4 cascade: yaw rate D"),
-)
+
+def build_defs(decls: Iterable[paramdecl.Spec] | None = None) -> tuple[ParamDef, ...]:
+    """The vehicle's PARAM table from the declaration, in PARAM index order."""
+    defs = tuple(_def(s) for s in paramdecl.vehicle_specs(decls))
+    names = [d.name for d in defs]
+    bad = [n for n in names if len(n) > 16 or names.count(n) > 1]
+    if bad:
+        raise ValueError(f"vehicle parameter names longer than 16 characters or repeated: {', '.join(bad)}")
+    return defs
+
+
+def build_order_rules(defs: Iterable[ParamDef], rules=None) -> tuple[tuple[str, str], ...]:
+    """(lo, hi) name pairs the table keeps lo <= hi for: the declaration's
+    ordering rules between two mirrored keys."""
+    by_key = {d.key: d.name for d in defs if d.key}
+    return tuple((by_key[r.order[0]], by_key[r.order[1]]) for r in (paramdecl.RULES if rules is None else rules)
+                 if r.order and r.order[0] in by_key and r.order[1] in by_key)
+
+
+DEFS: tuple[ParamDef, ...] = build_defs()
+ORDER_RULES = build_order_rules(DEFS)            # (("SIM_GPS_DLY_MIN", "SIM_GPS_DLY_MAX"),)
 
 assert all(len(d.name) <= 16 for d in DEFS)
+# SIM_GPS_DLY_MODE is mavctl.sim.sensors.DelayKind
+assert all(DelayKind(i).label == c for d in DEFS if d.key == "scenario.delay_model" for i, c in enumerate(d.choices))
 
 
 class ParamTable:
@@ -110,6 +113,7 @@ class ParamTable:
         self.defs = {d.name: d for d in DEFS}
         self.names = [d.name for d in DEFS]
         self.values = {d.name: float(d.default) for d in DEFS}
+        self.order_rules = build_order_rules(DEFS)
         self._listeners = []
         for name, value in (overrides or {}).items():
             self.set(name, value)
@@ -144,15 +148,16 @@ class ParamTable:
             if v != round(v):
                 raise ParamRefused(f"{name}: must be an integer, got {v:g}")
             v = float(round(v))
-        if v < d.lo or v > d.hi:
-            raise ParamRefused(f"{name}: {v:g} out of range [{d.lo:g}, {d.hi:g}]")
+        if v < d.lo or v > d.hi or (d.lo_open and v == d.lo) or (d.hi_open and v == d.hi):
+            raise ParamRefused(f"{name}: {v:g} out of range {paramdecl.range_text(d.lo, d.hi, d.lo_open, d.hi_open)}")
         if d.allowed and int(v) not in d.allowed:
             raise ParamRefused(f"{name}: {int(v)} not supported; use one of "
                                f"{', '.join(str(a) for a in d.allowed)}")
-        if name == "SIM_GPS_DLY_MIN" and v > self.values["SIM_GPS_DLY_MAX"]:
-            raise ParamRefused(f"{name}: {v:g} above SIM_GPS_DLY_MAX = {self.values['SIM_GPS_DLY_MAX']:g}")
-        if name == "SIM_GPS_DLY_MAX" and v < self.values["SIM_GPS_DLY_MIN"]:
-            raise ParamRefused(f"{name}: {v:g} below SIM_GPS_DLY_MIN = {self.values['SIM_GPS_DLY_MIN']:g}")
+        for lo, hi in self.order_rules:
+            if name == lo and v > self.values[hi]:
+                raise ParamRefused(f"{name}: {v:g} above {hi} = {self.values[hi]:g}")
+            if name == hi and v < self.values[lo]:
+                raise ParamRefused(f"{name}: {v:g} below {lo} = {self.values[lo]:g}")
         return v
 
     def set(self, name: str, value: float) -> float:
@@ -165,21 +170,11 @@ class ParamTable:
 
 
 def overrides_from_params(params) -> dict:
-    """PARAM defaults taken from a loaded mavctl params file ([scenario])."""
-    s = params.scenario
-    return {
-        "SIM_GPS_DLY_MODE": int(DelayKind.from_label(s.delay_model)),
-        "SIM_GPS_DLY_MAX": s.delay_max,        # max before min: min <= max is checked
-        "SIM_GPS_DLY_MIN": s.delay_min,
-        "SIM_GPS_NOISE": params.sensors.gps_noise,
-        "SIM_GPS_DROP": params.sensors.gps_dropout,
-        "SIM_VEL_NOISE": params.sensors.vel_noise,
-        "SIM_VEL_BIAS": params.sensors.vel_bias,
-        "SIM_VEL_BIAS_T": params.sensors.vel_bias_tau,
-        "SIM_ATT_NOISE": params.sensors.att_noise,
-        "SIM_RATE_NOISE": params.sensors.rate_noise,
-        "SIM_LINK_LAT": params.link.latency,
-        "SIM_LINK_JIT": params.link.jitter,
-        "SIM_DIST_ATT": s.dist_att,
-        "SIM_DIST_POS": s.dist_pos,
-    }
+    """PARAM defaults taken from a loaded mavctl params file: every parameter
+    that mirrors a file key ([scenario]'s delay and disturbances, [sensors],
+    [link]).  The upper end of an ordered pair comes first (max before min),
+    so that setting them in this order keeps min <= max on the way."""
+    values = params.values
+    over = {d.name: d.encode(values[d.key]) for d in DEFS if d.key and d.key in values}
+    his = {hi for _, hi in build_order_rules(DEFS)}
+    return dict(sorted(over.items(), key=lambda kv: kv[0] not in his))
