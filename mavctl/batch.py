@@ -14,23 +14,32 @@ batch as they are (e[2] is the yaw row of every vehicle).  What fly_batch
 returns is vehicle-major: `BatchLog.state` is (N, steps, 12).
 
 Which equations are shared and which are written here again (and then held
-to the single path by tests/test_batch.py, to 1e-9):
+to the single path by tests/test_batch.py, to 1e-9; in practice they agree
+to 1e-13 over 10 s):
 
-- shared (the same code runs on arrays): the RK4 of eq. 1
-  (`Quadrotor.step`), the disturbances (`paper_disturbance`), the attitude law
-  and its surfaces (eq. 26-31, `AttitudeLaw`, `surface`), both disturbance
-  observers (eq. 7, 8, `DisturbanceObserver`), the command filter's update
-  (`CommandFilter.update`, its matrices per vehicle from `CommandFilter`), the
-  GPS with its delay kinds, noise and dropouts (`DelayedGps`, run per vehicle
-  ahead of the flight: what it draws does not depend on the flight), the
-  reference, the random generators (`_world_rngs`);
-- written again for arrays: eq. 1's translational part (`_acc`, math -> numpy),
-  the rotors' lag (`Rotors.step`), eq. 2's prioritised allocation
+- shared (the same code runs on arrays): the disturbances
+  (`paper_disturbance`), the attitude law and its surfaces (eq. 26-31,
+  `AttitudeLaw`, `surface`), both disturbance observers (eq. 7, 8,
+  `DisturbanceObserver`), the command filter's update (`CommandFilter.update`,
+  each vehicle's matrices from its own `CommandFilter`), the GPS with its
+  delay kinds, noise and dropouts (`DelayedGps`, run per vehicle ahead of the
+  flight: what it draws does not depend on the flight), the reference, the
+  random generators (`_world_rngs`) and the params;
+- written again for arrays, term by term in the same order: the RK4 of eq. 1
+  (`Quadrotor.step`/`_acc`, on (3, N) blocks; numpy's sin and cos for math's),
+  the rotors' lag and eq. 2 (`Rotors.step`), eq. 2's prioritised allocation
   (`Mixer.allocate`), the position law with eq. 3/4 and its limits
   (`PositionLaw`), the delay observer of eq. 17/18 with its history
-  (`DelayObserver`), the outer loop's sequencing (`OuterLoop.update`), the
-  low-pass on eq. 8, and the velocity and attitude sensors (their normals
-  are drawn from the same generators, in the same order, in blocks).
+  (`DelayObserver`), the outer and inner loops' sequencing
+  (`OuterLoop.update`, `InnerLoop.update`, `Cascade.update`), the low-pass on
+  eq. 8 (`LowPass`), and the velocity and attitude sensors (their normals come
+  from the same generators, in the same order, drawn in blocks).
+
+Cost (2 cores, 20 s flights): about 600-1200 vehicle-seconds per second per
+core for batches of 100-500 vehicles, against 13 for one flight in process;
+a batch of fewer than about 8 vehicles is slower than flying them one by
+one.  Half the time is the RK4 (numpy calls on (3, N) arrays), which is what
+a compiled kernel would remove.
 
 Pure: no sockets, clocks or files.
 """
@@ -50,14 +59,12 @@ from .control.observers import DisturbanceObserver
 from .control.reference import Reference, make as make_reference
 from .control.util import check_dt, wrap_pi
 from .params import Params
-from .sim.model import Quadrotor, paper_disturbance
+from .sim.model import paper_disturbance
 from .sim.sensors import DelayedGps, DelayKind, DelayModel
 from .sim.world import _world_rngs
 
 # the plant state's rows (eq. 5/6 order), as in mavctl.sim.model
 STATE = ("phi", "dphi", "theta", "dtheta", "psi", "dpsi", "x", "vx", "y", "vy", "z", "vz")
-_POS_ROWS = [6, 8, 10]
-_VEL_ROWS = [7, 9, 11]
 
 
 def _col(values) -> np.ndarray:
@@ -76,30 +83,69 @@ def _matvec(A, x):
 
 
 # ---------------------------------------------------------------- the plant
-class BatchQuadrotor(Quadrotor):
-    """Eq. 1 for N vehicles: Quadrotor.step (RK4, stage by stage) runs on rows
-    of (N,) arrays; only the translational part is written again with numpy's
-    functions in place of math's."""
+class BatchQuadrotor:
+    """Eq. 1 for N vehicles, by the RK4 of Quadrotor.step written on (3, N)
+    blocks (angles, Euler rates, position, velocity): the same stages and the
+    same arithmetic, term by term, as Quadrotor.step and _acc (numpy's sin
+    and cos in place of math's)."""
 
-    def __init__(self, plants, att_amp, pos_amp):      # noqa: D107 (no dataclass __init__)
+    def __init__(self, plants, att_amp, pos_amp):
         I = _axes([v.inertia_kg_m2 for v in plants])
         arm = _col([v.arm_m for v in plants])
-        drag_rot = _axes([v.drag_rot for v in plants])
         m = _col([v.mass_kg for v in plants])
-        self._b = tuple(1.0 / I[k] for k in range(3))
-        self._cr = tuple(drag_rot[k] * arm / I[k] for k in range(3))
-        self._cl = tuple(_axes([v.drag_lin for v in plants])[k] / m for k in range(3))
-        self._m, self._g = m, _col([v.gravity_m_s2 for v in plants])
+        self.b = 1.0 / I                                           # Quadrotor._b
+        self.cr = _axes([v.drag_rot for v in plants]) * arm / I    # Quadrotor._cr: k l / I
+        self.cl = _axes([v.drag_lin for v in plants]) / m          # Quadrotor._cl: k / m
+        self.m = m
+        g = _col([v.gravity_m_s2 for v in plants])
+        self.gz = np.stack([np.zeros_like(g), np.zeros_like(g), g])
         self.disturbance = paper_disturbance(np.asarray(att_amp, float), np.asarray(pos_amp, float))
 
-    def _acc(self, a, F, T, P, VX, VY, VZ, d):
-        sf, cf = np.sin(F), np.cos(F)
-        st, ct = np.sin(T), np.cos(T)
-        sp, cp = np.sin(P), np.cos(P)
-        c4, c5, c6 = self._cl
-        return (a * (cf * st * cp + sf * sp) - c4 * VX + d[3],          # eq. 1, x
-                a * (cf * st * sp - sf * cp) - c5 * VY + d[4],          # eq. 1, y
-                a * (cf * ct) - self._g - c6 * VZ + d[5])               # eq. 1, z
+    def _d(self, t):
+        """d1..d3 and d4..d6 at t: (3, N), or (N,) when the three are one
+        array (paper_disturbance), which broadcasts over the axes."""
+        d = self.disturbance(t)
+        da = d[0] if d[0] is d[1] is d[2] else np.stack(d[:3])
+        dp = d[3] if d[3] is d[4] is d[5] else np.stack(d[3:])
+        return da, dp
+
+    def _acc(self, a, A, V, d_pos):
+        """Translational part of eq. 1 (Quadrotor._acc): (x'', y'', z'')."""
+        sf, st, sp = np.sin(A)
+        cf, ct, cp = np.cos(A)
+        cfst = cf * st
+        rot = np.empty_like(A)
+        rot[0] = cfst * cp + sf * sp
+        rot[1] = cfst * sp - sf * cp
+        rot[2] = cf * ct
+        return a * rot - self.gz - self.cl * V + d_pos        # eq. 1, x y z (gz: 0, 0, g)
+
+    def step(self, t: float, A, W, P, V, U, dt: float):
+        """One RK4 step with U (4, N) held; returns the new (A, W, P, V)."""
+        a = U[3] / self.m
+        Ub = U[:3] * self.b                                 # eq. 1, attitude channels
+        h2, h6 = dt / 2, dt / 6
+        da1, dp1 = self._d(t)
+        dam, dpm = self._d(t + h2)
+        da4, dp4 = self._d(t + dt)
+        acc, cr = self._acc, self.cr
+        # stage 1
+        ac1 = acc(a, A, V, dp1)
+        af1 = Ub - cr * W + da1
+        # stage 2
+        A2, W2, V2 = A + h2 * W, W + h2 * af1, V + h2 * ac1
+        ac2 = acc(a, A2, V2, dpm)
+        af2 = Ub - cr * W2 + dam
+        # stage 3
+        A3, W3, V3 = A + h2 * W2, W + h2 * af2, V + h2 * ac2
+        ac3 = acc(a, A3, V3, dpm)
+        af3 = Ub - cr * W3 + dam
+        # stage 4
+        A4, W4, V4 = A + dt * W3, W + dt * af3, V + dt * ac3
+        ac4 = acc(a, A4, V4, dp4)
+        af4 = Ub - cr * W4 + da4
+        return (A + h6 * (W + 2 * W2 + 2 * W3 + W4), W + h6 * (af1 + 2 * af2 + 2 * af3 + af4),
+                P + h6 * (V + 2 * V2 + 2 * V3 + V4), V + h6 * (ac1 + 2 * ac2 + 2 * ac3 + ac4))
 
 
 class BatchRotors:
@@ -113,12 +159,13 @@ class BatchRotors:
         self.a = _col([1.0 - math.exp(-h / tau) if tau > 0.0 else 1.0 for tau in taus])
         self.w = np.zeros((4, len(plants)))
 
-    def step(self, w2_cmd) -> tuple:
+    def step(self, w2_cmd) -> np.ndarray:
+        """Advance one physics step toward w2_cmd (4, N); returns U1..U4 (4, N)."""
         c = np.minimum(np.maximum(w2_cmd, 0.0), self.hi)
         w = self.w
-        w += self.a * (c - w)
+        w += self.a * (c - w)                     # exact first-order step for a held command
         A = self.A
-        return tuple(A[i, 0] * w[0] + A[i, 1] * w[1] + A[i, 2] * w[2] + A[i, 3] * w[3] for i in range(4))
+        return A[:, 0] * w[0] + A[:, 1] * w[1] + A[:, 2] * w[2] + A[:, 3] * w[3]     # eq. 2, row by row
 
 
 class BatchMixer:
@@ -137,19 +184,30 @@ class BatchMixer:
         """As Mixer.allocate: yaw torque is given up first, then roll and
         pitch together; thrust is kept while feasible; the rest is clipped."""
         hi = self.hi
-        U = np.array(U, dtype=float)
+        U = np.asarray(U, dtype=float)
         w2 = _matvec(self.A_inv, U)
-        todo = ~np.all((w2 >= 0.0) & (w2 <= hi), axis=0)
-        if not todo.any():
+        bad = ~np.all((w2 >= 0.0) & (w2 <= hi), axis=0)
+        if not bad.any():
             return w2
+        idx = np.nonzero(bad)[0]
         out = w2.copy()
+        out[:, idx] = self._limited(self.A_inv[:, :, idx], U[:, idx], w2[:, idx], hi[idx])
+        return out
+
+    @staticmethod
+    def _limited(A_inv, U, w2, hi):
+        """Mixer.allocate's infeasible branch, for the vehicles that need it."""
+        U = U.copy()
+        out = np.empty_like(w2)
+        todo = np.ones(U.shape[1], dtype=bool)
         for axes in ((2,), (0, 1)):
             base = U.copy()
             base[list(axes)] = 0.0
-            w_base = _matvec(self.A_inv, base)
+            w_base = _matvec(A_inv, base)
             w_dir = w2 - w_base
             sel = todo & np.all((w_base >= 0.0) & (w_base <= hi), axis=0)
             if sel.any():
+                # largest k in [0, 1] keeping w_base + k w_dir feasible
                 k = np.ones_like(hi)
                 with np.errstate(divide="ignore", invalid="ignore"):
                     for wb, wd in zip(w_base, w_dir):
@@ -294,7 +352,14 @@ def plan_gps(gps: DelayedGps, h_us: int, n_phys: int, n_sub: int) -> GpsPlan:
             nxt = j + 1
         else:
             nxt = j + 1
-        due = (gps._plan[0][0] if gps._plan else None) if paper else gps._next
+        if not paper:
+            due = gps._next
+        elif gps._plan:
+            due = gps._plan[0][0]
+        elif gps._paper is not None:
+            due = gps._release_next - gps.delay.max_s - 1e-6     # (just before) the next release gets planned
+        else:
+            due = None
         if due is not None:
             k = max(nxt, int(math.floor((due - 1e-9) * 1e6 / h_us)) - 1)
             while (k * h_us) * 1e-6 + 1e-9 < due:
@@ -595,7 +660,6 @@ def fly_batch(params_list, seeds, controller: str = "c4", trajectory: str | Refe
     t_smp = np.concatenate([pl.t_sample for pl in plans])
     arrive = np.concatenate([pl.arrive for pl in plans]).astype(np.int64)
     n_smp = len(take_j)
-    ids = np.arange(n_smp)
     rank = np.zeros(n_smp, dtype=np.int64)          # order among one vehicle's arrivals at one control step
     start = 0
     for pl in plans:
@@ -611,8 +675,8 @@ def fly_batch(params_list, seeds, controller: str = "c4", trajectory: str | Refe
 
     # place: at rest at the first reference point, rotors at hover (World.place)
     r0 = ref.at(0.0)
-    s = np.zeros((12, N))
-    s[_POS_ROWS] = np.asarray(r0.pos, float)[:, None]
+    A, W, V = np.zeros((3, N)), np.zeros((3, N)), np.zeros((3, N))     # angles, Euler rates, velocity
+    P = np.tile(np.asarray(r0.pos, float)[:, None], (1, N))            # position
     m_p = _col([v.mass_kg for v in plants])
     g_p = _col([v.gravity_m_s2 for v in plants])
     w_hover = m_p * g_p / (4.0 * _col([v.k_thrust for v in plants]))
@@ -651,8 +715,8 @@ def fly_batch(params_list, seeds, controller: str = "c4", trajectory: str | Refe
 
     # ---- reset (mavctl.inprocess.fly, Cascade.reset)
     t = 0.0
-    att, rates = att_sensor.measure(t, s[[0, 2, 4]], s[[1, 3, 5]])
-    vel = vel_sensor.measure(t, s[_VEL_ROWS])
+    att, rates = att_sensor.measure(t, A, W)
+    vel = vel_sensor.measure(t, V)
     obs.reset(t, np.tile(np.asarray(r0.pos, float)[:, None], (1, N)), vel)
     pdob.reset(vel, np.zeros((3, N)))
     lpf_y = np.zeros((3, N))
@@ -698,8 +762,8 @@ def fly_batch(params_list, seeds, controller: str = "c4", trajectory: str | Refe
                 p_arr = q
             while p_arr < n_smp and arr_k[p_arr] < k:     # nothing arrives before the first step
                 p_arr += 1
-            att, rates = att_sensor.measure(t, s[[0, 2, 4]], s[[1, 3, 5]])
-            vel = vel_sensor.measure(t, s[_VEL_ROWS])
+            att, rates = att_sensor.measure(t, A, W)
+            vel = vel_sensor.measure(t, V)
             rp = ref.at(t)
 
             # outer loop (OuterLoop.update, no lead)
@@ -740,9 +804,10 @@ def fly_batch(params_list, seeds, controller: str = "c4", trajectory: str | Refe
 
             rec_t[k] = t
             rec_ref[k] = (*rp.pos, rp.yaw)
-            rec_pos[k] = s[_POS_ROWS]
+            rec_pos[k] = P
             if full:
-                rec_state[k] = s
+                st = rec_state[k]
+                st[0:6:2], st[1:6:2], st[6::2], st[7::2] = A, W, P, V
                 rec_U[k] = U
                 rec_ph[k] = obs.pos
                 rec_vh[k] = obs.vel
@@ -756,18 +821,19 @@ def fly_batch(params_list, seeds, controller: str = "c4", trajectory: str | Refe
                     while q < n_smp and take_steps[q] == j:
                         q += 1
                     sel = by_take[p_take:q]
-                    smp_pos[:, sel] = s[_POS_ROWS][:, take_v[sel]] + noise[:, sel]
+                    smp_pos[:, sel] = P[:, take_v[sel]] + noise[:, sel]
                     p_take = q
                 Ua = rotors.step(w2_cmd)
-                s = np.array(quad.step(t_us * 1e-6, s, Ua, h))             # eq. 1, RK4
+                A, W, P, V = quad.step(t_us * 1e-6, A, W, P, V, Ua, h)       # eq. 1, RK4
                 t_us += h_us
-            bad = alive & ~np.all(np.isfinite(s), axis=0)
+            bad = alive & ~(np.isfinite(A).all(axis=0) & np.isfinite(W).all(axis=0)
+                            & np.isfinite(P).all(axis=0) & np.isfinite(V).all(axis=0))
             if bad.any():
                 died[bad] = t
                 alive &= ~bad
     finally:
         np.seterr(**err)
 
-    mv = lambda a: None if a is None else np.ascontiguousarray(np.moveaxis(a, 2, 0))  # noqa: E731
+    mv = lambda a: None if a is None else np.ascontiguousarray(np.moveaxis(a, 2, 0))
     return BatchLog(rec_t, rec_ref, mv(rec_pos), mv(rec_state), mv(rec_U), mv(rec_ph), mv(rec_vh), died,
                     controller, getattr(ref, "name", "table"), seeds)

@@ -14,7 +14,8 @@ Each benchmark runs in a fresh Python process, so that its peak memory
   lockstep over loopback UDP (attitude setpoints); the ratio to real time is
   the trajectory's 60 s over the wall time they took (the session's whole
   wall time, with start-up, climb and landing, is session_wall_s);
-- sweep_1000x20s: mavctl.sweep over 4 settings x 250 seeds of 20 s on every
+- sweep_1000x20s: mavctl.sweep over 4 settings (position.K x velocity
+  noise) x 250 seeds of 20 s on every
   core (the batched simulator); vehicle_s_per_s is simulated flight seconds
   per wall second.
 
@@ -95,6 +96,7 @@ def _bench_steps(params: str, short: bool, profile: bool) -> dict:
     ns = time.perf_counter_ns
     c_us, p_us = [], []
     released = []
+    events = []              # what the controller was given, to replay it under the profiler
 
     def run():
         nonlocal released
@@ -102,6 +104,7 @@ def _bench_steps(params: str, short: bool, profile: bool) -> dict:
             t = world.t
             for smp in released:
                 ctl.outer.add_position_sample(smp.t_sample, smp.pos)
+                events.append(("sample", smp.t_sample, smp.pos))
             released = []
             a, r = world.attitude_estimate()
             v = world.velocity_estimate()
@@ -109,18 +112,35 @@ def _bench_steps(params: str, short: bool, profile: bool) -> dict:
             t0 = ns()
             U, _, _ = ctl.update(t, rp, a, r, velocity=v)
             c_us.append((ns() - t0) / 1e3)
+            events.append(("update", t, rp, a, r, v))
             world.command(U)
             for _ in range(n_sub):
                 t0 = ns()
                 released += world.step()
                 p_us.append((ns() - t0) / 1e3)
-    _, prof = _profiled(run, profile)
+    att0, rates0, vel0 = att, rates, world.velocity_estimate()
+    run()
     out = {"controller_step_us": _stats(c_us), "physics_step_us": _stats(p_us)}
     for k in out:
         out[k]["peak_rss_mb"] = _rss_mb()
-    if prof:
-        out["controller_step_us"]["profile"] = prof
     assert np.all(np.isfinite(world.s))
+    if profile:
+        # the controller alone: the same inputs again, to a fresh Cascade
+        c2 = Cascade(p.controller, p.vehicle, kind("c4"))
+        c2.reset(0.0, r0.pos, att0, vel=vel0, rates=rates0)
+
+        def replay():
+            for e in events:
+                if e[0] == "sample":
+                    c2.outer.add_position_sample(e[1], e[2])
+                else:
+                    c2.update(e[1], e[2], e[3], e[4], velocity=e[5])
+        _, out["controller_step_us"]["profile"] = _profiled(replay, True)
+        # the physics alone: World.step from a hover
+        w2 = inprocess.make_world(p, 1)
+        w2.place(r0.pos, yaw=0.0, hover=True)
+        w2.command(np.array([0.0, 0.0, 0.0, p.plant.vehicle.mass_kg * p.plant.vehicle.gravity_m_s2]))
+        _, out["physics_step_us"]["profile"] = _profiled(lambda: [w2.step() for _ in range(len(p_us))], True)
     return out
 
 
@@ -147,7 +167,7 @@ def _bench_lockstep(params: str, short: bool, profile: bool) -> dict:
     dur = 2.0 if short else 60.0
     with tempfile.TemporaryDirectory() as d:
         t0 = time.perf_counter()
-        (flight, res), prof = _profiled(lambda: fly_one(params, "c4", "infinity", dur, 1, Path(d) / "f",
+        (_, res), prof = _profiled(lambda: fly_one(params, "c4", "infinity", dur, 1, Path(d) / "f",
                                                         setpoint=SetpointKind.ATTITUDE), profile)
         total = time.perf_counter() - t0
     if not res.ending.ok:
@@ -168,7 +188,8 @@ def _bench_sweep(params: str, short: bool, profile: bool) -> dict:
     if short:       # settled after 1 s, so that 2 s flights have a settled error
         grid, fixed, seeds, dur = {"position.K": [2.2, 2.6]}, {"scenario.settle": 1.0}, list(range(1, 9)), 2.0
     else:
-        grid, fixed, seeds, dur = {"position.K": [2.2, 2.6, 3.0, 3.4]}, {}, list(range(1, 251)), 20.0
+        grid = {"position.K": [2.2, 2.6], "sensors.vel_noise": [0.03, 0.05]}
+        fixed, seeds, dur = {}, list(range(1, 251)), 20.0
     workers = os.cpu_count() or 1
     with tempfile.TemporaryDirectory() as d:
         t0 = time.perf_counter()

@@ -388,13 +388,15 @@ def _tasks(sets, todo, engine: str, chunk: int, workers: int) -> list[dict]:
     from .control.cascade import kind
     from .params import from_dict
     groups: dict = {}
+    keys: dict = {}
     for st, seed, dur in todo:
-        eng = engine
-        if eng == "batch" and kind(st.controller).outer != "smc":
-            eng = "single"                              # px4: the batch flies c1-c4
-        p = from_dict(json.loads(json.dumps(st.raw)), st.path)
-        key = (eng, st.controller, st.trajectory, dur, batch_key(p, st.trajectory, dur))
-        groups.setdefault(key, []).append((st, seed))
+        if st.index not in keys:
+            eng = engine
+            if eng == "batch" and kind(st.controller).outer != "smc":
+                eng = "single"                          # px4: the batch flies c1-c4
+            p = from_dict(json.loads(json.dumps(st.raw)), st.path)
+            keys[st.index] = (eng, st.controller, st.trajectory, dur, batch_key(p, st.trajectory, dur))
+        groups.setdefault(keys[st.index], []).append((st, seed))
     tasks = []
     for (eng, ctl, traj, dur, _), items in groups.items():
         size = chunk or max(1, min(512, math.ceil(len(items) / (2 * max(1, workers)))))
@@ -429,12 +431,18 @@ def _run_local(tasks, workers: int, on_rows) -> None:
     ex.shutdown(wait=True)
 
 
-def _run_dask(tasks, address: str, on_rows) -> None:
+def _distributed():
     try:
-        from dask.distributed import Client, as_completed
+        import dask.distributed
     except ImportError:
         raise SweepError("--scheduler needs Dask distributed, which is not installed: "
                          "pip install 'dask[distributed]'") from None
+    return dask.distributed
+
+
+def _run_dask(tasks, address: str, on_rows) -> None:
+    dd = _distributed()
+    Client, as_completed = dd.Client, dd.as_completed
     client = Client(address, timeout="30s")
     futures = []
     try:
@@ -449,8 +457,8 @@ def _run_dask(tasks, address: str, on_rows) -> None:
 
 
 def dask_workers(address: str) -> int:
-    from dask.distributed import Client
-    with Client(address, timeout="30s") as c:
+    """How many threads the cluster's workers have in all."""
+    with _distributed().Client(address, timeout="30s") as c:
         return max(1, sum(c.nthreads().values()))
 
 
@@ -547,11 +555,11 @@ def run(base: str, grid: dict, fixed: dict | None = None, seeds=(1,), controller
 
 
 def compare_seeds(base: str, controllers, trajectory: str, duration: float | None, seeds, workers: int | None = None,
-                  out: str | Path = "out/compare-seeds", **kw) -> SweepResult:
+                  out: str | Path = "out/compare-seeds", fixed: dict | None = None, **kw) -> SweepResult:
     """Controllers over seeds on one scenario: the sweep with controller as
     its only grid dimension (what `compare --seeds` runs)."""
-    return run(base, {"controller": list(controllers)}, {}, seeds, controllers[0], trajectory, duration, workers,
-               out, **kw)
+    return run(base, {"controller": list(controllers)}, fixed or {}, seeds, controllers[0], trajectory, duration,
+               workers, out, **kw)
 
 
 # ------------------------------------------------------------ the command

@@ -45,7 +45,8 @@ log = logging.getLogger("sim_bridge.bridge")
 
 M = S.mavlink
 CMD_SET_MESSAGE_INTERVAL, CMD_REQUEST_MESSAGE, CMD_REQUEST_CAPABILITIES = 511, 512, 520
-TICKS = ("SET_ATTITUDE_TARGET", "SET_ACTUATOR_CONTROL_TARGET", "SET_POSITION_TARGET_LOCAL_NED")
+TICKS = ("SET_ATTITUDE_TARGET", "SET_ACTUATOR_CONTROL_TARGET", "SET_POSITION_TARGET_LOCAL_NED",
+         "SET_POSITION_TARGET_GLOBAL_INT")
 BAD_KINDS = ("datagram", "target", "setpoint", "command", "param")
 SIG_KINDS = ("unsigned", "badsig", "replay")       # sim_bridge.link verdicts on a message not signed right
 ALLOW_UNSIGNED = ("HEARTBEAT", "RADIO_STATUS")     # may come unsigned when signing is on (they change nothing)

@@ -123,7 +123,8 @@ def test_logs_hold_both_directions_and_the_controller_internals(attitude):
 
 def test_refused_offboard_from_the_simulator_ends_in_hold(tmp_path):
     flight, res = None, None
-    with simulator.start(str(ROOT / PARAMS), seed=1, lockstep=True) as sim:
+    # COM_OF_LOSS_T = 0: no setpoint is ever young enough, so OFFBOARD is refused
+    with simulator.start(str(ROOT / PARAMS), seed=1, lockstep=True, extra=("--param", "COM_OF_LOSS_T=0")) as sim:
         from mavctl.fly import Flight, FlightConfig
         flight = Flight(FlightConfig(connect=sim.connect, params_path=str(ROOT / PARAMS), duration_s=5,
                                      prestream_s=0.0, out=str(tmp_path), report=False))

@@ -267,7 +267,7 @@ class Truth:
         while not self.stop:
             try:
                 data = self.sock.recv(65536)
-            except (socket.timeout, OSError):
+            except OSError:                  # the timeout too
                 continue
             for m in self.mav.parse_buffer(data) or []:
                 if m.get_type() == "DEBUG_FLOAT_ARRAY" and m.name == "GT":
@@ -429,7 +429,7 @@ def test_mavsdk_takeoff_and_land(mavsdk_seen):
     assert mavsdk_seen["takeoff_alt"] == pytest.approx(2.5)
     assert np.abs(z - 2.5).max() < 0.2
     assert mavsdk_seen["landed_z"] < 0.05
-    code, out, err = mavsdk_seen["exit"]
+    code, _, err = mavsdk_seen["exit"]
     assert code == 0 and "Traceback" not in err, err
 
 
@@ -533,12 +533,12 @@ def test_pymavlink_script_after_px4s_offboard_docs(tmp_path):
         out, err = user.communicate(timeout=10)
     finally:
         truth.close()
-        code, vout, verr = stop_vehicle(proc)
+        code, _, verr = stop_vehicle(proc)
     print(out, err)
     track = np.array(track)
     assert user.returncode == 0, err
     assert "disarmed" in out
-    t_now = int([line for line in out.splitlines() if line.startswith("now ")][0].split()[1]) / 1000
+    t_now = int(next(line for line in out.splitlines() if line.startswith("now ")).split()[1]) / 1000
     at = track[np.argmin(np.abs(track[:, 0] - t_now)), 1:]              # ground truth then
     err = np.linalg.norm(at - [1.5, 0.5, -2.0])
     print(f"PX4-docs script: at {at.round(3)} for (1.5, 0.5, -2.0), {err:.3f} m off, 9 s after the setpoint; "

@@ -48,22 +48,21 @@ def test_custom_mode_values_are_px4s():
     assert Mode.POSCTL.custom_mode == 3 << 16
 
 
-def test_offboard_refused_without_stream_and_accepted_after_a_second(params):
+def test_offboard_refused_without_a_setpoint_and_accepted_with_one_fresh_setpoint(params):
+    # PX4's offboardCheck.cpp: available while the last setpoint is younger than COM_OF_LOSS_T
     v = make(params)
     assert v.command(176, [1, 6, 0, 0, 0, 0, 0]) == TEMPORARILY_REJECTED
     assert any("Offboard" in t for _, t in v.events)
-    run(v, 0.5, level(0.0))
-    assert v.command(176, [1, 6, 0, 0, 0, 0, 0]) == TEMPORARILY_REJECTED     # half a second is not enough
-    run(v, 0.6, level(0.0))
+    v.offer_setpoint(level(0.0))
+    run(v, 0.5)
     assert v.command(176, [1, 6, 0, 0, 0, 0, 0]) == ACCEPTED
     assert v.mode is Mode.OFFBOARD
 
 
-def test_stream_slower_than_2hz_is_not_a_stream(params):
+def test_a_setpoint_older_than_com_of_loss_t_does_not_admit_offboard(params):
     v = make(params)
-    for _ in range(4):
-        v.offer_setpoint(level(0.0))
-        run(v, 0.6)
+    v.offer_setpoint(level(0.0))
+    run(v, 1.1)                                            # COM_OF_LOSS_T = 1 s
     assert v.command(176, [1, 6, 0, 0, 0, 0, 0]) == TEMPORARILY_REJECTED
 
 

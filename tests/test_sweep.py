@@ -107,3 +107,19 @@ def test_the_same_sweep_on_a_local_dask_cluster_gives_the_same_table(local, tmp_
                     "--scheduler", cl.scheduler_address) == 0
     assert (tmp_path / "dask" / "flights.csv").read_text() == (out / "flights.csv").read_text()
     assert (tmp_path / "dask" / "summary.csv").read_text() == (out / "summary.csv").read_text()
+
+
+def test_without_dask_a_scheduler_address_is_one_clear_line(local, tmp_path, monkeypatch):
+    import sys
+    grid, _ = local
+    monkeypatch.setitem(sys.modules, "dask.distributed", None)       # as if it were not installed
+    with pytest.raises(sweep.SweepError, match=r"needs Dask distributed.*pip install"):
+        sweep.run("params/sitl.toml", *sweep.read_grid(grid), seeds=[1], duration=5.0,
+                  out=tmp_path / "nodask", scheduler="tcp://127.0.0.1:1", progress=False)
+
+
+def test_compare_seeds_is_the_sweep_over_controllers_px4_flown_one_by_one(tmp_path):
+    res = sweep.compare_seeds("params/sitl.toml", ["c4", "px4"], "infinity", 3.0, [1, 2], workers=1,
+                              out=tmp_path / "cmp", progress=False, make_figures=False, fixed={"scenario.settle": 1.0})
+    assert [(s["controller"], s["flights"], s["diverged"]) for s in res.summary] == [("c4", 2, 0), ("px4", 2, 0)]
+    assert [r["controller"] for r in res.rows] == ["c4", "c4", "px4", "px4"]
