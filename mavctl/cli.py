@@ -70,6 +70,9 @@ def build_parser() -> argparse.ArgumentParser:
     study_cli.add_commands(sub)
     from . import params_cli
     params_cli.add_commands(sub)
+    from . import bench, sweep
+    bench.add_commands(sub)
+    sweep.add_commands(sub)
 
     from . import relay
     r = sub.add_parser("relay", allow_abbrev=False,

@@ -28,7 +28,14 @@ summary.json (one row per setting: mean, median, 90th percentile and max of
 each metric over the flights that did not diverge) and one figure per metric
 with its distribution per setting.  flights.csv is appended as chunks finish:
 an interrupted sweep, run again with the same arguments, flies only what is
-missing (a DIR that holds another sweep is refused).
+missing, and more seeds can be added the same way (flights.csv keeps every
+flight flown in DIR; the JSON, the summary and the figures cover --seeds).
+A DIR that holds another sweep (params, grid, controller, trajectory or
+duration) is refused.
+
+The flights of a setting do not depend on how they were chunked or where
+they were flown: a sweep on Dask gives the table of the local run, byte for
+byte (tests/test_sweep.py).
 """
 
 from __future__ import annotations
@@ -262,6 +269,7 @@ def summarize_settings(sets: list, rows: list) -> list[dict]:
         ok = [r for r in fs if not r["diverged"]]
         s = {"setting": st.index, "label": st.label, "controller": st.controller,
              "trajectory": fs[0]["trajectory"] if fs else (st.trajectory or ""),
+             "duration_s": fs[0]["duration_s"] if fs else math.nan,
              "flights": len(fs), "diverged": len(fs) - len(ok), "refused": st.refused}
         for m in METRICS:
             v = np.array([r[m] for r in ok], dtype=float)
@@ -275,7 +283,7 @@ def summarize_settings(sets: list, rows: list) -> list[dict]:
     return out
 
 
-SUMMARY_COLUMNS = ("setting", "label", "controller", "trajectory", "flights", "diverged", "refused",
+SUMMARY_COLUMNS = ("setting", "label", "controller", "trajectory", "duration_s", "flights", "diverged", "refused",
                    *(f"{m}_{s}" for m in METRICS for s in SUMMARY_STATS), "worst")
 
 
@@ -399,7 +407,9 @@ def _tasks(sets, todo, engine: str, chunk: int, workers: int) -> list[dict]:
         groups.setdefault(keys[st.index], []).append((st, seed))
     tasks = []
     for (eng, ctl, traj, dur, _), items in groups.items():
-        size = chunk or max(1, min(512, math.ceil(len(items) / (2 * max(1, workers)))))
+        # the batch's cost per vehicle falls with its size up to a few hundred: one chunk per worker,
+        # at most 256 vehicles each (so that a long sweep still reports progress and can resume)
+        size = chunk or max(1, min(256, math.ceil(len(items) / max(1, workers))))
         if not chunk and eng == "batch" and size < 8:
             eng = "single"                  # a batch of a few vehicles is slower than flying them one by one
         if not chunk and eng == "single":
@@ -472,10 +482,11 @@ def run(base: str, grid: dict, fixed: dict | None = None, seeds=(1,), controller
     fixed = dict(fixed or {})
     if engine not in ("batch", "single"):
         raise SweepError(f"--engine {engine!r}: choose batch or single")
-    p0 = params_mod.load(base)                      # a bad base fails here, in one line
-    duration = p0.scenario.duration if duration is None else float(duration)
-    if not (duration > 0 and math.isfinite(duration)):
-        raise SweepError(f"--duration {duration!r}: must be a positive number of seconds")
+    params_mod.load(base)                           # a bad base fails here, in one line
+    if duration is not None:
+        duration = float(duration)
+        if not (duration > 0 and math.isfinite(duration)):
+            raise SweepError(f"--duration {duration!r}: must be a positive number of seconds")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     spec = _spec(base, grid, fixed, controller, trajectory, duration)
@@ -494,12 +505,14 @@ def run(base: str, grid: dict, fixed: dict | None = None, seeds=(1,), controller
                                                            "refused": s.refused} for s in sets]},
                                     indent=2) + "\n")
     flights_csv = out / "flights.csv"
-    labels = {s.index: s.label for s in sets}
-    have = [r for r in read_flights(flights_csv) if labels.get(r["setting"]) == r["label"]
-            and r["duration_s"] == duration]
+    # each setting's flight time: --duration, or its own scenario.duration (which the grid may vary)
+    durs = {st.index: duration if duration is not None else float(st.raw.get("scenario", {}).get(
+        "duration", params_mod.SPECS["scenario.duration"].default)) for st in sets if not st.refused}
+    have = [r for r in read_flights(flights_csv) if r["setting"] in durs and sets[r["setting"]].label == r["label"]
+            and r["duration_s"] == durs[r["setting"]]]
     done = {(r["setting"], r["seed"]) for r in have}
     seeds = [int(s) for s in seeds]
-    todo = [(st, s, duration) for st in sets if not st.refused for s in seeds if (st.index, s) not in done]
+    todo = [(st, s, durs[st.index]) for st in sets if not st.refused for s in seeds if (st.index, s) not in done]
     if scheduler:
         n_workers = workers or dask_workers(scheduler)
     else:
