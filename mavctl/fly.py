@@ -36,7 +36,7 @@ from .control.guard import Breach, Guard, tilt_of
 from .control.reference import BUILTIN, RefPoint, Reference, Table, make as make_reference
 from .control_step import ControlStep, SetpointKind
 from .flight_log import LOG_FILES, FlightLogger, nan3
-from .mavlink import codec, connstr
+from .mavlink import codec, connstr, keyfile
 from .mavlink.errors import ControllerFault, LinkLost, SessionError
 from .mavlink.session import Command, Session
 from .mavlink.tlog import TlogWriter
@@ -806,20 +806,10 @@ class Flight:
 
 
 def read_signing_key(path: str) -> bytes:
-    """--signing-key FILE: 32 raw bytes, or 64 hex digits."""
     try:
-        data = Path(path).read_bytes()
-    except OSError as e:
-        raise FlightConfigError(f"--signing-key {path}: cannot read: {e.strerror}") from None
-    text = data.strip()
-    if len(text) == 64:
-        try:
-            return bytes.fromhex(text.decode("ascii"))
-        except (UnicodeDecodeError, ValueError):
-            pass
-    if len(data) == 32:
-        return data
-    raise FlightConfigError(f"--signing-key {path}: must hold 32 bytes (or 64 hex digits), got {len(data)} bytes")
+        return keyfile.read_signing_key(path)
+    except keyfile.SigningKeyError as e:
+        raise FlightConfigError(str(e)) from None
 
 
 def _holds_flight(p: Path) -> bool:

@@ -13,14 +13,14 @@ import logging
 import math
 import signal
 import sys
-from pathlib import Path
 
 from mavctl import params as mparams
+from mavctl.mavlink.keyfile import SigningKeyError, read_signing_key
+from mavctl.sim.sensors import DelayKind
 
 from .bridge import Bridge
 from .clock import Clock
 from .link import Link, LinkError
-from mavctl.sim.sensors import DelayKind
 from .params import INNER_NFTSMC, INNER_PX4, ParamRefused, ParamTable, overrides_from_params
 
 log = logging.getLogger("sim_bridge")
@@ -111,27 +111,6 @@ def _assignment(text: str):
         return name.strip().upper(), float(value)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{name}: not a number: {value!r}") from None
-
-
-class SigningKeyError(ValueError):
-    """A bad --signing-key file; str() is one line."""
-
-
-def read_signing_key(path: str) -> bytes:
-    """--signing-key FILE: 32 raw bytes, or 64 hex digits (as mavctl reads it)."""
-    try:
-        data = Path(path).read_bytes()
-    except OSError as e:
-        raise SigningKeyError(f"--signing-key {path}: cannot read: {e.strerror or e}") from None
-    text = data.strip()
-    if len(text) == 64:
-        try:
-            return bytes.fromhex(text.decode("ascii"))
-        except (UnicodeDecodeError, ValueError):
-            pass
-    if len(data) == 32:
-        return data
-    raise SigningKeyError(f"--signing-key {path}: must hold 32 bytes (or 64 hex digits), got {len(data)} bytes")
 
 
 def build_parser() -> argparse.ArgumentParser:

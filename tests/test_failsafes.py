@@ -9,9 +9,7 @@ after 20 ms without an answer (--kick), so a lost datagram costs 20 ms."""
 from __future__ import annotations
 
 import json
-import os
 import re
-import signal
 import subprocess
 import sys
 import time
