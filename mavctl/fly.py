@@ -795,7 +795,8 @@ class Flight:
                       "true_settled_max_m": self.true_settled_max},
             "lead": {"lead_s": self.tel.lead.lead_s, "samples": self.tel.lead.samples,
                      "about": "TIMESYNC tc1 - ts1 with ts1 the stamp of the telemetry a setpoint answers"},
-            "messages": {"rx": s.rx, "tx": s.tx, "bad": s.bad, **self.tel.counts},
+            "messages": {"rx": s.rx, "tx": s.tx, "bad": s.bad, "foreign_datagrams": s.foreign,
+                         "unsigned_rejected": getattr(s, "unsigned_rejected", 0), **self.tel.counts},
         }
         if res is None:
             info["ending"]["reason"] = info["ending"]["reason"] or "in flight (or killed)"

@@ -21,6 +21,7 @@ import numpy as np
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
+from mavctl.mavlink.codec import reset_parser  # noqa: E402
 from mavctl.sim.link import DelayLine  # noqa: E402
 
 from .streams import StreamSet  # noqa: E402
@@ -114,11 +115,7 @@ def addressed_to_us(msg) -> bool:
         getattr(msg, "target_component", 0) in (0, COMPONENT_ID)
 
 
-def _reset(parser) -> None:
-    parser.buf = bytearray()
-    parser.buf_index = 0
-    parser.expected_length = mavlink.HEADER_LEN_V1 + 2
-    parser.have_prefix_error = False
+_reset = reset_parser
 
 
 def parse_datagram(parser, data: bytes) -> tuple[list, str | None]:

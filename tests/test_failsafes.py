@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import re
+import signal
 import subprocess
 import sys
 import time
@@ -193,3 +194,100 @@ def test_zz_print_the_table():
     print("\n| tried | what happened | error | relay |\n|---|---|---|---|")
     for row in TABLE:
         print("| " + " | ".join(row) + " |")
+
+
+def test_100k_random_and_mutated_datagrams_to_the_client_during_a_flight(tmp_path):
+    """From another local port, at the client's own port, while it flies: the
+    flight goes on, nothing it sends goes to the fuzzer, every datagram is counted."""
+    import socket
+    import threading
+
+    import numpy as np
+    from pymavlink.dialects.v20 import common as mav
+
+    port = free_udp_port()
+    rng = np.random.default_rng(11)
+    enc = mav.MAVLink(None, srcSystem=1, srcComponent=1)
+    valid = [enc.heartbeat_encode(2, 12, 129, 0, 4, 3).pack(enc),
+             enc.attitude_encode(0, 1.0, 1.0, 1.0, 0, 0, 0).pack(enc),
+             enc.heartbeat_encode(2, 12, 1, 50593792, 3, 3).pack(enc)]
+    sent = {"n": 0, "got_back": 0}
+
+    def fuzz(stop):
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.setblocking(False)
+        k = 0
+        while not stop.is_set() and k < 100_000:
+            kind = k % 3
+            if kind == 0:
+                data = rng.integers(0, 256, int(rng.integers(1, 300)), dtype=np.uint8).tobytes()
+            else:
+                b = bytearray(valid[k % len(valid)])
+                if kind == 1:
+                    b[int(rng.integers(0, len(b)))] ^= int(rng.integers(1, 256))
+                data = bytes(b)                                 # a valid packet: the worst kind
+            try:
+                s.sendto(data, ("127.0.0.1", port))
+                sent["n"] += 1
+            except OSError:
+                pass
+            k += 1
+            if k % 200 == 0:
+                time.sleep(0.002)
+                try:
+                    while True:
+                        s.recvfrom(65535)
+                        sent["got_back"] += 1
+                except OSError:
+                    pass
+        s.close()
+
+    with start_sim(PAPER, port=port, seed=1, lockstep=True, log_path=tmp_path / "sim.log") as sim:
+        p = _fly(sim.connect, tmp_path / "fly", duration="20")
+        _wait_line(p, "armed; climbing")
+        stop = threading.Event()
+        th = threading.Thread(target=fuzz, args=(stop,), daemon=True)
+        th.start()
+        out, _ = p.communicate(timeout=240)
+        stop.set()
+        th.join(10)
+    info = json.loads((tmp_path / "fly" / "flight.json").read_text())
+    foreign = info["messages"]["foreign_datagrams"]
+    TABLE.append((f"{sent['n']} fuzz datagrams at the client during a flight",
+                  re.search(r"flight ended: (.*)", out).group(1)[:50],
+                  f"counted foreign {foreign}", f"sent back to the fuzzer: {sent['got_back']}"))
+    print(TABLE[-1])
+    assert p.returncode == 0 and "flight ended: completed" in out, out[-1500:]
+    assert sent["got_back"] == 0                                  # nothing of ours went to the fuzzer
+    assert foreign > 0.5 * sent["n"]                              # counted (the rest: kernel drops, after the end)
+
+
+def test_a_failed_retry_never_touches_the_last_flights_logs(tmp_path):
+    out = tmp_path / "fly"
+    out.mkdir()
+    (out / "flight.tlog").write_bytes(b"x" * 4096)
+    (out / "flight.csv").write_text("t\n0\n")
+    r = subprocess.run([sys.executable, "-m", "mavctl", "fly", "--connect", f"udp:{free_udp_port()}",
+                        "--timeout", "0.5", "--out", str(out)], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "no HEARTBEAT" in r.stderr
+    assert (out / "flight.tlog").read_bytes() == b"x" * 4096 and (out / "flight.csv").read_text() == "t\n0\n"
+    assert not (tmp_path / "fly.2").exists()                 # nothing opened before the link was up
+
+
+def test_a_second_ctrl_c_lands_at_once_and_the_logs_are_written(tmp_path):
+    rig = Rig(tmp_path)
+    try:
+        p = _fly(rig.connect, tmp_path / "fly", duration="60")
+        _wait_line(p, "flying infinity")
+        p.send_signal(signal.SIGINT)
+        time.sleep(0.2)
+        p.send_signal(signal.SIGINT)
+        out, _ = p.communicate(timeout=120)
+    finally:
+        rig.close()
+    ended = re.search(r"flight ended: (.*)", out).group(1)
+    TABLE.append(("two Ctrl-C mid-flight", ended[:60], f"exit {p.returncode}", ""))
+    assert p.returncode == 1 and ended.startswith("interrupted")
+    assert "Land (second signal)" in ended and "landed" in ended and "disarmed" in ended
+    info = json.loads((tmp_path / "fly" / "flight.json").read_text())
+    assert info["ending"]["reason"] == "interrupted"

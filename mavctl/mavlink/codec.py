@@ -270,3 +270,12 @@ def statustext(msg) -> str:
     if isinstance(t, bytes):
         t = t.decode("utf-8", "replace")
     return t.rstrip("\x00")
+
+
+def reset_parser(parser) -> None:
+    """Forget any partial packet: each UDP datagram is parsed on its own, so a
+    truncated one cannot swallow the packets of the next."""
+    parser.buf = bytearray()
+    parser.buf_index = 0
+    parser.expected_length = mav.HEADER_LEN_V1 + 2
+    parser.have_prefix_error = False

@@ -21,6 +21,7 @@ liveness come from signed heartbeats only.
 from __future__ import annotations
 
 import hashlib
+import errno
 import logging
 import time
 from collections import deque
@@ -146,6 +147,8 @@ class Session:
         self.rx = 0
         self.tx = 0
         self.bad = 0
+        self.foreign = 0                       # datagrams from others than the autopilot (dropped)
+        self.peer = None                       # the autopilot's address, once found
         self.unsigned_rejected = 0           # signing on: messages dropped for their signature
         self.unsigned_heartbeats = {}        # signing on: (system, component) -> unsigned HEARTBEATs seen
 
@@ -211,14 +214,22 @@ class Session:
             t0 = time.perf_counter()
             end = t0 + min(SPIN_S, timeout_s)
             while not data and time.perf_counter() < end:
-                data = conn.recv()
+                data = self._read(udp)
             timeout_s -= time.perf_counter() - t0
         if not data:
             if not conn.select(max(timeout_s, 0.0)):
                 return out
-            data = conn.recv()
+            data = self._read(udp)
         while data:
-            msgs = self.mav.parse_buffer(data)
+            if udp:
+                codec.reset_parser(self.mav)          # each datagram on its own
+            try:
+                msgs = self.mav.parse_buffer(data)
+            except Exception:                         # pymavlink raises more than MAVError on garbage
+                msgs = None
+                self.bad += 1
+            if udp:
+                codec.reset_parser(self.mav)
             if msgs:
                 for m in msgs:
                     if m.get_type() == "BAD_DATA":
@@ -241,8 +252,32 @@ class Session:
                     out.append(m)
             if not udp:
                 break                  # a stream transport: one read per call is enough
-            data = conn.recv()
+            data = self._read(udp)
         return out
+
+    def _read(self, udp: bool) -> bytes:
+        """One datagram (or stream chunk).  Once the autopilot is found, a
+        listening UDP link talks to it alone: a datagram from anyone else is
+        dropped and counted, and its sender is not added to the addresses
+        pymavlink sends to (it would otherwise get a copy of our setpoints)."""
+        conn = self.conn
+        if not (udp and getattr(conn, "udp_server", False) and hasattr(conn, "clients")):
+            return conn.recv()
+        try:
+            data, addr = conn.port.recvfrom(65535)
+        except BlockingIOError:
+            return b""
+        except OSError as e:
+            if e.errno in (errno.EAGAIN, errno.EWOULDBLOCK, errno.ECONNREFUSED):
+                return b""
+            raise
+        if self.peer is not None and addr != self.peer:
+            self.foreign += 1
+            return b""
+        conn.clients.add(addr)
+        conn.clients_last_alive[addr] = time.time()
+        self._last_addr = addr
+        return data
 
     # ------------------------------------------------------------ bookkeeping
     def _from_target(self, m) -> bool:
@@ -255,6 +290,9 @@ class Session:
                 src = (m.get_srcSystem(), m.get_srcComponent())
                 if self.want_target is None or self.want_target == src:
                     self.target = src
+                    self.peer = getattr(self, "_last_addr", None)
+                    if self.peer is not None:           # from now on, it alone
+                        self.conn.clients.intersection_update({self.peer})
                     log.info("autopilot is system %d component %d", *src)
             if self._from_target(m):
                 st = codec.decode_heartbeat(m)
