@@ -291,3 +291,26 @@ def test_a_second_ctrl_c_lands_at_once_and_the_logs_are_written(tmp_path):
     assert "Land (second signal)" in ended and "landed" in ended and "disarmed" in ended
     info = json.loads((tmp_path / "fly" / "flight.json").read_text())
     assert info["ending"]["reason"] == "interrupted"
+
+
+def test_an_operator_taking_over_is_left_in_control(tmp_path):
+    """A mode change the client did not ask for, with no failsafe behind it:
+    the client says so and stops commanding (it does not fight the pilot)."""
+    from pymavlink import mavutil
+    g_bind, g_port = free_udp_port(), free_udp_port()
+    rig = Rig(tmp_path, sim_extra=["--bind", f"127.0.0.1:{g_bind}", "--gcs-port", str(g_port)])
+    try:
+        p = _fly(rig.connect, tmp_path / "fly", duration="60")
+        _wait_line(p, "flying infinity")
+        gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{g_bind}", source_system=255, source_component=190)
+        for _ in range(5):                               # POSCTL, as a pilot's switch would ask
+            gcs.mav.command_long_send(1, 1, 176, 0, 1, 3, 0, 0, 0, 0, 0)
+            time.sleep(0.05)
+        out, _ = p.communicate(timeout=120)
+        gcs.close()
+    finally:
+        rig.close()
+    ended = re.search(r"flight ended: (.*)", out).group(1)
+    TABLE.append(("operator switches to Position mid-flight", ended[:60], f"exit {p.returncode}", ""))
+    assert p.returncode == 1 and ended.startswith("operator took over") and "POSCTL" in ended
+    assert "Land" not in ended.split(";", 1)[1]                   # and it did not command Land

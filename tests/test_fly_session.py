@@ -63,3 +63,12 @@ def test_given_the_heartbeat_stops_then_the_link_is_lost_and_land_is_sent(tmp_pa
     assert res.ending.reason == "link lost" and "no HEARTBEAT" in res.ending.detail
     # lost before arming: the vehicle was last seen disarmed, so there is nothing to land
     assert any("nothing to land" in a for a in res.ending.actions)
+
+
+def test_given_attitude_stops_while_heartbeats_go_on_then_the_telemetry_is_stale(tmp_path):
+    """The landed project waited for ever for ATTITUDE while heartbeats arrived."""
+    peer, flight, res = fly_against_peer(tmp_path, dict(no_attitude_after_s=0.8), duration_s=30.0,
+                                         prestream_s=600.0, attitude_timeout_s=1.0)
+    assert res.ending.reason == "stale telemetry" and "no new ATTITUDE" in res.ending.detail
+    assert "heartbeats still arrive" in res.ending.detail
+    assert res.wall_s < 10.0
