@@ -38,6 +38,14 @@ def _compare(args) -> int:
     if args.out:
         prepare_out(args.out)                # before minutes of flying, not after
     from . import compare, metrics
+    if args.seeds:                           # many seeds: the sweep's machinery (mavctl.sweep)
+        from . import sweep
+        from .study_cli import parse_seeds
+        res = sweep.compare_seeds(args.params, compare.CONTROLLERS, args.trajectory, args.duration,
+                                  parse_seeds(args.seeds), out=args.out or "out/compare-seeds")
+        print(sweep.summary_table(res.summary))
+        print(f"\n{len(res.rows)} flights; wrote {res.out / 'flights.csv'} and {res.out / 'summary.csv'}")
+        return 0
     if args.over_mavlink:
         from .mavlink_compare import run_over_mavlink   # the MAVLink edge, imported only here
         doc = run_over_mavlink(args)
@@ -61,6 +69,8 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--settle", type=seconds(DAY_S, allow_zero=True), default=5.0,
                    help="s left out of max_abs_error_settled")
     c.add_argument("--out", default=None, help="directory for metrics.json and figures")
+    c.add_argument("--seeds", default=None, metavar="N-M",
+                   help="fly every controller over these seeds (the sweep's machinery; tables, not figures)")
     c.add_argument("--over-mavlink", action="store_true",
                    help="fly them one after another against the built-in simulator in lockstep")
     c.set_defaults(func=_compare)
