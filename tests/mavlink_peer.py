@@ -23,7 +23,8 @@ from mavctl.mavlink.simulator import free_udp_port as free_port  # noqa: E402,F4
 
 class Peer(threading.Thread):
     def __init__(self, client_port: int, refuse: dict | None = None, heartbeat: bool = True,
-                 silent_after_s: float | None = None, no_attitude_after_s: float | None = None):
+                 silent_after_s: float | None = None, no_attitude_after_s: float | None = None,
+                 no_position_after_s: float | None = None):
         super().__init__(daemon=True)
         self.conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{client_port}", source_system=1,
                                                source_component=1, dialect="common")
@@ -32,6 +33,7 @@ class Peer(threading.Thread):
         self.heartbeat = heartbeat
         self.silent_after_s = silent_after_s
         self.no_attitude_after_s = no_attitude_after_s   # heartbeats go on, ATTITUDE stops
+        self.no_position_after_s = no_position_after_s   # vehicle time: LOCAL_POSITION_NED stops
         self.custom_mode = 0
         self.armed = False
         self.t_us = 0
@@ -74,7 +76,8 @@ class Peer(threading.Thread):
                 self.setpoints += 1
                 self.t_us += 10_000
                 ms = self.t_us // 1000
-                if self.setpoints % 3 == 0:
+                if self.setpoints % 3 == 0 and (self.no_position_after_s is None
+                                                or self.t_us * 1e-6 < self.no_position_after_s):
                     self.mav.local_position_ned_send(ms, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
                 if self.no_attitude_after_s is None or now - t_start < self.no_attitude_after_s:
                     self.mav.attitude_send(ms, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)

@@ -72,3 +72,13 @@ def test_given_attitude_stops_while_heartbeats_go_on_then_the_telemetry_is_stale
     assert res.ending.reason == "stale telemetry" and "no new ATTITUDE" in res.ending.detail
     assert "heartbeats still arrive" in res.ending.detail
     assert res.wall_s < 10.0
+
+
+def test_given_positions_stop_in_flight_it_flies_on_the_estimate_then_ends_saying_why(tmp_path):
+    traj = tmp_path / "ground.csv"
+    traj.write_text("".join(f"{t},0,0,0,0\n" for t in range(0, 40)))
+    peer, flight, res = fly_against_peer(tmp_path, dict(no_position_after_s=8.0), duration_s=30.0,
+                                         prestream_s=0.5, trajectory=str(traj))
+    assert res.ending.reason == "diverged" and "stale position" in res.ending.detail, res.ending
+    age = float(res.ending.detail.split("sample ")[1].split(" s old")[0])
+    assert 2.0 <= age < 2.2                                 # the delay bound plus position_gap_s, then at once
