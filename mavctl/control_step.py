@@ -106,5 +106,23 @@ class ControlStep:
             return None
         return RefPoint(p, np.zeros(3), np.zeros(3), float(att.euler[2]))
 
+    def apply(self, params) -> None:
+        """New gains (live tuning) into the running laws, from the next step on:
+        the outer loop's surface and reaching gains, eq. 8's L and low-pass,
+        eq. 18's gains; the estimates and observer states carry over."""
+        self.params = params
+        cfg, o = params.controller, self.outer
+        if o is None:
+            return
+        o.cfg = cfg
+        if hasattr(o, "law"):                     # eq. 39-41 (c1-c4)
+            o.law.g = cfg.position
+            o.dob.L = np.asarray(cfg.pos_dob_L, dtype=float)
+            o.d_lpf.w = float(cfg.pos_dob_lpf)
+        obs = o.obs
+        obs.k1, obs.k2 = np.asarray(cfg.delay_k1, dtype=float), np.asarray(cfg.delay_k2, dtype=float)
+        obs.kv = np.asarray(cfg.delay_kv, dtype=float) * np.ones(3)
+        obs.kb = np.asarray(cfg.delay_kb, dtype=float) * np.ones(3)
+
     def position_estimate(self) -> np.ndarray:
         return self.outer.obs.pos if self.kind.delay_observer else np.asarray(self.outer.raw_pos)

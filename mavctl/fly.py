@@ -103,6 +103,8 @@ class FlightConfig:
     report: bool = True
     force: bool = False                   # write into an --out that already holds a flight
     signing_key: str | None = None        # file of a 32-byte MAVLink 2 signing key: sign everything we send
+    param_link: str | None = None         # a link of its own where the client serves its PARAM table
+    save_params: str | None = None        # write the final values as a params file extending the one flown
 
 
 @dataclass
@@ -245,6 +247,7 @@ class Flight:
         self.ctl = ControlStep(self.params, kd, cfg.setpoint)
         self.guard = Guard.from_config(self.params.guard)
         self.logger: FlightLogger | None = None
+        self.pserver = None
         self.stats = LoopStats()
         self.ending = Ending()
         self.rows = 0
@@ -330,6 +333,10 @@ class Flight:
             log.info("connected to system %d component %d (%s)", tgt[0], tgt[1],
                      self.session.state.status.mode_name)
             self._open_logs()                  # only now that the link is up
+            if self.cfg.param_link:
+                from .param_server import ParamServer
+                self.pserver = ParamServer(self.cfg.param_link, self.params).open()
+                log.info("serving the client's parameters on %s", self.cfg.param_link)
             self._rates()
             self._loop(fly_wall)
         except LinkLost as e:
@@ -347,6 +354,10 @@ class Flight:
                 self.session.tlog.close()
             if self.logger is not None:
                 self.logger.close()
+            if self.pserver is not None:
+                self.pserver.close()
+                if self.cfg.save_params:
+                    self.pserver.save(self.cfg.save_params)
         self._check_truth()
         wall = time.monotonic() - wall0
         loop = self.stats.summary(self.cfg.rate_hz)
@@ -652,6 +663,14 @@ class Flight:
             s.send(sp.msg)
             self._request_lead()
             self._last_sp = sp
+            if self.pserver is not None:
+                new = self.pserver.poll(tv)
+                if new is not None:                   # a live change: from the next step on
+                    self.params = new
+                    self.ctl.apply(new)
+                    g = new.guard
+                    self.guard.max_error, self.guard.max_tilt = g.max_error, g.max_tilt
+                    self.guard.max_innovation, self.guard.persist = g.max_innovation, g.persist
             now = s.wall()
             self.stats.steps += 1
             self.stats.compute.append(now - wall_att)
@@ -795,6 +814,8 @@ class Flight:
                       "true_settled_max_m": self.true_settled_max},
             "lead": {"lead_s": self.tel.lead.lead_s, "samples": self.tel.lead.samples,
                      "about": "TIMESYNC tc1 - ts1 with ts1 the stamp of the telemetry a setpoint answers"},
+            "param_changes": self.pserver.changes if self.pserver else [],
+            "param_refused": self.pserver.refused if self.pserver else [],
             "messages": {"rx": s.rx, "tx": s.tx, "bad": s.bad, "foreign_datagrams": s.foreign,
                          "unsigned_rejected": getattr(s, "unsigned_rejected", 0), **self.tel.counts},
         }

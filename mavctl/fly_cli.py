@@ -169,6 +169,11 @@ def _flight_args(p: argparse.ArgumentParser, demo: bool = False) -> None:
     p.add_argument("--silent-wait", type=seconds(MAX_WAIT_S), default=10.0,
                    help="after a failure in the air: s of silence from the vehicle before giving up commanding Land")
     p.add_argument("--force", action="store_true", help="write into an --out that already holds a flight")
+    p.add_argument("--param-link", default=None, metavar="CONNECT",
+                   help="serve the client's gains over MAVLink there (udpin:0.0.0.0:14560): live tuning "
+                        "from a ground station")
+    p.add_argument("--save-params", default=None, metavar="FILE",
+                   help="write the final values as a params file that extends the one flown")
     p.add_argument("--kick", type=seconds(60.0), default=0.25,
                    help="s without an answer before the last setpoint is sent again (a lockstep vehicle waits for it)")
     p.add_argument("--prestream", type=seconds(MAX_PRESTREAM_S, allow_zero=True), default=1.0,
@@ -193,6 +198,7 @@ def _config(args, connect: str, seed=None):
         timeout_s=getattr(args, "timeout", 10.0), target=getattr(args, "target", None),
         link_timeout_s=args.link_timeout, prestream_s=args.prestream, settle_s=args.settle,
         silent_wait_s=args.silent_wait, force=args.force, kick_s=args.kick,
+        param_link=args.param_link, save_params=args.save_params,
         seed=seed, report=not args.no_report, signing_key=args.signing_key)
 
 

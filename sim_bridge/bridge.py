@@ -35,6 +35,8 @@ import time
 
 
 from . import streams as S
+from mavctl.mavlink.codec import ftp_reply  # one reply for both sides
+
 from .clock import Clock
 from .params import MAV_PARAM_TYPE_INT32, ParamRefused, ParamTable
 from .vehicle import (ACCEPTED, CMD_NAV_LAND, CMD_NAV_TAKEOFF, DENIED, FAILED, SEV_NOTICE, SEV_WARNING, TM_THRUST,
@@ -54,10 +56,6 @@ QUANTUM_MAX_US = 100_000     # lockstep: one tick runs at most this long, whatev
 SAY_EVERY_US = 5_000_000     # a STATUSTEXT of one key at most this often (vehicle time)
 # COMMAND_INT frames whose z is above home rather than AMSL (MAV_FRAME_GLOBAL_RELATIVE_ALT[_INT])
 FRAMES_RELATIVE_ALT = (3, 6)
-# MAVLink FTP (opcodes and errors of the FTP microservice)
-FTP_ACK, FTP_NAK = 128, 129
-FTP_TERMINATE, FTP_RESET = 1, 2
-FTP_ERR_FAIL, FTP_ERR_INVALID_SESSION, FTP_ERR_NOT_FOUND = 1, 4, 10
 
 
 def for_me(target_system: int, target_component: int) -> bool:
@@ -77,25 +75,6 @@ def command_params(msg, home_alt_amsl: float) -> list[float]:
     if msg.command in (CMD_NAV_TAKEOFF, CMD_NAV_LAND) and msg.frame in FRAMES_RELATIVE_ALT:
         z += home_alt_amsl
     return [float(msg.param1), float(msg.param2), float(msg.param3), float(msg.param4), x, y, z]
-
-
-def ftp_reply(payload) -> list[int] | None:
-    """The reply to a MAVLink FTP request: every file is missing."""
-    p = list(payload)
-    if len(p) < 12:
-        return None
-    seq = (p[0] | p[1] << 8) + 1
-    session, opcode = p[2], p[3]
-    if opcode in (FTP_TERMINATE, FTP_RESET):
-        op, data = FTP_ACK, []
-    elif opcode in (5, 15):               # ReadFile / BurstReadFile: no session was ever opened
-        op, data = FTP_NAK, [FTP_ERR_INVALID_SESSION]
-    elif opcode in (3, 4, 6, 11, 14):      # list, open, create, open write-only, CRC: not found
-        op, data = FTP_NAK, [FTP_ERR_NOT_FOUND]
-    else:
-        op, data = FTP_NAK, [FTP_ERR_FAIL]
-    out = [seq & 0xFF, seq >> 8 & 0xFF, session, op, len(data), opcode, 0, 0, 0, 0, 0, 0] + data
-    return out + [0] * (251 - len(out))
 
 
 def decode_param_value(value: float, param_type: int) -> float:

@@ -279,3 +279,29 @@ def reset_parser(parser) -> None:
     parser.buf_index = 0
     parser.expected_length = mav.HEADER_LEN_V1 + 2
     parser.have_prefix_error = False
+
+
+# MAVLink FTP (opcodes and errors of the FTP microservice): every file is missing,
+# so a ground station falls back to the PARAM protocol at once
+FTP_ACK, FTP_NAK = 128, 129
+FTP_TERMINATE, FTP_RESET = 1, 2
+FTP_ERR_FAIL, FTP_ERR_INVALID_SESSION, FTP_ERR_NOT_FOUND = 1, 4, 10
+
+
+def ftp_reply(payload) -> list[int] | None:
+    """The reply to a MAVLink FTP request: every file is missing."""
+    p = list(payload)
+    if len(p) < 12:
+        return None
+    seq = (p[0] | p[1] << 8) + 1
+    session, opcode = p[2], p[3]
+    if opcode in (FTP_TERMINATE, FTP_RESET):
+        op, data = FTP_ACK, []
+    elif opcode in (5, 15):               # ReadFile / BurstReadFile: no session was ever opened
+        op, data = FTP_NAK, [FTP_ERR_INVALID_SESSION]
+    elif opcode in (3, 4, 6, 11, 14):      # list, open, create, open write-only, CRC: not found
+        op, data = FTP_NAK, [FTP_ERR_NOT_FOUND]
+    else:
+        op, data = FTP_NAK, [FTP_ERR_FAIL]
+    out = [seq & 0xFF, seq >> 8 & 0xFF, session, op, len(data), opcode, 0, 0, 0, 0, 0, 0] + data
+    return out + [0] * (251 - len(out))
