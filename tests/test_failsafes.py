@@ -280,7 +280,6 @@ def test_a_second_ctrl_c_lands_at_once_and_the_logs_are_written(tmp_path):
         p = _fly(rig.connect, tmp_path / "fly", duration="60")
         _wait_line(p, "flying infinity")
         p.send_signal(signal.SIGINT)
-        time.sleep(0.2)
         p.send_signal(signal.SIGINT)
         out, _ = p.communicate(timeout=120)
     finally:
@@ -288,7 +287,10 @@ def test_a_second_ctrl_c_lands_at_once_and_the_logs_are_written(tmp_path):
     ended = re.search(r"flight ended: (.*)", out).group(1)
     TABLE.append(("two Ctrl-C mid-flight", ended[:60], f"exit {p.returncode}", ""))
     assert p.returncode == 1 and ended.startswith("interrupted")
-    assert "Land (second signal)" in ended and "landed" in ended and "disarmed" in ended
+    # not abandoned in Hold (the landed project's finding): Land, at once if the
+    # second signal came before the Hold's second was over, and down to disarmed
+    assert "asked for Land" in ended and "landed" in ended and "disarmed" in ended
+    assert "second signal" in ended or ended.index("Hold") < ended.index("Land")
     info = json.loads((tmp_path / "fly" / "flight.json").read_text())
     assert info["ending"]["reason"] == "interrupted"
 

@@ -386,8 +386,10 @@ def test_signed_flight_under_attack_flies_normally(keys, tmp_path):
     e = res.ending
     assert e.reason == "completed" and res.exit_code == 0, e
     s = flight.session
-    assert s.unsigned_rejected == n_client_forged and s.unsigned_heartbeats == {(1, 1): 50}
-    assert s.signing_rejects == {"unsigned": 300, "badsig": 300, "replay": 0}
+    # the client talks to the vehicle's address alone: the forgeries, sent from another
+    # address, are dropped before any signature is checked (counted as foreign)
+    # (those that arrive while it flies: the lockstep flight may end before the flood does)
+    assert 0 < s.foreign <= len(to_client) and s.unsigned_rejected == 0 and s.unsigned_heartbeats == {}
     c = summary_counts(sim_log.read_text())
     assert (c["unsigned"], c["badsig"], c["replay"]) == (3 * PER_KIND, 3 * PER_KIND, 0), c["line"]
     assert set(c["bad"].values()) == {0} and not c["armed"] and "AUTO.LAND" in c["line"]
@@ -413,8 +415,8 @@ def test_signed_flight_under_attack_flies_normally(keys, tmp_path):
         ("to the vehicle: unsigned arm/disarm, mode, setpoint", 3 * PER_KIND, f"ignored (counted {c['unsigned']})"),
         ("to the vehicle: wrongly signed, same kinds", 3 * PER_KIND, f"ignored (counted {c['badsig']})"),
         ("to the client: unsigned / wrongly signed ACK DENIED, STATUSTEXT, ATTITUDE", n_client_forged,
-         f"dropped (counted {s.unsigned_rejected})"),
-        ("to the client: unsigned HEARTBEAT 'disarmed, Land'", 50, "discovery only: state not taken"),
+         f"dropped: not from the vehicle's address (counted {s.foreign} with the heartbeats)"),
+        ("to the client: unsigned HEARTBEAT 'disarmed, Land'", 50, "dropped: not from the vehicle's address"),
         ("the flight", "", f"{e.reason}; vehicle {path}; {c['ticks']} ticks, client sent {ticks} setpoints"),
     ])
 
