@@ -117,3 +117,29 @@ def test_outer_loop_crosses_a_stall_without_losing_its_clock():
     assert ol.add_position_sample(2.9, [0.0, 0.0, 1.0])
     out = ol.update(3.02, ref, (0.0, 0.0, 0.0), np.zeros(3))
     assert np.all(np.isfinite(out.attitude_sp)) and math.isfinite(out.thrust_n)
+
+
+def test_the_current_velocity_gain_and_bias_estimate_remove_a_constant_velocity_bias():
+    """Departure of eq. 18 (kv, kb): a vehicle at rest whose published velocity
+    is off by b, positions 0.5 s late at 10 Hz: b_hat -> b and p_hat -> p."""
+    from mavctl.control.observers import DelayObserver
+    b = np.array([0.03, -0.02, 0.01])
+    obs = DelayObserver([1.0] * 3, [0.25] * 3, np.zeros(3), np.array([0, 0, 9.8]), 2.0, kv=15.0, kb=0.35)
+    obs.reset(0.0, np.zeros(3))
+    dt = 0.01
+    for k in range(6000):
+        t = k * dt
+        if k % 10 == 0 and t >= 0.5:
+            obs.add_sample(t - 0.5, np.zeros(3))             # the truth: at rest at the origin
+        st = obs.update(dt, np.array([0, 0, 9.8]), np.zeros(3), v_meas=b)
+    assert np.allclose(obs.bias, b, atol=1e-4)
+    assert np.all(np.abs(st.pos) < 1e-3) and np.all(np.abs(st.vel) < 1e-3)
+    # without kb the same bias leaves the estimate off by about b / k1
+    obs = DelayObserver([1.0] * 3, [0.25] * 3, np.zeros(3), np.array([0, 0, 9.8]), 2.0, kv=15.0, kb=0.0)
+    obs.reset(0.0, np.zeros(3))
+    for k in range(6000):
+        t = k * dt
+        if k % 10 == 0 and t >= 0.5:
+            obs.add_sample(t - 0.5, np.zeros(3))
+        st = obs.update(dt, np.array([0, 0, 9.8]), np.zeros(3), v_meas=b)
+    assert np.allclose(st.pos, b / (1.0 + 0.25 / 15.0), rtol=0.05)

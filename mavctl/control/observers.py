@@ -100,7 +100,8 @@ class DelayObserver:
 
     Departure (kv > 0): where the vehicle publishes its current velocity v_m
     (an estimator's output), the second row also gets kv (v_m - v_hat).  That
-    innovation is not delayed, so it costs no delay margin; it makes v_hat
+    innovation is not delayed (it widens eq. 18's delay margin: delay_margin_s
+    with kv); it makes v_hat
     follow the measured velocity at bandwidth kv instead of relying on
     d_hat being exact: with velocity noise 0.05 m/s, eq. 8 can only be run at
     a low L, and its lag error over k2 = kn^2 was 0.08-0.12 m of position error
