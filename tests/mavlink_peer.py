@@ -86,3 +86,29 @@ class Peer(threading.Thread):
         self.stop_flag.set()
         self.join(2)
         self.conn.close()
+
+
+class Lines:
+    """The lines a child process prints, read in a thread; wait() for one."""
+
+    def __init__(self, stream):
+        import queue
+        self.q, self.all = queue.Queue(), []
+        threading.Thread(target=self._pump, args=(stream,), daemon=True).start()
+
+    def _pump(self, stream):
+        for line in stream:
+            self.q.put(line)
+
+    def wait(self, needle: str, timeout: float = 20.0) -> str:
+        import queue
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            try:
+                line = self.q.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            self.all.append(line)
+            if needle in line:
+                return line
+        raise AssertionError(f"never printed {needle!r}; got:\n{''.join(self.all[-30:])}")

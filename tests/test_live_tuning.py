@@ -9,11 +9,9 @@ from __future__ import annotations
 import csv
 import json
 import os
-import queue
 import shutil
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -23,28 +21,12 @@ import pytest
 from mavctl import paramdecl, params as P
 from mavctl.mavlink.simulator import free_udp_port, start as start_sim
 
+from mavlink_peer import Lines
+
 pytestmark = [pytest.mark.network, pytest.mark.slow]
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = str(ROOT / "params" / "paper.toml")
 MAVPROXY = shutil.which("mavproxy.py") or os.path.join(os.path.dirname(sys.executable), "mavproxy.py")
-
-
-class Lines:
-    def __init__(self, stream):
-        self.q, self.all = queue.Queue(), []
-        threading.Thread(target=lambda: [self.q.put(x) for x in stream], daemon=True).start()
-
-    def wait(self, needle: str, timeout: float = 30.0) -> str:
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            try:
-                line = self.q.get(timeout=0.2)
-            except queue.Empty:
-                continue
-            self.all.append(line)
-            if needle in line:
-                return line
-        raise AssertionError(f"never saw {needle!r}:\n{''.join(self.all[-30:])}")
 
 
 def _show(mp, out, name) -> float:

@@ -3,16 +3,15 @@
 (after its MAVLink FTP request was refused with a NAK)."""
 
 import os
-import queue
 import shutil
 import subprocess
 import sys
-import threading
 import time
 
 import pytest
 
 from sim_bridge.params import ParamTable
+from mavlink_peer import Lines
 from sim_bridge.peer import Peer
 
 pytestmark = pytest.mark.network
@@ -20,29 +19,6 @@ ROOT = os.path.join(os.path.dirname(__file__), "..")
 MAVPROXY = shutil.which("mavproxy.py") or os.path.join(os.path.dirname(sys.executable), "mavproxy.py")
 if not os.path.exists(MAVPROXY):
     pytest.skip("MAVProxy is not installed", allow_module_level=True)
-
-
-class Lines:
-    def __init__(self, stream):
-        self.q = queue.Queue()
-        self.all = []
-        threading.Thread(target=self._pump, args=(stream,), daemon=True).start()
-
-    def _pump(self, stream):
-        for line in stream:
-            self.q.put(line)
-
-    def wait(self, needle: str, timeout: float = 20.0) -> str:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            try:
-                line = self.q.get(timeout=0.2)
-            except queue.Empty:
-                continue
-            self.all.append(line)
-            if needle in line:
-                return line
-        raise AssertionError(f"MAVProxy never printed {needle!r}; got:\n{''.join(self.all[-30:])}")
 
 
 def test_mavproxy_shows_mode_reads_and_sets_a_parameter(tmp_path):
