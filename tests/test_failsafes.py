@@ -81,6 +81,8 @@ def _settled_error(out: Path) -> float:
         return float("nan")
     t = log["t"]
     m = t >= 5.0
+    if not m.any():                            # ended before it settled
+        return float("nan")
     return max(float(abs(log[a][m] - log[a + "_ref"][m]).max()) for a in "xyz")
 
 
