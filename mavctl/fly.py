@@ -817,7 +817,7 @@ class Flight:
             "param_changes": self.pserver.changes if self.pserver else [],
             "param_refused": self.pserver.refused if self.pserver else [],
             "messages": {"rx": s.rx, "tx": s.tx, "bad": s.bad, "foreign_datagrams": s.foreign,
-                         "unsigned_rejected": getattr(s, "unsigned_rejected", 0), **self.tel.counts},
+                         "unsigned_rejected": s.unsigned_rejected, **self.tel.counts},
         }
         if res is None:
             info["ending"]["reason"] = info["ending"]["reason"] or "in flight (or killed)"

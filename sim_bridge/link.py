@@ -115,9 +115,6 @@ def addressed_to_us(msg) -> bool:
         getattr(msg, "target_component", 0) in (0, COMPONENT_ID)
 
 
-_reset = reset_parser
-
-
 def parse_datagram(parser, data: bytes) -> tuple[list, str | None]:
     """The messages of one datagram, parsed on its own: nothing of it is left
     in the parser for the next one.  Returns (messages, None) for a datagram
@@ -125,7 +122,7 @@ def parse_datagram(parser, data: bytes) -> tuple[list, str | None]:
     messages in it, why it is bad).  An unknown message id is bad: its
     checksum cannot be checked (PX4's parser refuses it on the checksum)."""
     msgs, why = [], None
-    _reset(parser)
+    reset_parser(parser)
     parser.buf.extend(data)
     try:
         while parser.buf_len() > 0:
@@ -142,7 +139,7 @@ def parse_datagram(parser, data: bytes) -> tuple[list, str | None]:
     except Exception as e:          # pymavlink raises more than MAVError on some garbage
         why = why or f"unparsable ({type(e).__name__})"
     finally:
-        _reset(parser)
+        reset_parser(parser)
     if not data:
         why = "empty datagram"
     return msgs, why

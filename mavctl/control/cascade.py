@@ -94,9 +94,14 @@ class ThrustHistory:
         return self._h[0][1]
 
     def mean_after(self, t: float) -> float:
-        """Mean of the thrusts committed after t (the newest if none)."""
-        vals = [th for tc, th in self._h if tc > t + 1e-9]
-        return sum(vals) / len(vals) if vals else self._h[-1][1]
+        """Mean of the thrusts committed after t (the newest if none).  From the
+        newest back: a lead is a few steps of the history's 512."""
+        total, n = 0.0, 0
+        for tc, th in reversed(self._h):
+            if tc <= t + 1e-9:
+                break
+            total, n = total + th, n + 1
+        return total / n if n else self._h[-1][1]
 
 
 def predict(pos, vel, accel, lead_s: float):
