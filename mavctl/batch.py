@@ -421,14 +421,15 @@ class BatchDelayObserver:
     as much of it as its own DelayObserver would hold."""
 
     def __init__(self, k1, k2, drag_over_mass, gravity_vec, history_s, kv, kb, n_records: int,
-                 max_rate_hz: float = 1000.0):
+                 max_rate_hz: float = 1000.0, compensate=None):
         self.k1, self.k2, self.c, self.g = k1, k2, drag_over_mass, gravity_vec
         self.kv, self.kb = kv, kb
+        N = len(history_s)
+        self.compensate = np.zeros(N, dtype=bool) if compensate is None else np.asarray(compensate, dtype=bool)
         self.history_s = np.asarray(history_s, float)
         self.n_hist = np.array([int(math.ceil(h * max_rate_hz)) + 8 for h in self.history_s])
-        N = len(self.history_s)
         self.ring = int(min(self.n_hist.max(), n_records))
-        self._p = np.zeros((self.ring, 3, N))
+        self._p = np.zeros((self.ring, 9, N))     # p_hat, C, integral of b_hat (DelayObserver._p)
         self._times = np.empty(n_records)
         self._R = 0
         self._cols = np.arange(N)
@@ -443,6 +444,8 @@ class BatchDelayObserver:
         self.pos = np.array(pos, dtype=float)
         self.vel = np.array(vel, dtype=float)
         self.bias = np.zeros_like(self.pos)
+        self.corr = np.zeros_like(self.pos)
+        self.bias_int = np.zeros_like(self.pos)
         self._R = 0
         self.has_y[:] = False
         self.y_t[:] = -np.inf
@@ -450,7 +453,8 @@ class BatchDelayObserver:
 
     def _record(self) -> None:
         self._times[self._R] = self.t
-        self._p[self._R % self.ring] = self.pos
+        slot = self._p[self._R % self.ring]
+        slot[:3], slot[3:6], slot[6:] = self.pos, self.corr, self.bias_int
         self._R += 1
 
     def add_samples(self, vs, t_samples, pos) -> None:
@@ -464,8 +468,8 @@ class BatchDelayObserver:
         self.has_y[vs] = True
 
     def _estimate_at(self, tq):
-        """DelayObserver.estimate_at for every vehicle (tq (N,)); returns
-        (positions (3, N), valid (N,))."""
+        """DelayObserver._record_at for every vehicle (tq (N,)); returns
+        (records (9, N), valid (N,))."""
         R = self._R
         T = self._times[:R]
         lo = np.maximum(0, R - self.n_hist)
@@ -488,14 +492,19 @@ class BatchDelayObserver:
 
     def update(self, dt: float, u_prev, d_hat, v_meas):
         check_dt(dt)
-        p_then, valid = self._estimate_at(self.y_t)
-        innov = np.where(valid, self.y - p_then, 0.0)
+        then, valid = self._estimate_at(self.y_t)
+        innov = np.where(valid, self.y - then[:3], 0.0)
         sigma = np.where(valid, self.t - self.y_t, np.nan)
+        # departure: the innovation carried to the present (DelayObserver)
+        carried = innov - (self.corr - then[3:6]) + (self.bias_int - then[6:]) - self.bias * np.where(valid, sigma, 0.0)
+        corr = np.where(self.compensate & valid, carried, innov)
         chi = u_prev - self.g - self.c * self.vel                       # eq. 6 model
-        pos_dot = self.vel + self.k1 * innov                            # eq. 18, first row
-        vel_dot = chi + self.k2 * innov + d_hat                         # eq. 18, second row
+        pos_dot = self.vel + self.k1 * corr                             # eq. 18, first row
+        vel_dot = chi + self.k2 * corr + d_hat                          # eq. 18, second row
         vel_dot = vel_dot + self.kv * (v_meas - self.bias - self.vel)   # departure: current velocity
-        self.bias = self.bias - dt * self.kb * innov
+        self.bias = self.bias - dt * self.kb * corr
+        self.corr = self.corr + dt * self.k1 * corr
+        self.bias_int = self.bias_int + dt * self.bias
         self.pos = self.pos + dt * pos_dot
         self.vel = self.vel + dt * vel_dot
         self.t += dt
@@ -699,7 +708,8 @@ def fly_batch(params_list, seeds, controller: str = "c4", trajectory: str | Refe
     lpf_w = _col([c.pos_dob_lpf for c in cfgs])
     obs = BatchDelayObserver(_axes([c.delay_k1 for c in cfgs]), _axes([c.delay_k2 for c in cfgs]), c_lin, gvec,
                              _col([c.delay_history_s for c in cfgs]), _axes([c.delay_kv for c in cfgs]),
-                             _axes([c.delay_kb for c in cfgs]), n_records)
+                             _axes([c.delay_kb for c in cfgs]), n_records,
+                             compensate=[c.delay_compensate for c in cfgs])
     I = _axes([v.inertia_kg_m2 for v in vehicles])
     arm = _col([v.arm_m for v in vehicles])
     drag_rot = _axes([v.drag_rot for v in vehicles])

@@ -136,6 +136,9 @@ FILE_DECLS: tuple[Spec, ...] = (
          desc="gain on the current-velocity innovation (0: eq. 18 as printed; a departure)"),
     Spec("delay_observer.kb", "DOBS_KB", "1/s", "vec3", lo=0.0, hi=10.0, default=0.0,
          desc="gain of the velocity-bias estimate from the delayed innovation (0: none)"),
+    Spec("delay_observer.compensate", "DOBS_COMP", "", "bool", default=False,
+         desc="carry the delayed innovation to the present with the observer's own corrections "
+              "(needs kv > 0; a departure, observers.DelayObserver)"),
     Spec("delay_observer.max_delay", "DOBS_DLY_MAX", "s", "float", **NONNEG, hi=60.0,
          desc="largest measurement age the observer must handle (nabla of eq. 16)"),
     # inner loop: eq. 28-31
@@ -479,6 +482,20 @@ def _delay_observer(f):
             return
     sigma_max = oldest_sample(f)
     kv = np.asarray(f["delay_observer.kv"]) * np.ones(3)
+    if f["delay_observer.compensate"]:
+        kb = np.asarray(f["delay_observer.kb"]) * np.ones(3)
+        for axis, a, v, b in zip("xyz", k1, kv, kb):
+            if v <= 0.0:
+                yield ("delay_observer.compensate", f"needs the current velocity (kv > 0), kv on {axis} is 0", True)
+                return
+            # the compensated error dynamics s^2 + (k1 - kb sigma) s + kb (observers.DelayObserver)
+            if a <= b * sigma_max:
+                yield ("delay_observer.kb", f"the compensated observer is unstable on {axis} for delays up to "
+                       f"{sigma_max:.3f} s (max_delay + one GPS period + the link's round trip): "
+                       f"k1 = {a:g} must exceed kb times that delay; lower kb below {a / sigma_max:.3f}",
+                       float(b))
+                return
+        return
     for axis, a, b, v in zip("xyz", k1, k2, kv):
         margin = delay_margin_s(a, b, v)
         if margin <= sigma_max:
@@ -553,9 +570,11 @@ RULES: tuple[Rule, ...] = (
     Rule(("attitude.p", "attitude.q"), "attitude.p and attitude.q are positive odd integers with p < q (eq. 30)",
          _pq),
     Rule(("delay_observer.kn", "delay_observer.k1", "delay_observer.k2", "delay_observer.kv",
+          "delay_observer.kb", "delay_observer.compensate",
           "delay_observer.max_delay", "sensors.gps_rate", "link.latency", "link.jitter"),
          "delay_observer: kn, or k1 and k2 (not both); k1 > 0 and k2 > 0 (eq. 20); eq. 18's delay margin "
-         "(observers.delay_margin_s) above max_delay + one GPS period + the link's round trip",
+         "(observers.delay_margin_s) above max_delay + one GPS period + the link's round trip; "
+         "compensate: kv > 0 and k1 > kb times that delay",
          _delay_observer),
     Rule(("position_dob.L", "scenario.control_rate"),
          "position_dob.L times the control period below 2 (eq. 8 stepped by Euler)", _euler_step("position_dob.L")),

@@ -143,3 +143,38 @@ def test_the_current_velocity_gain_and_bias_estimate_remove_a_constant_velocity_
             obs.add_sample(t - 0.5, np.zeros(3))
         st = obs.update(dt, np.array([0, 0, 9.8]), np.zeros(3), v_meas=b)
     assert np.allclose(st.pos, b / (1.0 + 0.25 / 15.0), rtol=0.05)
+
+
+def _biased_at_rest(sigma: float, compensate: bool, k1=2.0, kb=1.0, T=30.0):
+    """A vehicle at rest whose published velocity is off by b; positions
+    sigma late at 100 Hz.  Returns max(|p_hat|, |b_hat - b|) per step."""
+    b = np.array([0.03, -0.02, 0.01])
+    obs = DelayObserver([k1] * 3, [k1 * k1 / 4] * 3, np.zeros(3), np.array([0, 0, 9.8]), sigma + 1.0,
+                        kv=15.0, kb=kb, compensate=compensate)
+    obs.reset(0.0, np.zeros(3))
+    dt, errs = 0.01, []
+    for k in range(int(T / dt)):
+        if k * dt >= sigma:
+            obs.add_sample(k * dt - sigma, np.zeros(3))
+        st = obs.update(dt, np.array([0, 0, 9.8]), np.zeros(3), v_meas=b)
+        errs.append(max(np.abs(st.pos).max(), np.abs(obs.bias - b).max()))
+    return np.array(errs)
+
+
+@pytest.mark.parametrize("sigma", [0.5, 1.0])
+def test_the_compensated_innovation_decays_as_its_characteristic_polynomial_says(sigma):
+    """Departure (compensate): e' = -b~ - k1 i~, b~' = kb i~, i~ = e + b~ sigma,
+    i.e. s^2 + (k1 - kb sigma) s + kb.  k1 = 2, kb = 1: the slowest root has
+    real part -0.75 at sigma = 0.5 s and -0.5 at 1 s (the fast kv loop makes it
+    a little slower)."""
+    e = _biased_at_rest(sigma, True)
+    rate = math.log(e[2500] / e[1000]) / 15.0
+    slowest = max(np.roots([1.0, 2.0 - sigma, 1.0]).real)
+    assert rate == pytest.approx(slowest, rel=0.15)
+
+
+def test_the_compensated_innovation_is_stable_below_k1_over_kb_where_eq_18_is_not():
+    assert delay_margin_s(2.0, 1.0, 15.0) < 1.0            # eq. 18 with these gains: margin 0.76 s
+    assert _biased_at_rest(1.0, False)[-1] > 1.0           # ... so a 1 s delay diverges
+    assert _biased_at_rest(1.5, True)[-1] < 1e-4           # compensated: stable up to k1 / kb = 2 s
+    assert _biased_at_rest(2.5, True)[-1] > 1.0            # and unstable beyond it

@@ -44,6 +44,7 @@ class ControllerConfig:
     pos_dob_lpf: float = 0.0          # rad/s, low-pass on eq. 8's estimate (0: none)
     delay_kv: np.ndarray | float = 0.0   # 1/s, current-velocity gain of the delay observer (0: eq. 18)
     delay_kb: np.ndarray | float = 0.0   # 1/s, its velocity-bias gain
+    delay_compensate: bool = False       # innovation carried to the present (observers.DelayObserver)
 
 
 @dataclass(frozen=True)
@@ -152,7 +153,8 @@ class OuterLoop:
         self.dob = DisturbanceObserver(cfg.pos_dob_L)
         self.d_lpf = LowPass(cfg.pos_dob_lpf)
         self.obs = DelayObserver(cfg.delay_k1, cfg.delay_k2, self.c, self.gvec,
-                                 cfg.delay_history_s, kv=cfg.delay_kv, kb=cfg.delay_kb)
+                                 cfg.delay_history_s, kv=cfg.delay_kv, kb=cfg.delay_kb,
+                                 compensate=cfg.delay_compensate)
         self.t = None
         self.raw_pos = None
         self.samples = 0

@@ -110,10 +110,29 @@ class DelayObserver:
     v_hat off by b and p_hat off by about b/k1; with kb > 0 the delayed
     position innovation estimates it (b_hat' = -kb innovation) and kv acts on
     v_m - b_hat.
+
+    Departure (compensate = True, needs kv > 0): eq. 18 applies the same
+    delayed innovation for as long as the sample is the newest, on top of the
+    corrections it has already caused since t - sigma; that is what limits
+    k1, k2 and kb to the delay margin.  With compensate, the innovation is
+    first carried to the present with the observer's own corrections since
+    the sample was taken:
+
+        i~ = (y(t-s) - p_hat(t-s)) - (C(t) - C(t-s)) + int_{t-s}^{t} (b_hat(r) - b_hat(t)) dr
+
+    where C is the integral of the k1 corrections and the last term is what
+    the present bias estimate says the velocity was off by since (v_hat
+    follows v_m - b_hat).  i~ estimates p - p_hat *now*, so eq. 18 acts on a
+    current error: with b the bias error, e' = -b~ - k1 i~, b~' = kb i~,
+    i~ = e + b~ s, which is stable for every delay s < k1 / kb (the
+    characteristic polynomial is s^2 + (k1 - kb s) s + kb; test_observers).
+    In sitl.toml it let kn go from 0.5 to 1 and kb from 0.35 to 1 (README,
+    "The realistic world").
     """
 
     def __init__(self, k1, k2, drag_over_mass, gravity_vec, history_s: float,
-                 max_rate_hz: float = 1000.0, kv=0.0, kb=0.0):
+                 max_rate_hz: float = 1000.0, kv=0.0, kb=0.0, compensate: bool = False):
+        self.compensate = bool(compensate)
         self.kv = np.asarray(kv, dtype=float) * np.ones(3)
         self.kb = np.asarray(kb, dtype=float) * np.ones(3)
         self.bias = np.zeros(3)      # estimate of the measured velocity's bias (m/s)
@@ -124,7 +143,7 @@ class DelayObserver:
         self.history_s = float(history_s)
         n = int(math.ceil(self.history_s * max_rate_hz)) + 8
         self._t = np.full(n, -np.inf)
-        self._p = np.zeros((n, 3))
+        self._p = np.zeros((n, 9))   # per record: p_hat, C (integral of k1 i), integral of b_hat
         self._head = 0           # next write slot; entries are in time order mod n
         self._count = 0
         self.pos = np.zeros(3)
@@ -134,6 +153,8 @@ class DelayObserver:
         self.rejected_old = 0    # samples older than the history
         self.superseded = 0      # samples arriving after a newer one
         self.innovation = np.zeros(3)
+        self._corr = np.zeros(3)     # C(t)
+        self._bias_int = np.zeros(3)  # integral of b_hat
 
     def reset(self, t: float, pos, vel=None) -> None:
         self.t = float(t)
@@ -145,17 +166,26 @@ class DelayObserver:
         self._y = None
         self.innovation = np.zeros(3)
         self.bias = np.zeros(3)
+        self._corr = np.zeros(3)
+        self._bias_int = np.zeros(3)
         self._record()
 
     def _record(self) -> None:
         self._t[self._head] = self.t
-        self._p[self._head] = self.pos
+        self._p[self._head, :3] = self.pos
+        self._p[self._head, 3:6] = self._corr
+        self._p[self._head, 6:] = self._bias_int
         self._head = (self._head + 1) % len(self._t)
         self._count = min(self._count + 1, len(self._t))
 
     def estimate_at(self, t_query: float) -> np.ndarray | None:
         """x_hat position at an earlier time, linearly interpolated from the
         history; None if t_query is older than the history or in the future."""
+        rec = self._record_at(t_query)
+        return None if rec is None else rec[:3]
+
+    def _record_at(self, t_query: float) -> np.ndarray | None:
+        """(p_hat, C, integral of b_hat) at t_query, interpolated."""
         n = len(self._t)
         if self._count == 0:
             return None
@@ -192,18 +222,26 @@ class DelayObserver:
         check_dt(dt)
         sigma = math.nan
         innov = np.zeros(3)
+        then = None
         if self._y is not None:
             ts, y = self._y
-            p_then = self.estimate_at(ts)
-            if p_then is not None:
-                innov = y - p_then              # y(t - s) - x_hat(t - s)
+            then = self._record_at(ts)
+            if then is not None:
+                innov = y - then[:3]            # y(t - s) - x_hat(t - s)
                 sigma = self.t - ts
+        corr = innov
+        if self.compensate and then is not None and self._y is not None:
+            # departure: the innovation carried to the present (class docstring)
+            corr = (innov - (self._corr - then[3:6])
+                    + (self._bias_int - then[6:]) - self.bias * sigma)
         chi = np.asarray(u_prev) - self.g - self.c * self.vel       # eq. 6 model
-        pos_dot = self.vel + self.k1 * innov                        # eq. 18, first row
-        vel_dot = chi + self.k2 * innov + np.asarray(d_hat)         # eq. 18, second row
+        pos_dot = self.vel + self.k1 * corr                         # eq. 18, first row
+        vel_dot = chi + self.k2 * corr + np.asarray(d_hat)          # eq. 18, second row
         if v_meas is not None:
             vel_dot = vel_dot + self.kv * (np.asarray(v_meas) - self.bias - self.vel)   # departure: current velocity
-            self.bias = self.bias - dt * self.kb * innov
+            self.bias = self.bias - dt * self.kb * corr
+        self._corr = self._corr + dt * self.k1 * corr
+        self._bias_int = self._bias_int + dt * self.bias
         self.pos = self.pos + dt * pos_dot
         self.vel = self.vel + dt * vel_dot
         self.t += dt

@@ -245,7 +245,7 @@ class Px4PositionLoop:
         self.gvec = np.array([0.0, 0.0, self.g])
         self.c = np.asarray(vehicle.drag_lin) / self.m
         self.obs = DelayObserver(cfg.delay_k1, cfg.delay_k2, self.c, self.gvec, cfg.delay_history_s,
-                                 kv=cfg.delay_kv, kb=cfg.delay_kb)
+                                 kv=cfg.delay_kv, kb=cfg.delay_kb, compensate=cfg.delay_compensate)
         self.t: float | None = None
         self.raw_pos: np.ndarray | None = None
         self.samples = 0
