@@ -123,6 +123,7 @@ class ControlStep:
         obs.k1, obs.k2 = np.asarray(cfg.delay_k1, dtype=float), np.asarray(cfg.delay_k2, dtype=float)
         obs.kv = np.asarray(cfg.delay_kv, dtype=float) * np.ones(3)
         obs.kb = np.asarray(cfg.delay_kb, dtype=float) * np.ones(3)
+        obs.compensate = bool(cfg.delay_compensate)
 
     def position_estimate(self) -> np.ndarray:
         return self.outer.obs.pos if self.kind.delay_observer else np.asarray(self.outer.raw_pos)

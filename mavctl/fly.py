@@ -41,7 +41,7 @@ from .mavlink.errors import ControllerFault, LinkLost, SessionError
 from .mavlink.session import Command, Session
 from .mavlink.tlog import TlogWriter
 from .params import Params, load as load_params
-from .telemetry import Telemetry, VelocityTrack
+from .telemetry import POSITION_SOURCES, Telemetry, VelocityTrack
 
 __all__ = ["Flight", "FlightConfig", "FlightConfigError", "FlightResult", "Phase", "SetpointKind",
            "VelocityTrack", "fly"]
@@ -105,6 +105,8 @@ class FlightConfig:
     signing_key: str | None = None        # file of a 32-byte MAVLink 2 signing key: sign everything we send
     param_link: str | None = None         # a link of its own where the client serves its PARAM table
     save_params: str | None = None        # write the final values as a params file extending the one flown
+    position_source: str = "local"        # where the late positions come from: telemetry.POSITION_SOURCES
+    param_timeout_s: float = 1.5          # wall: how long the vehicle has to answer a PARAM_REQUEST_READ
 
 
 @dataclass
@@ -243,7 +245,13 @@ class Flight:
         self.out = _out_dir(cfg.out, cfg.force) if cfg.out else None
         self._signing_key = read_signing_key(cfg.signing_key) if cfg.signing_key else None
         self._stop: str | None = None
-        self.tel = Telemetry(lambda: self.session.target)
+        if cfg.position_source not in POSITION_SOURCES:
+            raise FlightConfigError(f"--position-source {cfg.position_source!r}: use one of "
+                                    f"{', '.join(POSITION_SOURCES)}")
+        self.tel = Telemetry(lambda: self.session.target, cfg.position_source)
+        self.gps_delay_ms: float | None = None   # gps_raw: the vehicle's EKF2_GPS_DELAY
+        self._sigma_fly: list = []               # sigma(t) the observer compensated, trajectory steps
+        self._sigma_true_fly: list = []          # the true delay of the sample in use (simulator), same steps
         self.ctl = ControlStep(self.params, kd, cfg.setpoint)
         self.guard = Guard.from_config(self.params.guard)
         self.logger: FlightLogger | None = None
@@ -332,6 +340,8 @@ class Flight:
             tgt = self.session.wait_heartbeat(self.cfg.timeout_s)    # NoHeartbeat: exit 2
             log.info("connected to system %d component %d (%s)", tgt[0], tgt[1],
                      self.session.state.status.mode_name)
+            if self.cfg.position_source == "gps_raw":
+                self._read_gps_delay()         # FlightConfigError: exit 2, before anything flies
             self._open_logs()                  # only now that the link is up
             if self.cfg.param_link:
                 from .param_server import ParamServer
@@ -391,6 +401,36 @@ class Flight:
                                   f"exceeds guard.max_error = {bound:g} m")
             log.warning("ending the flight: %s (%s)", self.ending.reason, self.ending.detail)
 
+    def _read_gps_delay(self) -> None:
+        """--position-source gps_raw: the vehicle's EKF2_GPS_DELAY (ms) over
+        the PARAM protocol (PARAM_REQUEST_READ by name, answered by
+        PARAM_VALUE); GPS_RAW_INT is stamped when the fix arrived, so the
+        fix's own time is the stamp minus it.  A vehicle that does not
+        answer has no such parameter: a FlightConfigError (exit 2)."""
+        s = self.session
+        name = "EKF2_GPS_DELAY"
+        for _ in range(3):
+            s.send(codec.param_request_read(*s.target, name))
+            t_end = s.wall() + self.cfg.param_timeout_s / 3
+            while s.wall() < t_end:
+                for m in s.recv(0.05):
+                    pid = m.param_id if m.get_type() == "PARAM_VALUE" else None
+                    if isinstance(pid, bytes):
+                        pid = pid.decode("ascii", "replace")
+                    if pid is not None and pid.rstrip("\x00") == name and \
+                            (m.get_srcSystem(), m.get_srcComponent()) == tuple(s.target):
+                        v = float(m.param_value)
+                        if not (math.isfinite(v) and 0.0 <= v <= 5000.0):
+                            raise FlightConfigError(f"--position-source gps_raw: the vehicle's {name} is {v:g} ms "
+                                                    f"(need 0..5000)")
+                        self.gps_delay_ms = v
+                        self.tel.gps_delay_s = v * 1e-3
+                        log.info("%s = %g ms: GPS_RAW_INT fixes are that old when stamped", name, v)
+                        return
+                s.service()
+        raise FlightConfigError(f"--position-source gps_raw: the vehicle has no parameter {name} "
+                                f"(no PARAM_VALUE within {self.cfg.param_timeout_s:g} s)")
+
     def _rates(self) -> None:
         """ATTITUDE and ODOMETRY at the control rate; streams the client does not
         use (ATTITUDE_QUATERNION, HIGHRES_IMU, GPS_RAW_INT: the same samples as
@@ -399,8 +439,16 @@ class Flight:
         needs them to advance), and the answers are checked before OFFBOARD."""
         s = self.session
         wanted = ((MSG_ATTITUDE, "ATTITUDE", 1e6 / self.cfg.rate_hz), (MSG_ODOMETRY, "ODOMETRY", 1e6 / self.cfg.rate_hz),
-                  (31, "ATTITUDE_QUATERNION", -1), (105, "HIGHRES_IMU", -1), (24, "GPS_RAW_INT", -1))
+                  (31, "ATTITUDE_QUATERNION", -1), (105, "HIGHRES_IMU", -1))
+        # the position message of the other sources off: one of them carries the late positions
+        src = self.cfg.position_source
+        if src != "gps_raw":
+            wanted += ((24, "GPS_RAW_INT", -1),)
+        if src != "local":
+            wanted += ((32, "LOCAL_POSITION_NED", -1),)
         self._rate_cmds = []
+        if src == "gps_raw":                  # the origin of the fixes' lat/lon, at once
+            self._rate_cmds.append(s.start_command(512, (242,), "REQUEST_MESSAGE HOME_POSITION"))
         for mid, name, interval_us in wanted:
             what = "off" if interval_us < 0 else f"{1e6 / interval_us:g} Hz"
             self._rate_cmds.append(s.start_command(511, (mid, interval_us), f"SET_MESSAGE_INTERVAL {name} {what}"))
@@ -680,6 +728,21 @@ class Flight:
         self.ending.final_mode = s.state.status.mode_name if s.state.status else ""
         log.info("flight loop done after %.1f s wall", time.monotonic() - wall_loop)
 
+    def position_report(self) -> dict:
+        """Where the late positions came from and the delay sigma(t) the
+        observer compensated over the trajectory (the age of the sample in
+        use at each step), beside the simulator's true delay of that sample."""
+        def st(a):
+            a = np.asarray(a, dtype=float)
+            a = a[np.isfinite(a)]
+            return ({"mean": float(a.mean()), "max": float(a.max()), "steps": int(a.size)} if a.size
+                    else {"mean": math.nan, "max": math.nan, "steps": 0})
+        src = self.cfg.position_source
+        return {"source": src, "message": POSITION_SOURCES[src],
+                "ekf2_gps_delay_ms": self.gps_delay_ms,
+                "samples": self.tel.counts["position_samples"],
+                "sigma_s": st(self._sigma_fly), "true_sigma_s": st(self._sigma_true_fly)}
+
     def _stop_reason(self):
         r = self._stop or "stopped"
         return ("interrupted" if "SIGINT" in r or "Ctrl-C" in r else
@@ -753,7 +816,10 @@ class Flight:
         st = self.session.state
         missing = []
         if self.tel.latest_sample is None:
-            missing.append("a position (LOCAL_POSITION_NED)")
+            what = POSITION_SOURCES[self.cfg.position_source].split(" (")[0]
+            if self.cfg.position_source == "gps_raw" and self.tel.home is None:
+                what += " and HOME_POSITION"
+            missing.append(f"a position ({what})")
         if st.sensors_present is not None and st.sensors_health is not None:
             bad = st.sensors_present & ~st.sensors_health & (1 | 2 | 32)   # gyro, accel, GPS
             if bad:
@@ -784,6 +850,9 @@ class Flight:
         ref = self.traj.at(t) if ph is Phase.FLY else (self._climb.at(tv) if ph is Phase.CLIMB else None)
         rp = (*ref.pos, ref.yaw) if ref is not None else (math.nan,) * 4
         gt_pos = g("GT_POS")
+        if ph is Phase.FLY and math.isfinite(sig):
+            self._sigma_fly.append(sig)
+            self._sigma_true_fly.append(ctl.sig_true)
         if ref is not None and t >= self.settle and all(math.isfinite(v) for v in gt_pos):
             self.true_settled_max = max(self.true_settled_max,
                                         float(np.max(np.abs(np.asarray(gt_pos) - ref.pos))))
@@ -814,6 +883,7 @@ class Flight:
                       "true_settled_max_m": self.true_settled_max},
             "lead": {"lead_s": self.tel.lead.lead_s, "samples": self.tel.lead.samples,
                      "about": "TIMESYNC tc1 - ts1 with ts1 the stamp of the telemetry a setpoint answers"},
+            "position_source": self.position_report(),
             "param_changes": self.pserver.changes if self.pserver else [],
             "param_refused": self.pserver.refused if self.pserver else [],
             "messages": {"rx": s.rx, "tx": s.tx, "bad": s.bad, "foreign_datagrams": s.foreign,

@@ -163,6 +163,12 @@ def _flight_args(p: argparse.ArgumentParser, demo: bool = False) -> None:
     p.add_argument("--duration", type=seconds(DAY_S), default=60.0, help="s of trajectory (at most 24 h)")
     p.add_argument("--rate", type=number(*RATE_HZ, "Hz"), default=100.0, help="control rate, Hz (1-1000)")
     p.add_argument("--setpoint", default="attitude", choices=("attitude", "torque"))
+    p.add_argument("--position-source", default="local", choices=("local", "gps_raw", "external"),
+                   help="where the late positions come from: local = LOCAL_POSITION_NED (sim-bridge's paper "
+                        "mode); gps_raw = GPS_RAW_INT, its stamp minus the vehicle's EKF2_GPS_DELAY (a real PX4, "
+                        "or sim-bridge --estimator px4, whose LOCAL_POSITION_NED is current); external = "
+                        "VISION_POSITION_ESTIMATE or a non-autopilot component's ODOMETRY on the vehicle's link, "
+                        "stamped in vehicle time (a motion-capture bridge)")
     p.add_argument("--no-delay-observer", action="store_true",
                    help="feed the raw delayed positions into the position law (baseline)")
     p.add_argument("--link-timeout", type=seconds(MAX_WAIT_S), default=3.0, help="s without heartbeat = link lost")
@@ -199,7 +205,8 @@ def _config(args, connect: str, seed=None):
         link_timeout_s=args.link_timeout, prestream_s=args.prestream, settle_s=args.settle,
         silent_wait_s=args.silent_wait, force=args.force, kick_s=args.kick,
         param_link=args.param_link, save_params=args.save_params,
-        seed=seed, report=not args.no_report, signing_key=args.signing_key)
+        seed=seed, report=not args.no_report, signing_key=args.signing_key,
+        position_source=args.position_source)
 
 
 def _logging(args) -> None:
@@ -253,6 +260,12 @@ def run_flight(cfg) -> int:
         rej = s.signing_rejects
         print(f"signing: on; ignored {s.unsigned_rejected} messages not signed with the key "
               f"({', '.join(f'{k} {n}' for k, n in rej.items())})")
+    ps = flight.position_report()
+    sg, tr = ps["sigma_s"], ps["true_sigma_s"]
+    print(f"position source: {ps['source']}, {ps['message']}"
+          + (f", EKF2_GPS_DELAY {ps['ekf2_gps_delay_ms']:g} ms" if ps["ekf2_gps_delay_ms"] is not None else "")
+          + f"; {ps['samples']} samples; delay compensated sigma mean {sg['mean']:.3f} s, max {sg['max']:.3f} s"
+          + (f" (true delay of the samples mean {tr['mean']:.3f} s, max {tr['max']:.3f} s)" if tr["steps"] else ""))
     lp = res.loop
     print(f"control loop: {lp['steps']} steps at {cfg.rate_hz:g} Hz, {lp['overruns']} overruns "
           f"({lp['overrun_pct']:.2f} %), late max {lp['late_s']['max'] * 1e3:.2f} ms, "

@@ -67,3 +67,20 @@ def body_to_euler_rates(roll: float, pitch: float, body) -> np.ndarray:
     cp = math.copysign(max(abs(cp), 1e-6), cp)
     tp = math.sin(pitch) / cp
     return np.array([p + (q * sr + r * cr) * tp, q * cr - r * sr, (q * sr + r * cr) / cp])
+
+
+EARTH_RADIUS_M = 6378137.0      # WGS-84 equatorial radius
+
+
+def geodetic_to_ned(lat_deg: float, lon_deg: float, alt_m: float,
+                    ref_lat_deg: float, ref_lon_deg: float, ref_alt_m: float) -> np.ndarray:
+    """Latitude, longitude (deg) and altitude (m, AMSL) -> north, east, down
+    (m) about a reference point, flat earth (an equirectangular projection
+    at the reference latitude: north = R dlat, east = R cos(lat0) dlon,
+    down = -(alt - alt0)).  Within a few km of the reference it differs
+    from PX4's azimuthal-equidistant map projection by far less than a GPS
+    fix's quantisation (1e-7 deg, about 1 cm); sim_bridge.streams projects
+    the same way, so its fixes come back exactly."""
+    north = math.radians(lat_deg - ref_lat_deg) * EARTH_RADIUS_M
+    east = math.radians(lon_deg - ref_lon_deg) * EARTH_RADIUS_M * math.cos(math.radians(ref_lat_deg))
+    return np.array([north, east, -(alt_m - ref_alt_m)])

@@ -200,6 +200,22 @@ FILE_DECLS: tuple[Spec, ...] = (
          desc="attitude noise std", vehicle="SIM_ATT_NOISE"),
     Spec("sensors.rate_noise", "SNS_RATE_NOISE", "rad/s", "float", lo=0.0, hi=5.0, default=0.0,
          desc="angular rate noise std", vehicle="SIM_RATE_NOISE"),
+    # where the delay lives (docs/link.md; the order of the choices is mavctl.sim.sensors.EstimatorKind)
+    Spec("sensors.estimator", "SNS_EST_MODE", "", "str", default="paper", choices=("paper", "px4"),
+         desc="paper = LOCAL_POSITION_NED carries the late samples (eq. 16); px4 = as PX4 publishes: "
+              "LOCAL_POSITION_NED / ODOMETRY the EKF's current estimate, GPS_RAW_INT the raw fixes, "
+              "EKF2_GPS_DELAY late, stamped on reception", vehicle="SIM_EST_MODE"),
+    Spec("sensors.gps_delay", "SNS_GPS_DELAY", "ms", "float", lo=0.0, hi=1000.0, default=110.0,
+         desc="px4 estimator: the receiver's latency, constant (PX4's EKF2_GPS_DELAY, default 110 ms)",
+         vehicle="EKF2_GPS_DELAY"),
+    Spec("sensors.est_pos_noise", "SNS_EST_PNOISE", "m", "float", lo=0.0, hi=5.0, default=0.01,
+         desc="px4 estimator: white noise std of the current position estimate", vehicle="SIM_EST_P_NOISE"),
+    Spec("sensors.est_pos_wander", "SNS_EST_P_WAND", "m", "float", lo=0.0, hi=10.0, default=0.1,
+         desc="px4 estimator: std of the estimate's slow wander (GPS-aided EKF)", vehicle="SIM_EST_P_WANDER"),
+    Spec("sensors.est_wander_tau", "SNS_EST_WAND_T", "s", "float", lo=0.1, hi=3600.0, default=20.0,
+         desc="px4 estimator: correlation time of that wander", vehicle="SIM_EST_WANDER_T"),
+    Spec("sensors.est_lag", "SNS_EST_LAG", "s", "float", lo=0.0, hi=0.1, default=0.0,
+         desc="px4 estimator: lag the output predictor leaves in the current estimate", vehicle="SIM_EST_LAG"),
     # link: the vehicle's MAVLink link, both directions (sim-bridge)
     Spec("link.latency", "LNK_LATENCY", "s", "float", lo=0.0, hi=1.0, default=0.0,
          desc="one-way latency of each direction", vehicle="SIM_LINK_LAT"),
@@ -216,6 +232,13 @@ FILE_DECLS: tuple[Spec, ...] = (
          desc="how long a bound must be exceeded before the guard acts"),
     Spec("guard.grace", "GRD_GRACE", "s", "float", lo=0.0, hi=60.0, default=0.0,
          desc="error bound not applied for this long after the climb starts"),
+    # home: where the simulated vehicle boots (its local origin and first home; PX4 SITL's default)
+    Spec("home.lat", "HOME_LAT", "deg", "float", lo=-89.0, hi=89.0, default=47.397742,
+         desc="latitude of the vehicle's first home and local origin (sim-bridge)"),
+    Spec("home.lon", "HOME_LON", "deg", "float", lo=-180.0, hi=180.0, default=8.545594,
+         desc="longitude of the vehicle's first home and local origin (sim-bridge)"),
+    Spec("home.alt", "HOME_ALT", "m", "float", lo=-1000.0, hi=9000.0, default=488.0,
+         desc="altitude (AMSL) of the vehicle's first home and local origin (sim-bridge)"),
 )
 
 # [plant]: the simulated vehicle's true constants, each as a value or as a
@@ -277,6 +300,31 @@ VEHICLE_DECLS: tuple[Spec, ...] = (
     vehicle_param("MC_YAWRATE_P", "float", 8.0, 0.0, 200.0, "1/s", "PX4 cascade: yaw rate P"),
     vehicle_param("MC_YAWRATE_I", "float", 1.0, 0.0, 200.0, "1/s^2", "PX4 cascade: yaw rate I"),
     vehicle_param("MC_YAWRATE_D", "float", 0.0, 0.0, 10.0, "", "PX4 cascade: yaw rate D"),
+    # navigator and manual modes (sim_bridge.navigator, sim_bridge.manual), PX4's names and defaults
+    # (src/modules/navigator/rtl_params.yaml, navigator_params.yaml; NAV_ACC_RAD as PX4's
+    # rc.mc_defaults sets it for a multicopter; mc_pos_control's MPC_*; commander's COM_RC_* / NAV_RCL_ACT)
+    vehicle_param("RTL_RETURN_ALT", "float", 60.0, 0.0, 1000.0, "m",
+                  "return mode: climb to this height above home first, unless higher"),
+    vehicle_param("RTL_DESCEND_ALT", "float", 30.0, 0.0, 1000.0, "m",
+                  "return mode: over home, descend to this height, wait RTL_LAND_DELAY, land"),
+    vehicle_param("RTL_LAND_DELAY", "float", 0.0, -1.0, 300.0, "s",
+                  "return mode: wait at RTL_DESCEND_ALT this long before landing (-1: hold there)"),
+    vehicle_param("MPC_XY_CRUISE", "float", 5.0, 0.5, 20.0, "m/s", "horizontal speed in the auto modes"),
+    vehicle_param("MPC_ACC_HOR", "float", 3.0, 0.5, 15.0, "m/s^2", "horizontal acceleration in the auto modes"),
+    vehicle_param("NAV_ACC_RAD", "float", 2.0, 0.05, 200.0, "m",
+                  "mission: horizontal acceptance radius of a waypoint without its own (param2)"),
+    vehicle_param("NAV_MC_ALT_RAD", "float", 0.8, 0.05, 200.0, "m", "mission: altitude acceptance radius"),
+    vehicle_param("MPC_VEL_MANUAL", "float", 10.0, 0.5, 20.0, "m/s", "position mode: speed at full stick"),
+    vehicle_param("MPC_MAN_TILT_MAX", "float", 35.0, 1.0, 85.0, "deg", "manual/altitude mode: tilt at full stick"),
+    vehicle_param("MPC_MAN_Y_MAX", "float", 150.0, 1.0, 400.0, "deg/s", "manual modes: yaw rate at full stick"),
+    vehicle_param("MPC_HOLD_DZ", "float", 0.1, 0.0, 1.0, "", "manual modes: stick deadzone (fraction of full)"),
+    vehicle_param("COM_RC_IN_MODE", "int", 3, 0, 4, "",
+                  "manual control source: 0 RC only (MANUAL_CONTROL ignored), 1 joystick only, 2 RC and "
+                  "joystick, 3 RC or joystick (first kept), 4 none"),
+    vehicle_param("COM_RC_LOSS_T", "float", 0.5, 0.0, 35.0, "s",
+                  "manual modes: MANUAL_CONTROL older than this is lost (NAV_RCL_ACT)"),
+    vehicle_param("NAV_RCL_ACT", "int", 2, 0, 6, "", "action on manual control loss: 1 hold, 2 return, 3 land",
+                  allowed=(1, 2, 3)),
 )
 
 # The declaration: every parameter, once.  A list, so that a program may
@@ -557,6 +605,12 @@ def _jitter(f):
         yield "link.jitter", f"must not exceed link.latency = {f['link.latency']:g} s", f["link.jitter"]
 
 
+def _gps_delay_within_observer(f):
+    if f["sensors.estimator"] == "px4" and f["sensors.gps_delay"] / 1000.0 > f["delay_observer.max_delay"]:
+        yield ("sensors.gps_delay", f"exceeds delay_observer.max_delay = {f['delay_observer.max_delay']} s "
+               "(px4 estimator: the raw fixes are that late)", f["sensors.gps_delay"])
+
+
 def _plant_value_or_scale(f):
     for key in PLANT_KEYS:
         if f.get(f"plant.{key}") is not None and f.get(f"plant.{key}_scale") is not None:
@@ -585,6 +639,8 @@ RULES: tuple[Rule, ...] = (
          order=("scenario.delay_min", "scenario.delay_max")),
     Rule(("scenario.delay_max", "delay_observer.max_delay"), "scenario.delay_max <= delay_observer.max_delay",
          _within_observer),
+    Rule(("sensors.estimator", "sensors.gps_delay", "delay_observer.max_delay"),
+         "px4 estimator: sensors.gps_delay (ms) / 1000 <= delay_observer.max_delay", _gps_delay_within_observer),
     Rule(_VEHICLE_KEYS, "the rotors lift the vehicle: 4 kT omega_max^2 > m g", _lift),
     Rule(("position.uz_min", "vehicle.gravity"), "position.uz_min below vehicle.gravity", _uz_min),
     Rule(("link.jitter", "link.latency"), "link.jitter <= link.latency", _jitter),

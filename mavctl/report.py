@@ -148,6 +148,16 @@ def _markdown(doc: dict, info: dict, figs) -> str:
                      f"({loop.get('overrun_pct', 0):.2f} %), lateness mean {loop['late_s']['mean'] * 1e3:.3f} ms "
                      f"max {loop['late_s']['max'] * 1e3:.3f} ms (vehicle time); compute p99 "
                      f"{loop['compute_s']['p99'] * 1e3:.2f} ms; wall rate {loop.get('wall_rate_hz', math.nan):.1f} Hz")
+    ps = info.get("position_source")
+    if ps:
+        sg, tr = ps.get("sigma_s", {}), ps.get("true_sigma_s", {})
+        dly = ps.get("ekf2_gps_delay_ms")
+        lines.append(f"- late positions from **{ps.get('source')}**: {ps.get('message')}"
+                     + (f", EKF2_GPS_DELAY {dly:g} ms" if dly is not None else "")
+                     + f"; delay compensated (sigma over the trajectory) mean {sg.get('mean', math.nan):.3f} s, "
+                     f"max {sg.get('max', math.nan):.3f} s"
+                     + (f"; true delay of the samples mean {tr['mean']:.3f} s, max {tr['max']:.3f} s"
+                        if tr.get("steps") else ""))
     lines.append(f"- wall time: {info.get('wall_s', math.nan):.1f} s in all, "
                  f"{info.get('fly_wall_s', math.nan):.1f} s for the trajectory")
     lines += ["", "```", metrics.summary(doc), "```", ""]

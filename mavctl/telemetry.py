@@ -52,8 +52,21 @@ class VelocityTrack:
         return v1 + min(gap, self.max_gap_s) * (v1 - v0) / (t1 - t0)
 
 
+# Where the late positions come from (mavctl fly --position-source; docs/link.md):
+POSITION_SOURCES = {
+    "local": "LOCAL_POSITION_NED (time_boot_ms = the sample's time)",
+    "gps_raw": "GPS_RAW_INT (time_usec = reception; the fix's time = time_usec - EKF2_GPS_DELAY)",
+    "external": "VISION_POSITION_ESTIMATE or another component's ODOMETRY (stamped with its own time)",
+}
+
+
 class Telemetry:
-    def __init__(self, target_fn):
+    def __init__(self, target_fn, position_source: str = "local", gps_delay_s: float = 0.0):
+        if position_source not in POSITION_SOURCES:
+            raise ValueError(f"position source {position_source!r}: use one of {', '.join(POSITION_SOURCES)}")
+        self.position_source = position_source
+        self.gps_delay_s = gps_delay_s               # gps_raw: the vehicle's EKF2_GPS_DELAY (s)
+        self.home: codec.Home | None = None          # gps_raw: HOME_POSITION, the origin of lat/lon
         self.target_fn = target_fn                   # () -> (system, component) or None
         self.clock = SampleClock(TimeBase.VEHICLE)   # control runs on vehicle time
         self.att: codec.Attitude | None = None
@@ -76,15 +89,21 @@ class Telemetry:
                     return False
                 self.att = codec.decode_attitude(m)
                 return True
+            src = self.position_source
             if t == "LOCAL_POSITION_NED":
-                s = codec.decode_local_position(m)
-                s = codec.PositionSample(self.clock.to_control(s.t_s), s.pos, s.vel)
-                self.counts["position_samples"] += 1
-                if self.latest_sample is None or s.t_s > self.latest_sample.t_s:
-                    self.latest_sample = s
-                self.pending.append(s)
-                if len(self.pending) > 200:            # samples far older than any use
-                    self.pending = self.pending[-200:]
+                if src == "local":
+                    self._add_sample(codec.decode_local_position(m))
+            elif t == "GPS_RAW_INT":
+                if src == "gps_raw" and self.home is not None and self._from_target(m):
+                    self._add_sample(codec.decode_gps_raw(m, self.home, self.gps_delay_s))
+            elif t == "HOME_POSITION":
+                if self._from_target(m):
+                    self.home = codec.decode_home_position(m)
+            elif t == "VISION_POSITION_ESTIMATE":
+                if src == "external":
+                    self._add_sample(codec.decode_external_position(m))
+            elif t == "ODOMETRY" and src == "external" and not self._from_target(m):
+                self._add_sample(codec.decode_external_position(m))     # a mocap's, not the autopilot's
             elif t == "ODOMETRY":
                 od = codec.decode_odometry(m)
                 self.vel = od.vel
@@ -105,6 +124,22 @@ class Telemetry:
             if self.counts["bad_messages"] <= 5:
                 log.warning("ignored a message: %s", e)
         return False
+
+    def _from_target(self, m) -> bool:
+        tgt = self.target_fn()
+        return tgt is None or (m.get_srcSystem(), m.get_srcComponent()) == tuple(tgt)
+
+    def _add_sample(self, s) -> None:
+        """A late position sample (vehicle time) for the observer."""
+        if s is None:
+            return
+        s = codec.PositionSample(self.clock.to_control(s.t_s), s.pos, s.vel)
+        self.counts["position_samples"] += 1
+        if self.latest_sample is None or s.t_s > self.latest_sample.t_s:
+            self.latest_sample = s
+        self.pending.append(s)
+        if len(self.pending) > 200:            # samples far older than any use
+            self.pending = self.pending[-200:]
 
     def ready_samples(self, t_obs: float) -> list:
         """The waiting samples taken at or before t_obs, oldest first; the rest wait."""

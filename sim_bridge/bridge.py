@@ -37,6 +37,8 @@ import time
 from . import streams as S
 from mavctl.mavlink.codec import ftp_reply  # one reply for both sides
 
+from mavctl.sim.sensors import EstimatorKind
+
 from .clock import Clock
 from .params import MAV_PARAM_TYPE_INT32, ParamRefused, ParamTable
 from .vehicle import (ACCEPTED, CMD_NAV_LAND, CMD_NAV_TAKEOFF, DENIED, FAILED, SEV_NOTICE, SEV_WARNING, TM_THRUST,
@@ -72,8 +74,8 @@ def command_params(msg, home_alt_amsl: float) -> list[float]:
                 float(msg.param5), float(msg.param6), float(msg.param7)]
     x, y = (math.nan if v == 0x7FFFFFFF else v / 1e7 for v in (msg.x, msg.y))
     z = float(msg.z)
-    if msg.command in (CMD_NAV_TAKEOFF, CMD_NAV_LAND) and msg.frame in FRAMES_RELATIVE_ALT:
-        z += home_alt_amsl
+    if msg.command in (CMD_NAV_TAKEOFF, CMD_NAV_LAND, 179, 192) and msg.frame in FRAMES_RELATIVE_ALT:
+        z += home_alt_amsl          # NAV_TAKEOFF, NAV_LAND, DO_SET_HOME, DO_REPOSITION: above home
     return [float(msg.param1), float(msg.param2), float(msg.param3), float(msg.param4), x, y, z]
 
 
@@ -87,8 +89,6 @@ def decode_param_value(value: float, param_type: int) -> float:
             return float(as_int)
     return float(value)
 
-
-SPIN_S = 0.0005          # lockstep: how long to poll before a blocking wait
 
 
 def position_target(msg, v):
@@ -118,7 +118,7 @@ def position_target(msg, v):
         if frame == 5:                                # MAV_FRAME_GLOBAL_INT: AMSL
             z = v.home_alt_amsl - float(msg.alt)
         elif frame == 6:                              # MAV_FRAME_GLOBAL_RELATIVE_ALT_INT: above home
-            z = -float(msg.alt)
+            z = -(float(msg.alt) + v.home.alt - v.home_alt_amsl)    # home may not be the origin (DO_SET_HOME)
         elif frame == 11:                             # MAV_FRAME_GLOBAL_TERRAIN_ALT_INT
             raise SetpointError(f"{name}: no terrain alt")
         else:
@@ -126,7 +126,7 @@ def position_target(msg, v):
         lat, lon = msg.lat_int / 1e7, msg.lon_int / 1e7
         if abs(lat) > 90.0 or abs(lon) > 180.0:
             raise SetpointError(f"{name}: bad lat/lon")
-        pos = (*S.global_to_ned(lat, lon), z)
+        pos = (*S.global_to_ned(lat, lon, v.origin[:2]), z)
     return decode_position_target(FRAME_LOCAL_NED, tm, pos, vel, acc, msg.yaw, msg.yaw_rate, ned_att, name=name)
 
 
@@ -174,6 +174,8 @@ class Bridge:
                 self._send_positions(released)
             if v.events:
                 self._flush_events()
+            if v.mission_out:
+                self._flush_mission()
             if v.t_us >= self._next_due:
                 self._send_due()
         if self.duration_us is not None and v.t_us >= self.duration_us:
@@ -189,7 +191,7 @@ class Bridge:
         t = self.v.t
         for link in links:
             link.now_s = t
-            for msg in link.delay_in.pop_due(t):
+            for msg in link.aux_in.pop_due(t) + link.delay_in.pop_due(t):
                 self.dispatch(link, msg)
             link.release(t)
 
@@ -207,10 +209,17 @@ class Bridge:
 
     def _send_positions(self, samples) -> None:
         v = self.v
+        px4 = v.estimator is EstimatorKind.PX4
         for smp in samples:
-            msgs = {S.LOCAL_POSITION_NED: S.local_position_ned(smp, smp.vel),
-                    S.GPS_RAW_INT: S.gps_raw_int(smp, smp.vel, v.home_alt_amsl),
-                    S.NAMED_VALUE_FLOAT: S.gt_sigma(smp)}
+            if px4:
+                # PX4: the raw fix alone, stamped when it arrived; LOCAL_POSITION_NED is the
+                # EKF's current estimate, a periodic stream (streams.local_position_estimate)
+                msgs = {S.GPS_RAW_INT: S.gps_raw_int(smp, smp.vel, v.home_alt_amsl, stamp_on_reception=True),
+                        S.NAMED_VALUE_FLOAT: S.gt_sigma(smp)}
+            else:
+                msgs = {S.LOCAL_POSITION_NED: S.local_position_ned(smp, smp.vel),
+                        S.GPS_RAW_INT: S.gps_raw_int(smp, smp.vel, v.home_alt_amsl),
+                        S.NAMED_VALUE_FLOAT: S.gt_sigma(smp)}
             for link in self.links:
                 for mid, m in msgs.items():
                     if link.streams.enabled_events[mid]:
@@ -280,7 +289,7 @@ class Bridge:
         if not ok and kind in TICKS:
             pass                          # a bad setpoint is dropped (still a tick)
         elif link.delayed:
-            link.delay_in.push(self.v.t, msg)
+            (link.delay_in if kind in TICKS else link.aux_in).push(self.v.t, msg)   # (SimLink.aux_in)
         else:
             self.dispatch(link, msg)
         if tick:
@@ -345,7 +354,7 @@ class Bridge:
     def _command_refusal(self, link, msg):
         """(MAV_RESULT, why) for a command whose parameters are garbage, or None."""
         v = self.v
-        p = command_params(msg, v.home_alt_amsl)
+        p = command_params(msg, v.home.alt)
         cmd = msg.command
         if cmd == CMD_SET_MESSAGE_INTERVAL:
             # PX4 answers FAILED to every SET_MESSAGE_INTERVAL it does not carry out
@@ -361,6 +370,7 @@ class Bridge:
     def dispatch(self, link, msg) -> None:
         """A message takes effect."""
         kind = msg.get_type()
+        link.replying = kind not in TICKS          # its answers go by the link's answer line
         try:
             if kind in TICKS:
                 if not for_me(msg.target_system, msg.target_component) or getattr(msg, "_sim_bad", False):
@@ -374,6 +384,10 @@ class Bridge:
                     link.send(M.MAVLink_timesync_message(max(self.v.t_us * 1000, 1), msg.ts1))
             elif kind.startswith("PARAM_"):
                 self._param(link, msg, kind)
+            elif kind.startswith("MISSION_"):
+                self._mission(link, msg)
+            elif kind == "MANUAL_CONTROL":
+                self._manual_control(msg)
             elif kind == "FILE_TRANSFER_PROTOCOL":
                 if msg.target_system in (0, 1):
                     reply = ftp_reply(msg.payload)
@@ -382,6 +396,62 @@ class Bridge:
                             0, msg.get_srcSystem(), msg.get_srcComponent(), reply))
         except (ValueError, TypeError, OverflowError, IndexError) as e:
             self._say(SEV_WARNING, f"bad {kind}: {e}"[:50], key="bad " + kind)
+        finally:
+            link.replying = False
+
+    def _mission(self, link, msg) -> None:
+        """The mission protocol (sim_bridge.mission, PX4's mavlink_mission.cpp)."""
+        if not for_me(msg.target_system, msg.target_component):
+            return
+        v = self.v
+        self._mission_link = link
+        for m in v.missions.handle(msg, v.t_us):
+            link.send(m)
+        self._mission_after()
+
+    def _mission_after(self) -> None:
+        v = self.v
+        mp = v.missions
+        for sev, text in mp.say:
+            self._say(sev, text, key="mission " + text)
+        mp.say.clear()
+        if mp.changed:
+            v.mission_changed()
+        if mp.current_set:
+            v.mission_set_current(mp.current)
+        if v.mission_out:
+            self._flush_mission()
+
+    def _mission_poll(self) -> None:
+        """Retries and timeouts of a mission transfer (in vehicle time)."""
+        link = getattr(self, "_mission_link", None)
+        if link is None or self.v.missions.transfer is None:
+            return
+        for m in self.v.missions.poll(self.v.t_us):
+            link.send(m)
+        self._mission_after()
+
+    def _flush_mission(self) -> None:
+        """MISSION_ITEM_REACHED and MISSION_CURRENT as the navigator produced them, to every link."""
+        v = self.v
+        for what, seq in v.mission_out:
+            m = M.MAVLink_mission_item_reached_message(seq) if what == "reached" else S.mission_current(v)
+            for link in self.links:
+                link.send(m)
+        v.mission_out.clear()
+
+    def _manual_control(self, msg) -> None:
+        """MANUAL_CONTROL (a joystick script): sticks for the manual modes (sim_bridge.manual)."""
+        from .manual import StickError, decode_manual_control
+        if msg.target not in (0, 1):
+            return
+        try:
+            st = decode_manual_control(msg.x, msg.y, msg.z, msg.r)
+        except StickError as e:
+            self._reject("setpoint", str(e), key="bad manual control")
+            return
+        if not self.v.offer_sticks(st):
+            self._say(SEV_NOTICE, "MANUAL_CONTROL ignored (COM_RC_IN_MODE)", key="rc in mode")
 
     def _setpoint(self, kind: str, msg) -> None:
         v = self.v
@@ -414,7 +484,7 @@ class Bridge:
             refusal = self._command_refusal(link, msg)
             if refusal is not None:
                 self._reject("command", refusal[1], key=f"bad command {cmd}")
-        p = command_params(msg, v.home_alt_amsl)
+        p = command_params(msg, v.home.alt)
         then = []
         if refusal is not None:
             res = refusal[0]                 # counted and announced on arrival
@@ -428,8 +498,8 @@ class Bridge:
                               key=f"rate limit {mid}")
                 if mid == S.ATTITUDE and iv > 0 and link.streams.next_us[mid] <= v.t_us:
                     link.streams.next_us[mid] += iv     # this instant's ATTITUDE is out already
-                if mid == S.LOCAL_POSITION_NED and iv > 0:
-                    v.set_gps_rate(1e6 / iv)
+                if mid == S.LOCAL_POSITION_NED and iv > 0 and v.estimator is EstimatorKind.PAPER:
+                    v.set_gps_rate(1e6 / iv)          # px4 mode: the receiver keeps its rate (sensors.gps_rate)
                 self._next_due = min(l.streams.next_due_us() for l in self.links)
                 res = ACCEPTED
             else:
@@ -443,11 +513,15 @@ class Bridge:
                 res = UNSUPPORTED
         else:
             res = v.command(cmd, p)
+            if cmd == 179 and res == ACCEPTED:
+                then = [S.home_position(v)]         # PX4 publishes the new home at once
         link.send(M.MAVLink_command_ack_message(cmd, res, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
         for m in then:
             link.send(m)
         if v.events:
             self._flush_events()
+        if v.mission_out:
+            self._flush_mission()
 
     def _param_value(self, name: str):
         t = self.table
@@ -520,14 +594,10 @@ class Bridge:
                     timeout = clock.tick_wait_s(wall)
                 if self.stop:
                     break
-                events = sel.select(0)
-                if not events and not clock.realtime():
-                    # lockstep: the next tick is usually a fraction of a millisecond
-                    # away; spinning briefly saves the wake-up of a blocking wait
-                    spin_end = time.perf_counter() + SPIN_S
-                    while not events and time.perf_counter() < spin_end:
-                        events = sel.select(0)
-                for key, _ in events or sel.select(timeout):
+                self._mission_poll()
+                # a blocking wait (lockstep too: a spinning vehicle takes the
+                # client's CPU on a machine with few cores)
+                for key, _ in sel.select(timeout):
                     link = key.data
                     if link is None:
                         try:

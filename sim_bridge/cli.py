@@ -16,7 +16,7 @@ import sys
 
 from mavctl import params as mparams
 from mavctl.mavlink.keyfile import SigningKeyError, read_signing_key
-from mavctl.sim.sensors import DelayKind
+from mavctl.sim.sensors import DelayKind, EstimatorKind
 
 from .bridge import Bridge
 from .clock import Clock
@@ -151,6 +151,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--dist-pos", type=_nonneg, default=None, help="amplitude of d4..d6 (m/s^2)")
     ap.add_argument("--inner-loop", choices=("nftsmc", "px4"), default=None,
                     help="inner loop for attitude/rate setpoints (default nftsmc: the paper's c4)")
+    ap.add_argument("--estimator", choices=[k.label for k in EstimatorKind], default=None,
+                    help="paper: LOCAL_POSITION_NED carries the late samples (the reproduction); px4: as PX4 "
+                         "publishes, the EKF's current estimate there and in ODOMETRY, the raw fixes in "
+                         "GPS_RAW_INT, EKF2_GPS_DELAY late (default: the params file's sensors.estimator)")
     ap.add_argument("--param", type=_assignment, action="append", default=[], metavar="NAME=VALUE",
                     help="set a vehicle PARAM at start (repeatable)")
     ap.add_argument("--signing-key", default=None, metavar="FILE",
@@ -183,6 +187,7 @@ def main(argv=None) -> int:
                    "SIM_ATT_NOISE": args.att_noise, "SIM_RATE_NOISE": args.rate_noise,
                    "SIM_LINK_LAT": args.latency, "SIM_LINK_JIT": args.jitter,
                    "SIM_DIST_ATT": args.dist_att, "SIM_DIST_POS": args.dist_pos,
+                   "SIM_EST_MODE": None if args.estimator is None else int(EstimatorKind[args.estimator.upper()]),
                    "SIM_INNER_LOOP": None if args.inner_loop is None else
                    (INNER_PX4 if args.inner_loop == "px4" else INNER_NFTSMC)}
     over.update({k: v for k, v in flag_params.items() if v is not None})

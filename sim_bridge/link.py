@@ -39,6 +39,7 @@ NEW_STREAM_MAX_BEHIND = 6_000_000   # a new stream may start at most one minute 
 IFLAG_SIGNED = 0x01
 SIGNATURE_LEN = 13                  # link id (1), timestamp (6), signature (6)
 LINK_ID_NOW = 0x80                  # added to a link's id for what send_now puts past the delay line
+LINK_ID_AUX = 0x40                  # ... and for what goes by the answers' line (Link.aux_out)
 # verdicts of Signing.check on a message that is not correctly signed
 UNSIGNED, BAD_SIGNATURE, REPLAY = "unsigned", "badsig", "replay"
 
@@ -187,6 +188,14 @@ class Link:
         # sets the time and releases what is due (mavctl.sim.link.DelayLine)
         self.delay_out = DelayLine()
         self.delay_in = DelayLine()
+        # what is not a setpoint or a stream (commands, TIMESYNC, PARAM_*,
+        # HEARTBEAT and the answers to them) goes by a line of its own with
+        # the latency and no jitter: a client sends some of it by its wall
+        # clock, and on the setpoints' and streams' lines it would shift their
+        # jitter draws and their order, so a lockstep flight would not repeat
+        self.aux_out = DelayLine()
+        self.aux_in = DelayLine()
+        self.replying = False           # set by the bridge while it answers such a message
         self.now_s = 0.0
         self.attitudes_out = 0          # ATTITUDE messages that have left (lockstep with latency)
         self._is_att = False
@@ -195,6 +204,8 @@ class Link:
         rng_out, rng_in = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
         self.delay_out = DelayLine(latency_s, jitter_s, rng_out)
         self.delay_in = DelayLine(latency_s, jitter_s, rng_in)
+        self.aux_out = DelayLine(latency_s)
+        self.aux_in = DelayLine(latency_s)
 
     @property
     def delayed(self) -> bool:
@@ -204,7 +215,7 @@ class Link:
     # bridge flushes at the end of every quantum and after every command.
     def write(self, buf: bytes) -> None:
         if self.delay_out.active:
-            self.delay_out.push(self.now_s, (bytes(buf), self._is_att))
+            (self.aux_out if self.replying else self.delay_out).push(self.now_s, (bytes(buf), self._is_att))
             return
         self._emit(buf, self._is_att)
 
@@ -216,9 +227,24 @@ class Link:
         self.attitudes_out += is_att
 
     def release(self, now_s: float) -> None:
-        """Put what the delay line lets out by now_s on the wire."""
-        for buf, is_att in self.delay_out.pop_due(now_s):
-            self._emit(buf, is_att)
+        """Put what the delay line lets out by now_s on the wire.  An
+        ATTITUDE ends a release (what is due after it leaves at the next
+        step): a lockstep tick runs until an ATTITUDE is out, so it is the
+        last message of the tick and a client that reads up to it has read
+        everything the tick sent.  Otherwise a message due in the same step
+        after it was read with this tick or the next as the scheduler had
+        it, and the flight was not reproducible.  The answers' line goes
+        first, so that they too are out before the tick's ATTITUDE."""
+        for item in self.aux_out.pop_due(now_s):
+            self._emit(*item)
+        line = self.delay_out
+        while True:
+            due, item = line.pop_one_due(now_s)
+            if not due:
+                return
+            self._emit(*item)
+            if item[1]:
+                return
 
     def flush(self) -> None:
         if not self._out:
@@ -231,10 +257,20 @@ class Link:
 
     def send(self, msg) -> None:
         self._is_att = msg.get_msgId() == 30          # ATTITUDE
+        aux = self.replying and self.delay_out.active and self.signing is not None
         if self.signing is not None:
             self.signing.stamp()
-        self.mav.send(msg)
-        self._is_att = False
+        if aux:
+            # signed on a link id of its own: the answers' line may overtake
+            # the other, and a receiver keeps one timestamp order per link id
+            sg = self.mav.signing
+            link_id, sg.link_id = sg.link_id, self.signing.link_id | LINK_ID_AUX
+        try:
+            self.mav.send(msg)
+        finally:
+            self._is_att = False
+            if aux:
+                sg.link_id = link_id
 
     def send_now(self, msg) -> None:
         """Past the delay line: what a vehicle frozen in time still says.

@@ -17,13 +17,15 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from mavctl import frames  # noqa: E402
 
+from mavctl.sim.sensors import EstimatorKind  # noqa: E402
+
 from .vehicle import Mode  # noqa: E402
 
 M = mavlink
 # message ids
 HEARTBEAT, SYS_STATUS, SYSTEM_TIME = 0, 1, 2
 GPS_RAW_INT, ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED = 24, 30, 31, 32
-GLOBAL_POSITION_INT = 33
+GLOBAL_POSITION_INT, MISSION_CURRENT = 33, 42
 HIGHRES_IMU, TIMESYNC, AUTOPILOT_VERSION, HOME_POSITION = 105, 111, 148, 242
 EXTENDED_SYS_STATE, NAMED_VALUE_FLOAT, ODOMETRY, DEBUG_FLOAT_ARRAY = 245, 251, 331, 350
 
@@ -34,7 +36,7 @@ DEFAULT_RATES_HZ = {
     HEARTBEAT: 1.0, SYS_STATUS: 5.0, SYSTEM_TIME: 1.0, ATTITUDE: 100.0,
     ATTITUDE_QUATERNION: 50.0, HIGHRES_IMU: 50.0, TIMESYNC: 10.0,
     EXTENDED_SYS_STATE: 5.0, HOME_POSITION: 0.5, ODOMETRY: 30.0,
-    GLOBAL_POSITION_INT: 50.0,
+    GLOBAL_POSITION_INT: 50.0, MISSION_CURRENT: 1.0,
 }
 EVENT_STREAMS = {LOCAL_POSITION_NED: 30.0, GPS_RAW_INT: 0.0, DEBUG_FLOAT_ARRAY: 0.0, NAMED_VALUE_FLOAT: 0.0}
 ON_REQUEST = {AUTOPILOT_VERSION}
@@ -57,17 +59,21 @@ HOME_LAT_DEG, HOME_LON_DEG = 47.397742, 8.545594         # PX4 SITL's default ho
 EARTH_R_M = 6378137.0
 
 
-def ned_to_global(north: float, east: float) -> tuple[float, float]:
-    """Local north, east (m) -> latitude, longitude (deg): flat earth about home."""
-    lat = HOME_LAT_DEG + math.degrees(north / EARTH_R_M)
-    lon = HOME_LON_DEG + math.degrees(east / (EARTH_R_M * math.cos(math.radians(HOME_LAT_DEG))))
+def ned_to_global(north: float, east: float, origin=None) -> tuple[float, float]:
+    """Local north, east (m) -> latitude, longitude (deg): flat earth about the
+    local origin (lat, lon; default PX4 SITL's home, the params file's [home]
+    sets the vehicle's: Vehicle.origin)."""
+    lat0, lon0 = (HOME_LAT_DEG, HOME_LON_DEG) if origin is None else origin
+    lat = lat0 + math.degrees(north / EARTH_R_M)
+    lon = lon0 + math.degrees(east / (EARTH_R_M * math.cos(math.radians(lat0))))
     return lat, lon
 
 
-def global_to_ned(lat: float, lon: float) -> tuple[float, float]:
+def global_to_ned(lat: float, lon: float, origin=None) -> tuple[float, float]:
     """Latitude, longitude (deg) -> local north, east (m): ned_to_global's inverse."""
-    north = math.radians(lat - HOME_LAT_DEG) * EARTH_R_M
-    east = math.radians(lon - HOME_LON_DEG) * EARTH_R_M * math.cos(math.radians(HOME_LAT_DEG))
+    lat0, lon0 = (HOME_LAT_DEG, HOME_LON_DEG) if origin is None else origin
+    north = math.radians(lat - lat0) * EARTH_R_M
+    east = math.radians(lon - lon0) * EARTH_R_M * math.cos(math.radians(lat0))
     return north, east
 
 # SYS_STATUS sensor bits (MAV_SYS_STATUS_SENSOR)
@@ -90,6 +96,9 @@ class StreamSet:
 
     def __init__(self):
         self.interval_us: dict[int, int] = {k: int(round(1e6 / hz)) for k, hz in DEFAULT_RATES_HZ.items()}
+        # LOCAL_POSITION_NED is also periodic: in the px4 estimator mode it carries the current
+        # estimate on this schedule (build), in the paper mode the samples as they are released
+        self.interval_us[LOCAL_POSITION_NED] = int(round(1e6 / EVENT_STREAMS[LOCAL_POSITION_NED]))
         self.enabled_events = {k: True for k in EVENT_STREAMS}
         self.next_us: dict[int, int] = {k: 0 for k in self.interval_us}
 
@@ -122,8 +131,13 @@ class StreamSet:
             iv = max(iv, MIN_INTERVAL_US)
         if msg_id in EVENT_STREAMS:
             self.enabled_events[msg_id] = iv != -1
-            if msg_id == LOCAL_POSITION_NED and iv > 0:
-                return iv
+            if msg_id == LOCAL_POSITION_NED:
+                per = iv if iv != 0 else int(round(1e6 / EVENT_STREAMS[LOCAL_POSITION_NED]))
+                self.interval_us[msg_id] = -1 if per < 0 else per
+                if per > 0:
+                    self.next_us[msg_id] = now_us + (-now_us) % per
+                    if iv > 0:
+                        return iv
             return -1 if iv == -1 else 0
         if iv == 0:
             iv = int(round(1e6 / DEFAULT_RATES_HZ[msg_id]))
@@ -236,18 +250,52 @@ def extended_sys_state(v):
 
 
 def home_position(v):
-    return M.MAVLink_home_position_message(int(HOME_LAT_DEG * 1e7), int(HOME_LON_DEG * 1e7),
-                                           int(v.home_alt_amsl * 1000), 0.0, 0.0, 0.0,
+    """The vehicle's home (DO_SET_HOME moves it): lat/lon/alt and x, y, z NED about the local origin."""
+    h = v.home
+    n, e, d = frames.flip(h.local)
+    return M.MAVLink_home_position_message(int(round(h.lat * 1e7)), int(round(h.lon * 1e7)),
+                                           int(round(h.alt * 1000)), float(n), float(e), float(d),
                                            (1.0, 0.0, 0.0, 0.0), 0.0, 0.0, 0.0, v.t_us)
+
+
+def mission_current(v):
+    """MISSION_CURRENT: the current item and the count (PX4 streams it; MISSION_STATE:
+    1 no mission, 2 not started, 3 active, 5 complete)."""
+    items = v.missions.mission()
+    n = len(items)
+    if n == 0:
+        state = 1
+    elif v.mrun.phase == "done":
+        state = 5
+    elif v.mode is Mode.AUTO_MISSION:
+        state = 3
+    else:
+        state = 2
+    return M.MAVLink_mission_current_message(v.missions.current, n, state, 0)
+
+
+def _estimator_px4(v) -> bool:
+    return v.estimator is EstimatorKind.PX4
 
 
 def odometry(v, vel_noise: float = 0.0):
     """The current velocity as the estimator says it (docs/link.md): NED,
-    time now, position NaN; vel_noise is what the covariance reports."""
+    time now, position NaN; vel_noise is what the covariance reports.  In
+    the px4 estimator mode the position too: the EKF's current estimate
+    (Vehicle.position_estimate), as PX4 sends it."""
     vn = frames.flip(v.velocity_estimate())
     ned, body = _ned_att(v)
     q = frames.euler_to_quat(*ned)
     nan = math.nan
+    if _estimator_px4(v):
+        pn = frames.flip(v.position_estimate())
+        pcov = [0.0] * 21
+        for i in (0, 6, 11):
+            pcov[i] = v.p["SIM_EST_P_NOISE"] ** 2 + v.p["SIM_EST_P_WANDER"] ** 2
+        vcov = [0.0] * 21
+        for i in (0, 6, 11):
+            vcov[i] = vel_noise ** 2
+        return M.MAVLink_odometry_message(v.t_us, 1, 1, *pn, q, *vn, *body, pcov, vcov, 0, 0, 100)
     vcov = [nan] + [0.0] * 20
     if vel_noise > 0.0:
         vcov = [0.0] * 21
@@ -266,13 +314,24 @@ def local_position_ned(sample, vel):
     return M.MAVLink_local_position_ned_message(int(round(sample.t_sample * 1000)), *p, *vv)
 
 
-def gps_raw_int(sample, vel, home_alt_amsl: float):
+def local_position_estimate(v):
+    """px4 estimator mode: LOCAL_POSITION_NED as PX4 sends it, the EKF's
+    current position and velocity estimate, time_boot_ms = now."""
+    p, vv = frames.flip(v.position_estimate()), frames.flip(v.velocity_estimate())
+    return M.MAVLink_local_position_ned_message(_ms(v.t_us), *p, *vv)
+
+
+def gps_raw_int(sample, vel, home_alt_amsl: float, stamp_on_reception: bool = False):
+    """A raw fix.  time_usec = its sample time t_k (the paper mode), or, as
+    PX4 stamps it (stamp_on_reception, the px4 estimator mode), the time it
+    reached the autopilot, t_k + the receiver's latency (EKF2_GPS_DELAY)."""
     p, vv = _pos_ned(sample, vel)
     lat, lon = ned_to_global(p[0], p[1])                         # flat earth about home
     alt_mm = int(round((home_alt_amsl - p[2]) * 1000))
     speed = math.hypot(vv[0], vv[1]) if all(math.isfinite(x) for x in vv) else 0.0
     cog = int(round(math.degrees(math.atan2(vv[1], vv[0])) % 360 * 100)) if speed > 0.01 else 65535
-    return M.MAVLink_gps_raw_int_message(int(round(sample.t_sample * 1e6)), 3, int(round(lat * 1e7)),
+    t_stamp = sample.t_release if stamp_on_reception else sample.t_sample
+    return M.MAVLink_gps_raw_int_message(int(round(t_stamp * 1e6)), 3, int(round(lat * 1e7)),
                                          int(round(lon * 1e7)), alt_mm, 100, 100, int(round(speed * 100)),
                                          cog, 10, alt_mm, 500, 500, 100, 0, 0)
 
@@ -282,19 +341,22 @@ def global_position_int(v):
     estimator): here the newest GPS sample released (the one LOCAL_POSITION_NED
     last carried), with its sample time t_k as time_boot_ms (docs/link.md), and
     the sample's velocity; before the first sample, home at t = 0.  hdg from
-    the attitude estimate's yaw."""
+    the attitude estimate's yaw.  In the px4 estimator mode: the EKF's
+    current estimate, time_boot_ms = now (PX4 streams it from its estimator)."""
     smp = v.last_fix
-    if smp is None:
+    if _estimator_px4(v):
+        t_ms, p, vv = _ms(v.t_us), frames.flip(v.position_estimate()), frames.flip(v.velocity_estimate())
+    elif smp is None:
         t_ms, p, vv = 0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
     else:
         t_ms = int(round(smp.t_sample * 1000))
         p, vv = _pos_ned(smp, smp.vel)
-    lat, lon = ned_to_global(p[0], p[1])
+    lat, lon = ned_to_global(p[0], p[1], v.origin[:2])
     ned, _ = _ned_att(v)
     cm_s = [max(-32767, min(32767, int(round(x * 100)))) if math.isfinite(x) else 0 for x in vv]
     return M.MAVLink_global_position_int_message(t_ms & 0xFFFFFFFF, int(round(lat * 1e7)), int(round(lon * 1e7)),
                                                  int(round((v.home_alt_amsl - p[2]) * 1000)),
-                                                 int(round(-p[2] * 1000)), *cm_s,
+                                                 int(round((v.home_alt_amsl - p[2] - v.home.alt) * 1000)), *cm_s,
                                                  int(round(math.degrees(ned[2]) % 360.0 * 100)) % 36000)
 
 
@@ -349,8 +411,12 @@ def build(msg_id: int, v, ctx) -> list:
         return [odometry(v, math.hypot(v.p["SIM_VEL_NOISE"], v.p["SIM_VEL_BIAS"]))]
     if msg_id == GLOBAL_POSITION_INT:
         return [global_position_int(v)]
+    if msg_id == LOCAL_POSITION_NED:            # periodic only in the px4 estimator mode
+        return [local_position_estimate(v)] if _estimator_px4(v) else []
     if msg_id == AUTOPILOT_VERSION:
         return [autopilot_version(v)]
+    if msg_id == MISSION_CURRENT:
+        return [mission_current(v)]
     return []
 
 

@@ -30,9 +30,12 @@ from mavctl.control.mixer import Mixer
 from mavctl.control.px4 import Px4PositionControl, Px4PositionGains, lowpass_derivative
 from mavctl.control.util import wrap_pi
 from mavctl.sim.model import PSI, X, Y
-from mavctl.sim.sensors import DelayKind, DelayModel
+from mavctl.sim.sensors import DelayKind, DelayModel, EstimatorKind, PositionEstimate
 from mavctl.sim.world import World
 
+from . import mission as MS
+from .manual import RC_IN_JOYSTICK, ManualModes, Sticks
+from .navigator import RTL_LAND, Home, MissionRun, Rtl, Smoother, Target, to_global, to_local
 from .params import INNER_PX4, OBL_HOLD, OBL_LAND, OBL_POSCTL, ParamTable
 
 log = logging.getLogger("sim_bridge.vehicle")
@@ -43,6 +46,9 @@ ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
 SEV_CRITICAL, SEV_WARNING, SEV_NOTICE, SEV_INFO = 2, 4, 5, 6
 # MAV_CMD handled by the vehicle itself
 CMD_NAV_LAND, CMD_NAV_TAKEOFF, CMD_DO_SET_MODE, CMD_ARM_DISARM = 21, 22, 176, 400
+CMD_NAV_RTL, CMD_DO_CHANGE_SPEED, CMD_DO_SET_HOME, CMD_DO_REPOSITION = 20, 178, 179, 192
+CMD_DO_PAUSE_CONTINUE, CMD_DO_SET_MISSION_CURRENT, CMD_MISSION_START = 193, 224, 300
+REPOSITION_CHANGE_MODE = 1          # MAV_DO_REPOSITION_FLAGS_CHANGE_MODE (param2 of DO_REPOSITION)
 FORCE_MAGIC = 21196
 # MAV_LANDED_STATE
 LANDED_ON_GROUND, LANDED_IN_AIR, LANDED_TAKEOFF, LANDED_LANDING = 1, 2, 3, 4
@@ -58,7 +64,11 @@ Q_NORM_TOL = 0.1
 ALT_MIN_AMSL_M = -1000.0
 TAKEOFF_MAX_ABOVE_HOME_M = 1000.0
 COMMAND_NAMES = {CMD_NAV_LAND: "NAV_LAND", CMD_NAV_TAKEOFF: "NAV_TAKEOFF", CMD_DO_SET_MODE: "DO_SET_MODE",
-                 CMD_ARM_DISARM: "ARM_DISARM"}
+                 CMD_ARM_DISARM: "ARM_DISARM", CMD_NAV_RTL: "NAV_RTL", CMD_DO_CHANGE_SPEED: "DO_CHANGE_SPEED",
+                 CMD_DO_SET_HOME: "DO_SET_HOME", CMD_DO_REPOSITION: "DO_REPOSITION",
+                 CMD_DO_PAUSE_CONTINUE: "DO_PAUSE_CONTINUE", CMD_DO_SET_MISSION_CURRENT: "SET_MISSION_CURRENT",
+                 CMD_MISSION_START: "MISSION_START"}
+SPEED_MAX_M_S = 20.0        # DO_CHANGE_SPEED / DO_REPOSITION: PX4's largest MPC_XY_VEL_MAX
 
 LOGIC_PERIOD_US = 10_000    # commander and internal position controller: 100 Hz
 
@@ -71,7 +81,6 @@ POS_MAX_M, VEL_MAX_M_S, ACC_MAX_M_S2 = 100_000.0, 100.0, 100.0
 # PX4 position-control figures the PARAM table does not have (yet): PX4's defaults
 PX4_POS = Px4PositionGains.px4_defaults()   # MPC_*_VEL_I/D_ACC, MPC_XY_VEL_MAX, MPC_Z_VEL_MAX_UP/DN, margin, VELD_LP
 MPC_THR_MIN = 0.12          # lowest collective thrust, fraction of the maximum
-MPC_XY_CRUISE = 5.0         # m/s, horizontal speed limit in the auto modes (hold, takeoff, land)
 
 
 class Mode(enum.Enum):
@@ -98,8 +107,15 @@ class Mode(enum.Enum):
         return self.name.replace("_", ".")
 
 
-SUPPORTED_MODES = (Mode.OFFBOARD, Mode.POSCTL, Mode.AUTO_LOITER, Mode.AUTO_LAND, Mode.AUTO_TAKEOFF)
-POSITION_MODES = (Mode.POSCTL, Mode.AUTO_LOITER, Mode.AUTO_LAND, Mode.AUTO_TAKEOFF)
+SUPPORTED_MODES = (Mode.OFFBOARD, Mode.POSCTL, Mode.AUTO_LOITER, Mode.AUTO_LAND, Mode.AUTO_TAKEOFF,
+                   Mode.AUTO_RTL, Mode.AUTO_MISSION, Mode.MANUAL, Mode.STABILIZED, Mode.ALTCTL)
+POSITION_MODES = (Mode.POSCTL, Mode.AUTO_LOITER, Mode.AUTO_LAND, Mode.AUTO_TAKEOFF, Mode.AUTO_RTL, Mode.AUTO_MISSION,
+                  Mode.ALTCTL)
+# the modes flown on MANUAL_CONTROL (sim_bridge.manual); the first two need it to be selected
+STICK_MODES = (Mode.MANUAL, Mode.STABILIZED, Mode.ALTCTL, Mode.POSCTL)
+NEEDS_STICKS = (Mode.MANUAL, Mode.STABILIZED, Mode.ALTCTL)
+NAV_RCL_HOLD, NAV_RCL_RTL, NAV_RCL_LAND = 1, 2, 3
+AUTO_MODES = (Mode.AUTO_LOITER, Mode.AUTO_TAKEOFF, Mode.AUTO_LAND, Mode.AUTO_RTL, Mode.AUTO_MISSION)
 
 
 def mode_from_main_sub(main: float, sub: float) -> Mode | None:
@@ -282,6 +298,35 @@ def command_problem(cmd: int, p, home_alt_amsl: float) -> str | None:
     if cmd == CMD_ARM_DISARM:
         if not (math.isnan(p[0]) or p[0] in (0.0, 1.0)):
             return f"Arm/disarm: param1 must be 0 or 1, got {p[0]:g}"
+    elif cmd in (CMD_NAV_RTL, CMD_MISSION_START, CMD_DO_SET_MISSION_CURRENT, CMD_DO_PAUSE_CONTINUE):
+        what = {CMD_MISSION_START: "first item", CMD_DO_SET_MISSION_CURRENT: "item",
+                CMD_DO_PAUSE_CONTINUE: "pause/continue"}.get(cmd)
+        v = p[0]
+        if what and not math.isnan(v) and not (v == int(v) and 0 <= v < 65535):
+            return f"{name} denied: {what} {v:g}"
+        if cmd == CMD_DO_PAUSE_CONTINUE and not math.isnan(v) and v not in (0.0, 1.0):
+            return f"{name} denied: param1 must be 0 or 1"
+    elif cmd == CMD_DO_CHANGE_SPEED:
+        kind, speed = p[0], p[1]
+        if not (math.isnan(kind) or kind in (0.0, 1.0, 2.0, 3.0)):
+            return f"Change speed denied: speed type {kind:g}"
+        if not (math.isnan(speed) or speed in (-1.0, -2.0) or 0.0 < speed <= SPEED_MAX_M_S):
+            return f"Change speed denied: speed {speed:g} m/s"
+    elif cmd in (CMD_DO_SET_HOME, CMD_DO_REPOSITION):
+        lat, lon, alt = p[4], p[5], p[6]
+        here = cmd == CMD_DO_SET_HOME and p[0] == 1.0
+        if not here:
+            if cmd == CMD_DO_SET_HOME and not (math.isfinite(lat) and math.isfinite(lon) and math.isfinite(alt)):
+                return "Set home denied: lat/lon/alt not given"
+            if (math.isnan(lat) != math.isnan(lon)) or abs(lat) > 90.0 or abs(lon) > 180.0:
+                return f"{name} denied: lat/lon {lat:g}, {lon:g}"
+            if alt < ALT_MIN_AMSL_M or alt - home_alt_amsl > TAKEOFF_MAX_ABOVE_HOME_M:
+                return f"{name} denied: altitude {alt:g} m AMSL"
+        if cmd == CMD_DO_REPOSITION:
+            if not (math.isnan(p[0]) or p[0] == -1.0 or 0.0 < p[0] <= SPEED_MAX_M_S):
+                return f"Reposition denied: ground speed {p[0]:g} m/s"
+            if abs(p[3]) > 360.0:
+                return f"Reposition denied: yaw {p[3]:g} deg"
     elif cmd == CMD_DO_SET_MODE:
         base = 0.0 if math.isnan(p[0]) else p[0]
         if not int(base) & 1:
@@ -423,6 +468,29 @@ class Vehicle:
         self._traj_yaw = 0.0                    # offboard: the yaw setpoint (paper psi)
         self._pc_warned_us = -(1 << 62)
         self.last_fix = None                    # the newest GPS sample released (GLOBAL_POSITION_INT)
+        # the local origin (lat, lon, alt AMSL) and the first home: the params file's [home]
+        vals = getattr(params, "values", {}) or {}
+        self.origin = (float(vals.get("home.lat", 47.397742)), float(vals.get("home.lon", 8.545594)),
+                       float(vals.get("home.alt", 488.0)))
+        self.home_alt_amsl = self.origin[2]     # the local origin's altitude (z = 0), AMSL
+        self.home = Home(*self.origin, local=np.zeros(3))   # DO_SET_HOME moves it, not the origin
+        # the navigator (sim_bridge.navigator), the mission store and protocol (sim_bridge.mission)
+        self.missions = MS.MissionProtocol()
+        self.mrun = MissionRun()                # its cruise is the auto modes' (DO_CHANGE_SPEED)
+        self.rtl = Rtl()
+        self.nav_target: Target | None = None   # what RTL / Mission fly now
+        self.goto_speed: float | None = None    # DO_REPOSITION's ground speed, while in Hold
+        self.mission_out: list[tuple[str, int]] = []   # ("reached" | "current", seq) for the bridge
+        # manual control (MANUAL_CONTROL, sim_bridge.manual)
+        self.sticks: Sticks | None = None
+        self.t_sticks_us: int | None = None
+        self.manual = ManualModes()
+        self._goto = False                      # Hold flies a goto (DO_REPOSITION): it may leave the ground
+        self.smoother = Smoother()              # the auto modes' horizontal trajectory (navigator.Smoother)
+        # the EKF-like current position estimate of the px4 estimator mode (SIM_EST_MODE), with a
+        # generator of its own: the world's four (mavctl.sim.world) draw as they did without it
+        self.estimator = EstimatorKind.PAPER
+        self.estimate = PositionEstimate(np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(4,))))
         self._build_inner()
         self._apply_all_params()
         table.on_change(self._param_changed)
@@ -430,17 +498,27 @@ class Vehicle:
     # ------------------------------------------------------------ parameters
     def _apply_all_params(self) -> None:
         for name in ("SIM_GPS_DLY_MODE", "SIM_DIST_ATT", "SIM_GPS_NOISE", "SIM_INNER_DIV", "SIM_GPS_DROP",
-                     "SIM_VEL_NOISE", "SIM_VEL_BIAS", "SIM_VEL_BIAS_T", "SIM_ATT_NOISE", "SIM_RATE_NOISE"):
+                     "SIM_VEL_NOISE", "SIM_VEL_BIAS", "SIM_VEL_BIAS_T", "SIM_ATT_NOISE", "SIM_RATE_NOISE",
+                     "SIM_EST_P_NOISE", "SIM_EST_P_WANDER", "SIM_EST_WANDER_T", "SIM_EST_LAG"):
             self._param_changed(name, self.p[name])
 
     def _param_changed(self, name: str, value: float) -> None:
         """A PARAM change reaches the world's sensors at once."""
         p, w = self.p, self.world
-        if name.startswith("SIM_GPS_DLY"):
-            kind = DelayKind(p.get_int("SIM_GPS_DLY_MODE"))
+        if name.startswith("SIM_GPS_DLY") or name in ("SIM_EST_MODE", "EKF2_GPS_DELAY"):
+            self.estimator = EstimatorKind(p.get_int("SIM_EST_MODE"))
+            if self.estimator is EstimatorKind.PX4:
+                # PX4's world: the receiver's latency is constant, EKF2_GPS_DELAY (ms)
+                kind, lo, hi = DelayKind.CONSTANT, 0.0, p["EKF2_GPS_DELAY"] * 1e-3
+            else:
+                kind, lo, hi = DelayKind(p.get_int("SIM_GPS_DLY_MODE")), p["SIM_GPS_DLY_MIN"], p["SIM_GPS_DLY_MAX"]
             if kind is not self.gps.delay.kind:
                 self.gps.reset(self.t)
-            self.gps.delay = DelayModel(kind, p["SIM_GPS_DLY_MIN"], p["SIM_GPS_DLY_MAX"])
+            self.gps.delay = DelayModel(kind, lo, hi)
+        elif name.startswith("SIM_EST_"):
+            e = self.estimate
+            e.noise, e.wander, e.tau, e.lag = (p["SIM_EST_P_NOISE"], p["SIM_EST_P_WANDER"], p["SIM_EST_WANDER_T"],
+                                               p["SIM_EST_LAG"])
         elif name.startswith("SIM_DIST"):
             w.set_disturbance(p["SIM_DIST_ATT"], p["SIM_DIST_POS"])
         elif name == "SIM_GPS_NOISE":
@@ -542,6 +620,12 @@ class Vehicle:
     def velocity_estimate(self) -> np.ndarray:
         return self.world.velocity_estimate()
 
+    def position_estimate(self) -> np.ndarray:
+        """The EKF-like current position (px4 estimator mode, paper frame):
+        mavctl.sim.sensors.PositionEstimate on the truth of now."""
+        acc = self.accel() if self.estimate.lag > 0.0 else (0.0, 0.0, 0.0)
+        return self.estimate.measure(self.t, self.pos, self.vel, acc)
+
     def _apply(self, U) -> None:
         self.world.command(U)
 
@@ -550,7 +634,8 @@ class Vehicle:
             return LANDED_ON_GROUND
         if self.mode is Mode.AUTO_TAKEOFF:
             return LANDED_TAKEOFF
-        if self.mode is Mode.AUTO_LAND:
+        if self.mode is Mode.AUTO_LAND or (self.mode is Mode.AUTO_RTL and self.rtl.phase == RTL_LAND) or \
+                (self.mode is Mode.AUTO_MISSION and self.mrun.phase == "land"):
             return LANDED_LANDING
         return LANDED_IN_AIR
 
@@ -663,10 +748,131 @@ class Vehicle:
             # keeps the takeoff setpoint (not the position where it was judged done)
             self._enter(Mode.AUTO_LOITER, keep_setpoint=True)
             self._say(SEV_INFO, "Takeoff complete, holding")
+        self._manual_loss()
+        self._navigate()
         if self._position_controlled():
             self._pos_cmd = self._position_control()
         else:
             self._pc_last_us = None
+            if self.mode in (Mode.MANUAL, Mode.STABILIZED):
+                self._pos_cmd = self._manual_attitude()
+
+    # ------------------------------------------------------------ navigator and manual modes
+    def cruise_speed(self) -> float:
+        """The auto modes' horizontal speed: DO_CHANGE_SPEED's, else MPC_XY_CRUISE."""
+        return self.mrun.cruise if self.mrun.cruise is not None else self.p["MPC_XY_CRUISE"]
+
+    def sticks_fresh(self) -> bool:
+        """MANUAL_CONTROL younger than COM_RC_LOSS_T (PX4's manual control present)."""
+        return self.t_sticks_us is not None and (self.t_us - self.t_sticks_us) * 1e-6 <= self.p["COM_RC_LOSS_T"]
+
+    def offer_sticks(self, st: Sticks) -> bool:
+        """A MANUAL_CONTROL for this vehicle; False if COM_RC_IN_MODE takes no joystick."""
+        if self.p.get_int("COM_RC_IN_MODE") not in RC_IN_JOYSTICK:
+            return False
+        self.sticks, self.t_sticks_us = st, self.t_us
+        return True
+
+    def _manual_loss(self) -> None:
+        """PX4's manual-control-loss failsafe (src/modules/commander/failsafe/
+        failsafe.cpp, COM_RC_LOSS_T then NAV_RCL_ACT), in the stick modes only:
+        once MANUAL_CONTROL came and then stopped.  (PX4 applies it in the auto
+        modes too unless COM_RCL_EXCEPT says otherwise; left out here.)"""
+        if self.mode not in STICK_MODES or self.t_sticks_us is None or self.sticks_fresh():
+            return
+        self.sticks, self.t_sticks_us = None, None
+        if not self.armed:
+            return
+        act = self.p.get_int("NAV_RCL_ACT")
+        new = {NAV_RCL_HOLD: Mode.AUTO_LOITER, NAV_RCL_RTL: Mode.AUTO_RTL, NAV_RCL_LAND: Mode.AUTO_LAND}[act]
+        self.failsafe = "manual control lost"
+        self._enter(new)
+        self._say(SEV_CRITICAL, f"Failsafe activated: manual control lost, {new.label}")
+
+    def _manual_attitude(self):
+        """MANUAL / STABILIZED: the sticks as an attitude and thrust (sim_bridge.manual)."""
+        hover = self.m * self.g / self.thrust_max
+        if self.sticks is None:
+            return np.array([0.0, 0.0, self.manual.yaw_sp]), 0.0
+        return self.manual.attitude(self.sticks, LOGIC_PERIOD_US * 1e-6, self.p, hover)
+
+    def _navigate(self) -> None:
+        """Return and mission mode: the navigator's setpoint for this turn
+        (sim_bridge.navigator), MISSION_ITEM_REACHED / MISSION_CURRENT for the bridge."""
+        p, t_us = self.p, self.t_us
+        lim = (self.cruise_speed(), PX4_POS.z_vel_max_up, PX4_POS.z_vel_max_dn)
+        if self.mode is Mode.AUTO_RTL:
+            self.nav_target = self.rtl.step(self.pos, self.contact, self.home, p, t_us, self.cruise_speed(), lim,
+                                            self.vel)
+            for sev, text in self.rtl.said:
+                self._say(sev, text)
+            self.rtl.said.clear()
+            return
+        if self.mode is not Mode.AUTO_MISSION:
+            self.nav_target = None
+            return
+        items = self.missions.mission()
+        was = self.mrun.phase
+        out = self.mrun.step(items, self.pos, float(self.s[PSI]), self.contact, self.home, self.origin, p, t_us, lim,
+                             self.vel)
+        for seq in out.reached:
+            self.mission_out.append(("reached", seq))
+            self._say(SEV_INFO, f"Mission item {seq} reached")
+        cur = min(self.mrun.seq, max(len(items) - 1, 0))
+        if cur != self.missions.current:
+            self.missions.current = cur
+            self.mission_out.append(("current", cur))
+        if out.set_home is not None:
+            self.set_home(*out.set_home)
+        if out.then == "rtl":
+            self._say(SEV_INFO, "Mission: return to launch")
+            self._enter(Mode.AUTO_RTL)
+            self._navigate()
+            return
+        if out.target is not None:
+            self.nav_target = out.target
+        if self.mrun.phase == "done" and was != "done":
+            # PX4 (mission.cpp): the mission over, the multicopter loiters where it is (or stays landed)
+            self._say(SEV_INFO, "Mission finished" + (", landed" if out.then == "landed" else ", loitering"))
+        if out.target is None and was != "done":
+            here = self.pos.copy() if self.nav_target is None or not np.all(np.isfinite(self.nav_target.pos)) \
+                else self.nav_target.pos
+            self.nav_target = Target(here, np.full(3, math.nan), float(self.s[PSI]), lim, False) \
+                if not self.contact else Target(np.array([self.pos[0], self.pos[1], math.nan]),
+                                                np.array([math.nan, math.nan, -p["MPC_LAND_SPEED"]]),
+                                                float(self.s[PSI]), lim, False)
+
+    def set_home(self, here: bool, lat: float = math.nan, lon: float = math.nan, alt: float = math.nan) -> None:
+        """DO_SET_HOME (PX4's commander): the current position, or lat/lon/alt (AMSL)."""
+        if here:
+            lat, lon, alt = to_global(self.pos, self.origin)
+            local = self.pos.copy()
+        else:
+            local = to_local(lat, lon, alt, self.origin)
+        self.home = Home(lat, lon, alt, local, float(self.s[PSI]))
+        self._say(SEV_INFO, f"Home set to {lat:.7f}, {lon:.7f}, {alt:.1f} m")
+
+    def mission_changed(self) -> None:
+        """A new mission was uploaded or the mission cleared (the protocol's
+        `changed`): it starts over at its first item (PX4 resets the current item)."""
+        self.missions.changed = False
+        self.mrun.restart(0)
+        self.mrun.cruise = None
+        self.mission_out.append(("current", 0))
+        if self.mode is Mode.AUTO_MISSION and not self.missions.mission():
+            self._enter(Mode.AUTO_LOITER)
+
+    def mission_set_current(self, seq: int) -> bool:
+        """MISSION_SET_CURRENT / DO_SET_MISSION_CURRENT."""
+        n = len(self.missions.mission())
+        if not 0 <= seq < n:
+            self._say(SEV_WARNING, f"Mission item {seq} does not exist ({n} items)")
+            return False
+        self.missions.current = seq
+        self.missions.current_set = False
+        self.mrun.restart(seq)
+        self.mission_out.append(("current", seq))
+        return True
 
     def _position_controlled(self) -> bool:
         """Flown by the position controller: the position modes, and OFFBOARD
@@ -686,7 +892,19 @@ class Vehicle:
             self._rate_ref = None
         if mode is Mode.OFFBOARD:
             self._traj_yaw = float(self.s[PSI])        # until a setpoint sets the yaw
+        if mode is not self.mode:
+            self.goto_speed = None                     # a goto's speed lasts while its Hold does
+            self._goto = False
+            if mode is Mode.AUTO_RTL:
+                self.rtl.start(self.pos, float(self.s[PSI]), self.home, self.p, self.t_us, self.contact)
+            if mode is Mode.AUTO_MISSION and self.mrun.phase == "done" and self.contact:
+                self.mrun.restart(0)                   # a finished mission flies again from the start
+            if mode in STICK_MODES:
+                self.manual.reset(float(self.s[PSI]))
+            self.nav_target = None
         self.mode = mode
+        if mode in (Mode.AUTO_RTL, Mode.AUTO_MISSION):
+            self._navigate()
         if self._position_controlled():
             self._pos_cmd = self._position_control()
 
@@ -702,7 +920,7 @@ class Vehicle:
         descending at MPC_LAND_SPEED."""
         p = self.p
         nan = math.nan
-        auto = (MPC_XY_CRUISE, PX4_POS.z_vel_max_up, PX4_POS.z_vel_max_dn)
+        auto = (self.cruise_speed(), PX4_POS.z_vel_max_up, PX4_POS.z_vel_max_dn)
         if self.mode is Mode.OFFBOARD:
             sp = self.setpoint
             if math.isfinite(sp.yaw):
@@ -715,12 +933,29 @@ class Vehicle:
             lim = (PX4_POS.xy_vel_max, PX4_POS.z_vel_max_up, PX4_POS.z_vel_max_dn)
             return sp.pos, sp.vel, sp.acc, self._traj_yaw, lim, climb
         none = np.full(3, nan)
+        if self.mode in (Mode.AUTO_RTL, Mode.AUTO_MISSION) and self.nav_target is not None:
+            t = self.nav_target                    # sim_bridge.navigator
+            return t.pos, t.vel, none, t.yaw, t.limits, t.leave_ground
+        if self.mode in (Mode.ALTCTL, Mode.POSCTL) and self.sticks is not None and self.sticks_fresh():
+            up, dn = PX4_POS.z_vel_max_up, PX4_POS.z_vel_max_dn
+            if self.mode is Mode.ALTCTL:
+                ps, vs, acs, yaw, climb = self.manual.altitude(self.sticks, self.pos, dt, p, self.g, up, dn)
+                lim = (PX4_POS.xy_vel_max, up, dn)
+            else:
+                ps, vs, acs, yaw, climb = self.manual.position(self.sticks, self.pos, self.vel, dt, p, up, dn)
+                lim = (p["MPC_VEL_MANUAL"], up, dn)
+            self.hold_pos = np.where(np.isfinite(ps), ps, self.pos)       # where Hold would stay
+            self.hold_yaw = yaw
+            return ps, vs, acs, yaw, lim, climb
+        if self.mode is Mode.AUTO_LOITER and self.goto_speed is not None:
+            auto = (self.goto_speed, auto[1], auto[2])
         if self.mode is Mode.AUTO_LAND:
             return (np.array([self.hold_pos[0], self.hold_pos[1], nan]), np.array([nan, nan, -p["MPC_LAND_SPEED"]]),
                     none, self.hold_yaw, auto, False)
         if self.mode is Mode.AUTO_TAKEOFF:
             return self.hold_pos, none, none, self.hold_yaw, (auto[0], p["MPC_TKO_SPEED"], auto[2]), True
-        return self.hold_pos, none, none, self.hold_yaw, auto, False
+        goto_up = self.mode is Mode.AUTO_LOITER and self._goto and self.hold_pos[2] > self.pos[2] + 0.5
+        return self.hold_pos, none, none, self.hold_yaw, auto, goto_up
 
     def _position_control(self):
         """Hold, takeoff, land and offboard position / velocity /
@@ -744,6 +979,14 @@ class Vehicle:
         self._pc_last_us = t_us
         pos_sp, vel_sp, acc_sp, yaw_sp, lim, climb = self._position_setpoint(dt)
         pos, vel = self.pos, self.vel
+        if self.mode in AUTO_MODES and np.all(np.isfinite(pos_sp[:2])):
+            # PX4's auto modes fly a smooth trajectory to the target, not a position step
+            if fresh or self.smoother.p is None or (self.contact and not climb):
+                self.smoother.reset(pos, vel)
+            pos_sp, vel_sp, acc_sp = pos_sp.copy(), vel_sp.copy(), acc_sp.copy()
+            pos_sp[:2], vel_sp[:2], acc_sp[:2] = self.smoother.step(pos_sp, dt, lim[0], self.p["MPC_ACC_HOR"])
+        else:
+            self.smoother.p = None
         if self.contact and not climb:
             self.pos_ctrl.reset()                       # landed: idle, nothing to wind up
             self._pc_vel_prev = vel.copy()
@@ -796,7 +1039,72 @@ class Vehicle:
             return self._switch(Mode.AUTO_TAKEOFF)
         if cmd == CMD_NAV_LAND:
             return self._switch(Mode.AUTO_LAND)
+        if cmd == CMD_NAV_RTL:
+            return self._switch(Mode.AUTO_RTL)
+        if cmd == CMD_DO_REPOSITION:
+            return self._cmd_reposition(p)
+        if cmd == CMD_DO_CHANGE_SPEED:
+            return self._cmd_change_speed(p)
+        if cmd == CMD_DO_SET_HOME:
+            self.set_home(p[0] == 1.0, p[4], p[5], p[6])
+            return ACCEPTED
+        if cmd in (CMD_MISSION_START, CMD_DO_SET_MISSION_CURRENT):
+            if not self.missions.mission():
+                self._say(SEV_WARNING, "Mission denied: no mission uploaded")
+                return DENIED
+            if math.isfinite(p[0]) and not self.mission_set_current(int(p[0])):
+                return DENIED
+            if cmd == CMD_MISSION_START:
+                return self._switch(Mode.AUTO_MISSION)
+            return ACCEPTED
+        if cmd == CMD_DO_PAUSE_CONTINUE:
+            # PX4 (Commander.cpp): 0 pauses into Hold, 1 continues the mission
+            return self._switch(Mode.AUTO_MISSION if p[0] == 1.0 else Mode.AUTO_LOITER)
         return UNSUPPORTED
+
+    def _cmd_reposition(self, p) -> int:
+        """DO_REPOSITION (goto), as PX4 takes it: the commander switches to Hold
+        when param2 has MAV_DO_REPOSITION_FLAGS_CHANGE_MODE (Commander.cpp), the
+        navigator moves the hold position there, only when armed
+        (navigator_main.cpp: "only update the reposition setpoint if armed");
+        NaN latitude/longitude, altitude or yaw keep the current one; param1 a
+        ground speed (m/s, -1 or NaN: the cruise speed)."""
+        flags = int(p[1]) if math.isfinite(p[1]) else 0
+        if not flags & REPOSITION_CHANGE_MODE and self.mode is not Mode.AUTO_LOITER:
+            self._say(SEV_INFO, "Reposition: used when in Hold (CHANGE_MODE not set)")
+            return ACCEPTED
+        res = self._switch(Mode.AUTO_LOITER) if self.mode is not Mode.AUTO_LOITER else ACCEPTED
+        if res != ACCEPTED or not self.armed:
+            return res
+        target = self.hold_pos.copy() if self.mode is Mode.AUTO_LOITER else self.pos.copy()
+        if math.isfinite(p[4]) and math.isfinite(p[5]):
+            target[:2] = to_local(p[4], p[5], self.origin[2], self.origin)[:2]
+        if math.isfinite(p[6]):
+            target[2] = p[6] - self.origin[2]
+        self.hold_pos = target
+        if math.isfinite(p[3]):
+            self.hold_yaw = wrap_pi(-math.radians(p[3]))          # NED heading (deg) -> paper psi
+        self.goto_speed = p[0] if math.isfinite(p[0]) and p[0] > 0 else None
+        self._goto = True
+        return ACCEPTED
+
+    def _cmd_change_speed(self, p) -> int:
+        """DO_CHANGE_SPEED: param1 0 (air) or 1 (ground speed) sets the auto
+        modes' horizontal speed to param2 (m/s; -1 back to MPC_XY_CRUISE, -2
+        unchanged), as PX4's navigator does for a multicopter
+        (navigator_main.cpp, set_cruising_speed); climb and descent speeds
+        (param1 2, 3) are not implemented."""
+        kind = 1 if math.isnan(p[0]) else int(p[0])
+        if kind in (2, 3):
+            self._say(SEV_WARNING, "Change speed: climb/descent speed not supported")
+            return UNSUPPORTED
+        speed = p[1]
+        if speed == -1.0:
+            self.mrun.cruise = None
+        elif math.isfinite(speed) and speed > 0:
+            self.mrun.cruise = float(speed)
+        self.goto_speed = None
+        return ACCEPTED
 
     home_alt_amsl = 488.0
 
@@ -809,6 +1117,10 @@ class Vehicle:
                 return TEMPORARILY_REJECTED
             if not force and self.mode is Mode.AUTO_LAND:
                 self._say(SEV_CRITICAL, "Arming denied: not possible in Land mode")
+                return TEMPORARILY_REJECTED
+            why = None if force else self._arm_problem()
+            if why is not None:
+                self._say(SEV_CRITICAL, why)
                 return TEMPORARILY_REJECTED
             self.armed = True
             self.t_armed_us = self.t_us
@@ -829,6 +1141,24 @@ class Vehicle:
             return ACCEPTED
         self._say(SEV_WARNING, f"Arm/disarm: param1 must be 0 or 1, got {what:g}")
         return DENIED
+
+    def _arm_problem(self) -> str | None:
+        """PX4's arming checks this vehicle has states for
+        (src/modules/commander/HealthAndArmingChecks/checks/: modeCheck,
+        manualControlCheck, missionCheck), in their words as near as we know
+        them: a mode that needs manual control without it, the throttle stick
+        not low (Manual) or above centre (Altitude, Position), Mission mode
+        without a mission."""
+        if self.mode in NEEDS_STICKS and not self.sticks_fresh():
+            return "Arming denied: no manual control input"
+        if self.mode in STICK_MODES and self.sticks is not None and self.sticks_fresh():
+            if self.mode in (Mode.MANUAL, Mode.STABILIZED) and self.sticks.throttle > 0.2:
+                return "Arming denied: throttle stick not low"
+            if self.mode in (Mode.ALTCTL, Mode.POSCTL) and self.sticks.throttle > 0.5 + self.p["MPC_HOLD_DZ"] / 2:
+                return "Arming denied: throttle stick above centre"
+        if self.mode is Mode.AUTO_MISSION and not self.missions.mission():
+            return "Arming denied: no valid mission"
+        return None
 
     def _disarm(self, why: str) -> None:
         self.armed = False
@@ -852,6 +1182,13 @@ class Vehicle:
             return DENIED
         if mode is Mode.OFFBOARD and not self.offboard.fresh(self.t_us, self.p["COM_OF_LOSS_T"]):
             self._say(SEV_CRITICAL, "Switching to Offboard is currently not available")
+            return TEMPORARILY_REJECTED
+        if mode in NEEDS_STICKS and not self.sticks_fresh():
+            # PX4's modeCheck: a mode that needs manual control is unavailable without it
+            self._say(SEV_CRITICAL, f"Switching to {mode.label} is currently not available: no manual control")
+            return TEMPORARILY_REJECTED
+        if mode is Mode.AUTO_MISSION and not self.missions.mission():
+            self._say(SEV_CRITICAL, "Switching to Mission is currently not available: no mission")
             return TEMPORARILY_REJECTED
         if mode is Mode.AUTO_TAKEOFF and self.takeoff_alt <= 0.0:
             self.takeoff_alt = self.p["MIS_TAKEOFF_ALT"]

@@ -76,7 +76,7 @@ def test_control_package_is_pure():
     # the control library imports no MAVLink, socket, file, clock or logging module ...
     import ast
     allowed = {"__future__", "math", "enum", "dataclasses", "typing", "numpy", "scipy.linalg",
-               "collections", "heapq"}
+               "collections", "heapq", "bisect"}
     # ... and so is the simulated world (plant, sensors, delay lines)
     for f in [*Path("mavctl/control").glob("*.py"), *Path("mavctl/sim").glob("*.py")]:
         for node in ast.walk(ast.parse(f.read_text())):

@@ -95,3 +95,26 @@ def test_sitl_over_mavlink_with_its_link_latency_flies_with_attitude_setpoints(t
     print("over MAVLink: settled max", s.max_abs, "rms", s.rms, s.detail)
     assert not s.diverged, s.detail
     assert max(s.max_abs) < 0.09 and max(s.rms) < 0.03
+
+
+@pytest.mark.network
+def test_a_lockstep_flight_over_a_link_with_latency_repeats_exactly(tmp_path):
+    """The same seed and the same client give the same flight, with 50 +- 10 ms
+    each way: the client's wall-clock HEARTBEAT and TIMESYNC go by the link's
+    answer line (no jitter draw, no reordering of the setpoints), and a tick
+    ends with its ATTITUDE (sim_bridge.link.Link.release).  Before, two runs
+    of this flight parted within 2 s, and at 50 ms one in three diverged."""
+    import csv
+    from mavctl.control_step import SetpointKind
+    from mavctl.mavlink_compare import fly_one
+    v = study.variant(SITL, {"link.latency": 0.05, "link.jitter": 0.01}, tmp_path)
+    wall = {"compute_s", "late_s"}                  # the client's own wall-clock figures
+    runs = []
+    for k in range(2):
+        _, res = fly_one(v, "c4", "infinity", 4.0, 1, tmp_path / f"f{k}", setpoint=SetpointKind.ATTITUDE)
+        assert res.ending.ok, res.ending
+        rows = list(csv.reader(open(res.out / "flight.csv")))
+        keep = [j for j, c in enumerate(rows[0]) if c not in wall]
+        runs.append([[r[j] for j in keep] for r in rows])
+    assert len(runs[0]) > 300
+    assert runs[0] == runs[1]

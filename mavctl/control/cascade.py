@@ -21,9 +21,9 @@ from .attitude import AttitudeGains, AttitudeLaw, AttitudeOutput, Surface
 from .filters import CommandFilter, LowPass
 from .mixer import Mixer
 from .observers import DelayObserver, DelayObserverState, DisturbanceObserver
-from .position import PositionGains, PositionLaw, PositionOutput, attitude_to_virtual
+from .position import PositionGains, PositionLaw, PositionOutput, attitude_to_virtual, eq3
 from .reference import RefPoint
-from .util import wrap_pi
+from .util import check_dt, wrap_pi
 from .vehicle import VehicleParams
 
 
@@ -112,6 +112,16 @@ def predict(pos, vel, accel, lead_s: float):
     return pos + vel * lead_s + 0.5 * accel * lead_s ** 2, vel + accel * lead_s
 
 
+def _floats(v) -> list:
+    """A 3-vector's entries as Python floats (exactly)."""
+    return v.tolist() if type(v) is np.ndarray else [float(x) for x in v]
+
+
+def _axes3(*arrays) -> tuple:
+    """Per-axis float tuples of 3-vectors (or scalars)."""
+    return tuple(zip(*(np.broadcast_to(np.asarray(a, dtype=float), (3,)).tolist() for a in arrays)))
+
+
 def kind(name: str) -> ControllerKind:
     try:
         return KINDS[name]
@@ -193,23 +203,30 @@ class OuterLoop:
         the reference at t + lead_s)."""
         if self.t is None:
             raise RuntimeError("OuterLoop.update before reset")
+        # each axis on Python floats: numpy's per-call overhead is most of the cost of 3-vectors
         gap = t - self.t
         use_dob = self.kind.disturbance_observers and velocity is not None
         att = tuple(float(a) for a in attitude)
+        vel_f = None if velocity is None else _floats(velocity)
+        axes = self._axes()
         if gap > 1e-9:
             # eq. 3 over the interval: the thrust in force then (sent lead_s
             # earlier), the attitude averaged
             th = self.history.at(t - lead_s)
-            u_held = 0.5 * (attitude_to_virtual(*self._att, th, self.m) + attitude_to_virtual(*att, th, self.m))
+            a0, a1 = eq3(*self._att, th, self.m), eq3(*att, th, self.m)
+            u_held = [0.5 * (a0[i] + a1[i]) for i in (0, 1, 2)]
             # a long gap (a stalled link) is crossed in steps of at most max_dt, so
             # the observers stay stable and the delay observer's clock stays on t
             n = max(1, math.ceil(gap / self.cfg.max_dt_s - 1e-9))
+            h = check_dt(gap / n)
+            zeros = [0.0, 0.0, 0.0]
             for _ in range(n):
                 if use_dob:
-                    a_known = -self.c * self.v_prev + u_held - self.gvec      # eq. 6 without d
-                    self.d_lpf.update(gap / n, self.dob.update(gap / n, velocity, a_known))   # eq. 8
-                d_for_obs = self.d_lpf.y if use_dob else np.zeros(3)
-                self._state = self.obs.update(gap / n, u_held, d_for_obs, velocity)   # eq. 18
+                    vp = _floats(self.v_prev)
+                    a_known = [-c * vp[i] + u_held[i] - g for i, (c, g) in enumerate(axes)]   # eq. 6 without d
+                    self.d_lpf.update(h, self.dob.update(h, vel_f, a_known))   # eq. 8
+                d_for_obs = self.d_lpf.y.tolist() if use_dob else zeros
+                self._state = self.obs._update_floats(h, u_held, d_for_obs, vel_f)   # eq. 18
             self.t = t
         d_hat = self.d_lpf.y if use_dob else np.zeros(3)
         if self.kind.delay_observer:
@@ -221,14 +238,22 @@ class OuterLoop:
             # link latency: the state when this setpoint takes effect, with the
             # thrusts already sent but not yet applied
             th = self.history.mean_after(t - lead_s)
-            a = attitude_to_virtual(*att, th, self.m) - self.gvec - self.c * vel_hat + d_hat   # eq. 6
+            a3, vh, dh = eq3(*att, th, self.m), _floats(vel_hat), d_hat.tolist()
+            a = np.array([a3[i] - g - c * vh[i] + dh[i] for i, (c, g) in enumerate(axes)])   # eq. 6
             pos_hat, vel_hat = predict(pos_hat, vel_hat, a, lead_s)
         out = self.law.update(pos_hat, vel_hat, ref.pos, ref.vel, ref.acc, d_hat, att[2])
         self.v_prev = np.asarray(velocity, dtype=float) if velocity is not None else self._state.vel
         self._att = att
         self.commit(out.thrust_n)
-        sp = np.array([out.phi_d, out.theta_d, ref.yaw])
+        sp = np.array((out.phi_d, out.theta_d, ref.yaw))
         return OuterOutput(sp, out.thrust_n, out, self._state, d_hat.copy())
+
+    def _axes(self):
+        """Per-axis floats (c, g) of eq. 6, rebuilt if c or gvec is replaced."""
+        if getattr(self, "_axes_of", None) != (id(self.c), id(self.gvec)):
+            self._axes_c = _axes3(self.c, self.gvec)
+            self._axes_of = (id(self.c), id(self.gvec))
+        return self._axes_c
 
 
 @dataclass(frozen=True)
@@ -277,10 +302,15 @@ class InnerLoop:
         rates = np.asarray(rates, dtype=float)
         if dt > 1e-9:
             if self.kind.disturbance_observers:
-                a_known = -self.c * self.rates_prev + self.b * self.u_prev   # f(X) + b u
+                # each axis on Python floats (numpy's per-call overhead is most of a 3-vector's cost)
+                if getattr(self, "_axes_of", None) != (id(self.c), id(self.b)):
+                    self._axes_c, self._axes_of = _axes3(self.c, self.b), (id(self.c), id(self.b))
+                rp, up = _floats(self.rates_prev), _floats(self.u_prev)
+                a_known = [-c * rp[i] + b * up[i] for i, (c, b) in enumerate(self._axes_c)]   # f(X) + b u
                 self.dob.update(dt, rates, a_known)                          # eq. 7
-            sp = np.asarray(attitude_sp, dtype=float).copy()
-            sp[2] = self.filter.r[2] + wrap_pi(sp[2] - self.filter.r[2])     # no yaw wrap jumps
+            sp = _floats(attitude_sp)
+            r2 = float(self.filter.r[2])
+            sp[2] = r2 + wrap_pi(sp[2] - r2)                                 # no yaw wrap jumps
             self._ref = self.filter.update(dt, sp)
             self.t = t
         d_hat = self.dob.d_hat if self.kind.disturbance_observers else np.zeros(3)
@@ -313,7 +343,7 @@ class Cascade:
         """Returns (U1..U4 that the rotors can deliver, OuterOutput, InnerOutput)."""
         o = self.outer.update(t, ref, attitude, velocity, lead_s)
         i = self.inner.update(t, attitude, rates, o.attitude_sp)
-        U = self.mixer.feasible(np.append(i.torque_nm, o.thrust_n))
+        U = self.mixer.feasible((*i.torque_nm.tolist(), o.thrust_n))
         self.inner.commit(U[:3])
         self.outer.commit(U[3])
         return U, o, i

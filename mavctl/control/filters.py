@@ -23,6 +23,7 @@ class CommandFilter:
         self.rd = np.zeros(3)
         self._dt = None
         self._phi = None
+        self._axes_of = None         # the _phi that _axes was made from
 
     def reset(self, value, rate=None) -> None:
         self.r = np.asarray(value, dtype=float).copy()
@@ -44,14 +45,30 @@ class CommandFilter:
     def update(self, dt: float, u):
         """Advance by dt toward the held input u; returns (r, r', r'')."""
         check_dt(dt)
-        a00, a01, a02, a10, a11, a12 = self._matrices(dt)
-        r = a00 * self.r + a01 * self.rd + a02 * u
-        rd = a10 * self.r + a11 * self.rd + a12 * u
-        # r'' as the mean over the step: the instantaneous w^2 (u - r) would
-        # turn every small step of a held input into a spike of w^2 times it
-        rdd = (rd - self.rd) / dt
+        phi = self._matrices(dt)
+        if type(self.r) is not np.ndarray or self.r.ndim != 1:      # a batch: (3, N) (mavctl.batch)
+            r, rd, rdd = _zoh_step(*phi, self.r, self.rd, u, dt)
+        else:                     # one vehicle: each axis on floats (numpy's overhead is most of a 3-vector's cost)
+            if self._axes_of is not phi:
+                self._axes = tuple(zip(*(np.broadcast_to(a, (3,)).tolist() for a in phi)))
+                self._axes_of = phi
+            uu = u.tolist() if type(u) is np.ndarray else [float(x) for x in u]
+            r0, rd0 = self.r.tolist(), self.rd.tolist()
+            cols = [_zoh_step(*self._axes[i], r0[i], rd0[i], uu[i], dt) for i in range(3)]
+            (r0, rd0, rdd0), (r1, rd1, rdd1), (r2, rd2, rdd2) = cols
+            r, rd, rdd = np.array((r0, r1, r2)), np.array((rd0, rd1, rd2)), np.array((rdd0, rdd1, rdd2))
         self.r, self.rd = r, rd
         return r, rd, rdd
+
+
+def _zoh_step(a00, a01, a02, a10, a11, a12, r, rd, u, dt):
+    """The filter's exact step for a held input (one axis's floats or arrays)."""
+    r1 = a00 * r + a01 * rd + a02 * u
+    rd1 = a10 * r + a11 * rd + a12 * u
+    # r'' as the mean over the step: the instantaneous w^2 (u - r) would
+    # turn every small step of a held input into a spike of w^2 times it
+    rdd = (rd1 - rd) / dt
+    return r1, rd1, rdd
 
 
 class LowPass:
@@ -61,6 +78,7 @@ class LowPass:
     def __init__(self, omega_rad_s: float):
         self.w = float(omega_rad_s)
         self.y = np.zeros(3)
+        self._k_of = None
 
     def reset(self, y) -> None:
         self.y = np.asarray(y, dtype=float).copy()
@@ -70,5 +88,9 @@ class LowPass:
         if self.w <= 0.0:
             self.y = u.copy()
         else:
-            self.y = self.y + (1.0 - np.exp(-self.w * check_dt(dt))) * (u - self.y)
+            key = (self.w, dt)
+            if self._k_of != key:        # the gain of a step, kept while w and dt stay the same
+                self._k = 1.0 - np.exp(-self.w * check_dt(dt))
+                self._k_of = key
+            self.y = self.y + self._k * (u - self.y)
         return self.y

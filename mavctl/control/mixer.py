@@ -44,9 +44,11 @@ class Mixer:
         rotor limits, yaw torque is given up first, then roll and pitch torque
         together; thrust is kept as long as it is feasible; what remains
         infeasible is clipped.  Returns omega^2 in [0, w2_max]."""
-        U = np.asarray(U, dtype=float).copy()
+        U = np.array(U, dtype=float)
         w2 = self.A_inv @ U
-        if np.all((w2 >= 0.0) & (w2 <= self.w2_max)):
+        a, b, c, d = w2.tolist()
+        hi = self.w2_max
+        if 0.0 <= a <= hi and 0.0 <= b <= hi and 0.0 <= c <= hi and 0.0 <= d <= hi:   # feasible (not NaN)
             return w2
         for axes in ((2,), (0, 1)):
             base = U.copy()

@@ -9,6 +9,7 @@ caller passes the input it applied last time.
 from __future__ import annotations
 
 import math
+from bisect import bisect_left
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,28 +24,68 @@ class DisturbanceObserver:
     where a_known is the modelled part of x2' (eq. 5/6 without d).  The error
     d - d_hat then obeys d~' = -L d~ (eq. 11-14): it decays like e^(-L (t - t0)).
     (Eq. 13 prints e^(-L t); the t0 is needed for t0 != 0.)
+
+    One vehicle (L of 3 entries) runs each axis on Python floats (numpy's
+    per-call overhead is most of the cost of a 3-vector); a batch
+    (mavctl.batch: L and the states (3, N)) runs the same expressions on arrays.
     """
 
     def __init__(self, gain_L):
         self.L = np.asarray(gain_L, dtype=float)
-        self.Z = np.zeros(3)
+        self._Z = np.zeros(3)
         self.d_hat = np.zeros(3)
+        self._L_of = None            # the L that _Lf was made from (live tuning replaces L)
+
+    @property
+    def Z(self) -> np.ndarray:
+        return np.array(self._Z) if type(self._Z) is list else self._Z
+
+    @Z.setter
+    def Z(self, value) -> None:
+        self._Z = np.asarray(value, dtype=float)
+
+    def _single(self) -> bool:
+        return self.L.ndim <= 1 and self.d_hat.ndim == 1
 
     def reset(self, x2, d0=None) -> None:
         """Start with estimate d0 (default 0) at the measured rates x2."""
         d0 = np.zeros(3) if d0 is None else np.asarray(d0, dtype=float)
-        self.Z = d0 - self.L * np.asarray(x2, dtype=float)
         self.d_hat = d0.copy()
+        self._Z = d0 - self.L * np.asarray(x2, dtype=float)
+        if self._single():
+            self._Z = self._Z.tolist()
 
     def update(self, dt: float, x2, a_known_prev) -> np.ndarray:
         """Advance over dt with the modelled acceleration a_known_prev that held
         over it (f(X) + b u for eq. 7, f(X) + u - g for eq. 8), then read d_hat
         at the new measured rates x2."""
         check_dt(dt)
-        # eq. 7/8: Z' = L(-f - b u) - L d_hat  (resp. L(g - f - u) - L d_hat)
-        self.Z = self.Z + dt * self.L * (-np.asarray(a_known_prev) - self.d_hat)
-        self.d_hat = self.Z + self.L * np.asarray(x2, dtype=float)
+        if type(self._Z) is not list:          # a batch (or Z assigned as an array)
+            if not self._single():
+                # eq. 7/8: Z' = L(-f - b u) - L d_hat  (resp. L(g - f - u) - L d_hat)
+                self._Z = self._Z + dt * self.L * (-np.asarray(a_known_prev) - self.d_hat)
+                self.d_hat = self._Z + self.L * np.asarray(x2, dtype=float)
+                return self.d_hat
+            self._Z = self._Z.tolist()
+        self.d_hat = np.array(self._update_floats(dt, _floats(x2), _floats(a_known_prev)))
         return self.d_hat
+
+    def _update_floats(self, dt: float, x2, a_known_prev) -> list:
+        """update() on one vehicle's floats (x2, a_known_prev: 3 floats each;
+        dt already checked); returns d_hat as 3 floats."""
+        if self._L_of is not self.L:
+            self._Lf = np.broadcast_to(self.L, (3,)).tolist()
+            self._L_of = self.L
+        L, Z, d = self._Lf, self._Z, self.d_hat.tolist()
+        # eq. 7/8: Z' = L(-f - b u) - L d_hat  (resp. L(g - f - u) - L d_hat)
+        Z = [Z[i] + dt * L[i] * (-a_known_prev[i] - d[i]) for i in (0, 1, 2)]
+        self._Z = Z
+        return [Z[i] + L[i] * x2[i] for i in (0, 1, 2)]
+
+
+def _floats(v) -> list:
+    """A 3-vector's entries as Python floats (exactly)."""
+    return v.tolist() if type(v) is np.ndarray else [float(x) for x in v]
 
 
 def delay_margin_s(k1: float, k2: float, kv: float = 0.0) -> float:
@@ -135,72 +176,116 @@ class DelayObserver:
         self.compensate = bool(compensate)
         self.kv = np.asarray(kv, dtype=float) * np.ones(3)
         self.kb = np.asarray(kb, dtype=float) * np.ones(3)
-        self.bias = np.zeros(3)      # estimate of the measured velocity's bias (m/s)
         self.k1 = np.asarray(k1, dtype=float)
         self.k2 = np.asarray(k2, dtype=float)
         self.c = np.asarray(drag_over_mass, dtype=float)
         self.g = np.asarray(gravity_vec, dtype=float)
         self.history_s = float(history_s)
         n = int(math.ceil(self.history_s * max_rate_hz)) + 8
-        self._t = np.full(n, -np.inf)
-        self._p = np.zeros((n, 9))   # per record: p_hat, C (integral of k1 i), integral of b_hat
-        self._head = 0           # next write slot; entries are in time order mod n
+        # the history, a ring of n records in time order mod n (Python floats:
+        # one record is written and at most one bracket read per step)
+        self._n = n
+        self._t = [-math.inf] * n
+        self._p = [None] * n     # per record: 9 floats, p_hat, C (integral of k1 i), integral of b_hat
+        self._head = 0           # next write slot
         self._count = 0
-        self.pos = np.zeros(3)
-        self.vel = np.zeros(3)
+        self._then = None        # (t_query, t of the later record, record): the newest sample's bracket
+        self._gains_of = None    # the gain arrays _axes was made from (live tuning replaces them)
+        # the state, one float per axis
+        self._pos = [0.0] * 3
+        self._vel = [0.0] * 3
+        self._bias = [0.0] * 3    # estimate of the measured velocity's bias (m/s)
+        self._corr = [0.0] * 3    # C(t)
+        self._bias_int = [0.0] * 3  # integral of b_hat
         self.t = 0.0
-        self._y = None           # newest sample (t_sample, pos)
+        self._y = None           # newest sample (t_sample, pos as 3 floats)
         self.rejected_old = 0    # samples older than the history
         self.superseded = 0      # samples arriving after a newer one
         self.innovation = np.zeros(3)
-        self._corr = np.zeros(3)     # C(t)
-        self._bias_int = np.zeros(3)  # integral of b_hat
+
+    pos = property(lambda self: np.array(self._pos),
+                   lambda self, v: setattr(self, "_pos", _floats(np.asarray(v, dtype=float))),
+                   doc="x_hat_{2j-1}, m")
+    vel = property(lambda self: np.array(self._vel),
+                   lambda self, v: setattr(self, "_vel", _floats(np.asarray(v, dtype=float))),
+                   doc="x_hat_{2j}, m/s")
+    bias = property(lambda self: np.array(self._bias),
+                    lambda self, v: setattr(self, "_bias", _floats(np.asarray(v, dtype=float))),
+                    doc="estimate of the measured velocity's bias, m/s")
+
+    def _axes(self):
+        """Per-axis floats (k1, k2, kv, kb, c, g) of each axis."""
+        of = self._gains_of
+        if (of is None or of[0] is not self.k1 or of[1] is not self.k2 or of[2] is not self.kv
+                or of[3] is not self.kb or of[4] is not self.c or of[5] is not self.g):
+            arrs = (self.k1, self.k2, self.kv, self.kb, self.c, self.g)
+            self._axes_c = tuple(zip(*(np.broadcast_to(a, (3,)).tolist() for a in arrs)))
+            self._gains_of = arrs
+        return self._axes_c
 
     def reset(self, t: float, pos, vel=None) -> None:
         self.t = float(t)
-        self.pos = np.asarray(pos, dtype=float).copy()
-        self.vel = np.zeros(3) if vel is None else np.asarray(vel, dtype=float).copy()
-        self._t[:] = -np.inf
+        self.pos = pos
+        self.vel = np.zeros(3) if vel is None else vel
+        self._t = [-math.inf] * self._n
+        self._p = [None] * self._n
         self._head = 0
         self._count = 0
+        self._then = None
         self._y = None
         self.innovation = np.zeros(3)
-        self.bias = np.zeros(3)
-        self._corr = np.zeros(3)
-        self._bias_int = np.zeros(3)
+        self._bias = [0.0] * 3
+        self._corr = [0.0] * 3
+        self._bias_int = [0.0] * 3
         self._record()
 
     def _record(self) -> None:
-        self._t[self._head] = self.t
-        self._p[self._head, :3] = self.pos
-        self._p[self._head, 3:6] = self._corr
-        self._p[self._head, 6:] = self._bias_int
-        self._head = (self._head + 1) % len(self._t)
-        self._count = min(self._count + 1, len(self._t))
+        h = self._head
+        self._t[h] = self.t
+        self._p[h] = (*self._pos, *self._corr, *self._bias_int)
+        self._head = h + 1 if h + 1 < self._n else 0
+        if self._count < self._n:
+            self._count += 1
 
     def estimate_at(self, t_query: float) -> np.ndarray | None:
         """x_hat position at an earlier time, linearly interpolated from the
         history; None if t_query is older than the history or in the future."""
         rec = self._record_at(t_query)
-        return None if rec is None else rec[:3]
+        return None if rec is None else np.array(rec[:3])
 
-    def _record_at(self, t_query: float) -> np.ndarray | None:
-        """(p_hat, C, integral of b_hat) at t_query, interpolated."""
-        n = len(self._t)
-        if self._count == 0:
+    def _record_at(self, t_query: float):
+        """(p_hat, C, integral of b_hat) at t_query, interpolated: 9 floats."""
+        cnt = self._count
+        if cnt == 0:
             return None
-        order = (np.arange(self._count) + self._head - self._count) % n
-        ts = self._t[order]
-        if t_query < ts[0] or t_query > ts[-1] + 1e-9:
+        ts, n, h = self._t, self._n, self._head
+        lo = h - cnt                      # the oldest record (negative: the ring has wrapped)
+        t_old = ts[lo]
+        if t_query < t_old or t_query > ts[h - 1] + 1e-9:
             return None
-        k = int(np.searchsorted(ts, t_query))
-        if k == 0:
-            return self._p[order[0]].copy()
-        if k >= len(ts):
-            return self._p[order[-1]].copy()
-        t0, t1 = ts[k - 1], ts[k]
+        c = self._then
+        if c is not None and c[0] == t_query and t_old < c[1]:
+            return c[2]                   # the same bracket, still held (records never change)
+        # bisect on the times: k is the first record at or after t_query
+        if lo >= 0:
+            first, k = lo, bisect_left(ts, t_query, lo, h)
+            beyond = k == h
+        else:
+            first = n + lo
+            if t_query <= ts[n - 1]:
+                k, beyond = bisect_left(ts, t_query, first, n), False
+            else:
+                k = bisect_left(ts, t_query, 0, h)
+                beyond = k == h
+        if beyond:
+            return self._p[h - 1]
+        if k == first:
+            return self._p[first]
+        t0, t1 = ts[k - 1], ts[k]        # k - 1 = -1 is the ring's last slot
         w = 0.0 if t1 <= t0 else (t_query - t0) / (t1 - t0)
-        return (1.0 - w) * self._p[order[k - 1]] + w * self._p[order[k]]
+        rec = tuple((1.0 - w) * a + w * b for a, b in zip(self._p[k - 1], self._p[k]))
+        self._then = (t_query, t1, rec)
+        return rec
 
     def add_sample(self, t_sample: float, pos) -> bool:
         """Take a position measured at t_sample.  Returns False if it is not
@@ -211,7 +296,7 @@ class DelayObserver:
         if t_sample < self.t - self.history_s or t_sample > self.t + 1e-6:
             self.rejected_old += 1
             return False
-        self._y = (float(t_sample), np.asarray(pos, dtype=float).copy())
+        self._y = (float(t_sample), _floats(np.asarray(pos, dtype=float)))
         return True
 
     def update(self, dt: float, u_prev, d_hat, v_meas=None) -> DelayObserverState:
@@ -220,31 +305,42 @@ class DelayObserver:
         estimate d_hat (zeros when there is no disturbance observer) and the
         measured current velocity (None: not used)."""
         check_dt(dt)
+        return self._update_floats(dt, _floats(u_prev), _floats(d_hat),
+                                   None if v_meas is None else _floats(v_meas))
+
+    def _update_floats(self, dt: float, u_prev, d_hat, v_meas) -> DelayObserverState:
+        """update() on 3 floats each (dt already checked); each axis on floats."""
         sigma = math.nan
-        innov = np.zeros(3)
+        innov = (0.0, 0.0, 0.0)
         then = None
         if self._y is not None:
             ts, y = self._y
             then = self._record_at(ts)
             if then is not None:
-                innov = y - then[:3]            # y(t - s) - x_hat(t - s)
+                innov = (y[0] - then[0], y[1] - then[1], y[2] - then[2])   # y(t - s) - x_hat(t - s)
                 sigma = self.t - ts
         corr = innov
-        if self.compensate and then is not None and self._y is not None:
+        C, B, b = self._corr, self._bias_int, self._bias
+        if self.compensate and then is not None:
             # departure: the innovation carried to the present (class docstring)
-            corr = (innov - (self._corr - then[3:6])
-                    + (self._bias_int - then[6:]) - self.bias * sigma)
-        chi = np.asarray(u_prev) - self.g - self.c * self.vel       # eq. 6 model
-        pos_dot = self.vel + self.k1 * corr                         # eq. 18, first row
-        vel_dot = chi + self.k2 * corr + np.asarray(d_hat)          # eq. 18, second row
-        if v_meas is not None:
-            vel_dot = vel_dot + self.kv * (np.asarray(v_meas) - self.bias - self.vel)   # departure: current velocity
-            self.bias = self.bias - dt * self.kb * corr
-        self._corr = self._corr + dt * self.k1 * corr
-        self._bias_int = self._bias_int + dt * self.bias
-        self.pos = self.pos + dt * pos_dot
-        self.vel = self.vel + dt * vel_dot
+            corr = [innov[i] - (C[i] - then[3 + i]) + (B[i] - then[6 + i]) - b[i] * sigma for i in (0, 1, 2)]
+        pos, vel = self._pos, self._vel
+        new_pos, new_vel, new_b, new_C, new_B = [], [], [], [], []
+        for i, (k1, k2, kv, kb, c, g) in enumerate(self._axes()):
+            ci, vi, bi = corr[i], vel[i], b[i]
+            chi = u_prev[i] - g - c * vi                        # eq. 6 model
+            pos_dot = vi + k1 * ci                              # eq. 18, first row
+            vel_dot = chi + k2 * ci + d_hat[i]                  # eq. 18, second row
+            if v_meas is not None:
+                vel_dot = vel_dot + kv * (v_meas[i] - bi - vi)  # departure: current velocity
+                bi = bi - dt * kb * ci
+            new_C.append(C[i] + dt * k1 * ci)
+            new_B.append(B[i] + dt * bi)
+            new_b.append(bi)
+            new_pos.append(pos[i] + dt * pos_dot)
+            new_vel.append(vi + dt * vel_dot)
+        self._pos, self._vel, self._bias, self._corr, self._bias_int = new_pos, new_vel, new_b, new_C, new_B
         self.t += dt
-        self.innovation = innov
+        self.innovation = innov = np.array(innov)
         self._record()
-        return DelayObserverState(self.pos.copy(), self.vel.copy(), innov, sigma)
+        return DelayObserverState(np.array(new_pos), np.array(new_vel), innov, sigma)

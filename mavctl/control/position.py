@@ -23,7 +23,7 @@ class PositionGains:
 
 def virtual_to_attitude(u_xyz, psi: float, mass_kg: float):
     """Eq. 4: (U_x, U_y, U_z) and yaw -> (phi_d, theta_d, U4).  Needs U_z > 0."""
-    ux, uy, uz = (float(v) for v in u_xyz)
+    ux, uy, uz = map(float, u_xyz)
     if not uz > 0.0:
         raise ValueError(f"eq. 4 needs U_z > 0, got {uz}")
     c, s = math.cos(psi), math.sin(psi)
@@ -35,13 +35,18 @@ def virtual_to_attitude(u_xyz, psi: float, mass_kg: float):
 
 def attitude_to_virtual(phi: float, theta: float, psi: float, u4: float, mass_kg: float):
     """Eq. 3: the accelerations U_x, U_y, U_z that thrust U4 at this attitude gives."""
+    return np.array(eq3(phi, theta, psi, u4, mass_kg))
+
+
+def eq3(phi: float, theta: float, psi: float, u4: float, mass_kg: float) -> tuple:
+    """attitude_to_virtual as a tuple of floats."""
     cf, sf = math.cos(phi), math.sin(phi)
     ct, st = math.cos(theta), math.sin(theta)
     cp, sp = math.cos(psi), math.sin(psi)
     a = u4 / mass_kg
-    return np.array([a * (cf * st * cp + sf * sp),
-                     a * (cf * st * sp - sf * cp),
-                     a * (cf * ct)])
+    return (a * (cf * st * cp + sf * sp),          # eq. 3
+            a * (cf * st * sp - sf * cp),
+            a * (cf * ct))
 
 
 @dataclass(frozen=True)
@@ -68,20 +73,49 @@ class PositionLaw:
         self.thrust_max = thrust_max_n
         self.max_tilt = max_tilt_rad
         self.uz_min = uz_min
+        self._axes_g = self._axes_cg = None
+
+    def _axes(self):
+        """Per-axis floats (lam, K, c, g) of each axis, rebuilt when the gains
+        are replaced (live tuning assigns a new PositionGains)."""
+        g = self.g
+        if self._axes_g is not g or self._axes_cg is not self.c:
+            n3 = lambda v: np.broadcast_to(np.asarray(v, dtype=float), (3,)).tolist()   # noqa: E731
+            self._axes_c = tuple(zip(n3(g.lam), n3(g.K), n3(self.c), n3(self.gvec)))
+            self._axes_g, self._axes_cg = g, self.c
+        return self._axes_c
 
     def update(self, pos_hat, vel_hat, p_d, v_d, a_d, d_hat, psi: float) -> PositionOutput:
-        e = np.asarray(pos_hat) - p_d                 # e_hat_j
-        e_dot = np.asarray(vel_hat) - v_d             # e_hat_j'
-        S = e_dot + self.g.lam * e                    # eq. 39 on the estimates
-        f = -self.c * np.asarray(vel_hat)
-        u = a_d - f - self.g.lam * e_dot + self.gvec - d_hat - self.g.K * S   # eq. 41
-        uz = max(float(u[2]), self.uz_min)
-        phi, theta, u4 = virtual_to_attitude((u[0], u[1], uz), psi, self.m)
+        # each axis on floats: numpy's per-call overhead is most of the cost of 3-vectors
+        x, y, z = self._axes()
+        p, v, pd, vd, ad, dh = _floats(pos_hat), _floats(vel_hat), _floats(p_d), _floats(v_d), _floats(a_d), \
+            _floats(d_hat)
+        e0, ed0, S0, u0 = _eq41(p[0], v[0], pd[0], vd[0], ad[0], dh[0], *x)
+        e1, ed1, S1, u1 = _eq41(p[1], v[1], pd[1], vd[1], ad[1], dh[1], *y)
+        e2, ed2, S2, u2 = _eq41(p[2], v[2], pd[2], vd[2], ad[2], dh[2], *z)
+        uz = max(u2, self.uz_min)
+        phi, theta, u4 = virtual_to_attitude((u0, u1, uz), psi, self.m)
         # tilt limit on the thrust axis, then the thrust limit
         tilt = math.acos(min(1.0, math.cos(phi) * math.cos(theta)))
         if tilt > self.max_tilt:
             k = math.tan(self.max_tilt) / math.tan(tilt)
-            phi, theta, u4 = virtual_to_attitude((u[0] * k, u[1] * k, uz), psi, self.m)
+            phi, theta, u4 = virtual_to_attitude((u0 * k, u1 * k, uz), psi, self.m)
         u4 = min(u4, self.thrust_max)
         u_lim = attitude_to_virtual(phi, theta, psi, u4, self.m)
-        return PositionOutput(u_lim, u, phi, theta, u4, e, e_dot, S)
+        return PositionOutput(u_lim, np.array((u0, u1, u2)), phi, theta, u4, np.array((e0, e1, e2)),
+                              np.array((ed0, ed1, ed2)), np.array((S0, S1, S2)))
+
+
+def _eq41(pos_hat, vel_hat, p_d, v_d, a_d, d_hat, lam, K, c, g):
+    """Eq. 39 and eq. 41 on one axis: returns (e_hat, e_hat', S_hat, u)."""
+    e = pos_hat - p_d                             # e_hat_j
+    e_dot = vel_hat - v_d                         # e_hat_j'
+    S = e_dot + lam * e                           # eq. 39 on the estimates
+    f = -c * vel_hat                              # f(X_hat) = -c x_hat_2j
+    u = a_d - f - lam * e_dot + g - d_hat - K * S                  # eq. 41
+    return e, e_dot, S, u
+
+
+def _floats(v) -> list:
+    """A 3-vector's entries as Python floats (exactly)."""
+    return v.tolist() if type(v) is np.ndarray else [float(x) for x in v]

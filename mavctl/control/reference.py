@@ -41,9 +41,9 @@ class Circle(Reference):
     def at(self, t):
         r, w = self.r, self.w
         c, s = math.cos(w * t), math.sin(w * t)
-        return RefPoint(np.array([r * c, r * s, self.h]),
-                        np.array([-r * w * s, r * w * c, 0.0]),
-                        np.array([-r * w * w * c, -r * w * w * s, 0.0]), self.yaw)
+        return RefPoint(np.array((r * c, r * s, self.h)),
+                        np.array((-r * w * s, r * w * c, 0.0)),
+                        np.array((-r * w * w * c, -r * w * w * s, 0.0)), self.yaw)
 
 
 class Infinity(Reference):
@@ -58,9 +58,9 @@ class Infinity(Reference):
         a = self.a
         s4, c4 = math.sin(t / 4), math.cos(t / 4)
         s2, c2 = math.sin(t / 2), math.cos(t / 2)
-        return RefPoint(np.array([a * s4, a * s2, self.h - s4]),
-                        np.array([a / 4 * c4, a / 2 * c2, -c4 / 4]),
-                        np.array([-a / 16 * s4, -a / 4 * s2, s4 / 16]), self.yaw)
+        return RefPoint(np.array((a * s4, a * s2, self.h - s4)),
+                        np.array((a / 4 * c4, a / 2 * c2, -c4 / 4)),
+                        np.array((-a / 16 * s4, -a / 4 * s2, s4 / 16)), self.yaw)
 
 
 class Hover(Reference):

@@ -17,6 +17,8 @@ def sig(x, a):
 
 def wrap_pi(a):
     """Wrap an angle (or array of angles) to [-pi, pi)."""
+    if isinstance(a, float):           # float or numpy float64: the same remainder, without an array
+        return (a + math.pi) % (2.0 * math.pi) - math.pi
     return (np.asarray(a) + math.pi) % (2.0 * math.pi) - math.pi
 
 

@@ -215,6 +215,59 @@ def decode_local_position(msg) -> PositionSample:
 
 
 @dataclass(frozen=True)
+class Home:
+    """HOME_POSITION: where home is, geodetic and in the local frame."""
+    lat_deg: float
+    lon_deg: float
+    alt_m: float               # AMSL
+    ned: np.ndarray            # home in the local NED frame (m)
+
+
+def decode_home_position(msg) -> Home:
+    return Home(msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3,
+                np.array([_field(msg, f) for f in ("x", "y", "z")]))
+
+
+GPS_FIX_3D = 3
+
+
+def decode_gps_raw(msg, home: Home, delay_s: float) -> PositionSample | None:
+    """GPS_RAW_INT as PX4 sends it: a raw fix stamped (time_usec) when the
+    autopilot received it, EKF2_GPS_DELAY (delay_s) after it was true, so the
+    fix's own time is time_usec - delay_s.  Latitude and longitude are turned
+    into the local frame about home (frames.geodetic_to_ned, plus home's own
+    local position), then into the paper frame.  None without a 3D fix.
+    Velocity: NaN (the fix's ground speed and course give no vertical)."""
+    if msg.fix_type < GPS_FIX_3D:
+        return None
+    ned = frames.geodetic_to_ned(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3,
+                                 home.lat_deg, home.lon_deg, home.alt_m) + home.ned
+    if not np.all(np.isfinite(ned)):
+        raise DecodeError("GPS_RAW_INT: position not finite")
+    return PositionSample(msg.time_usec * 1e-6 - delay_s, frames.flip(ned), np.full(3, math.nan))
+
+
+def decode_external_position(msg) -> PositionSample | None:
+    """An external position source's sample, stamped with its own time
+    (vehicle boot time): VISION_POSITION_ESTIMATE (usec, x, y, z) or
+    ODOMETRY with a position in MAV_FRAME_LOCAL_NED; None for an ODOMETRY
+    without a position.  Both in the vehicle's local NED frame."""
+    if msg.get_type() == "VISION_POSITION_ESTIMATE":
+        ned = [_field(msg, f) for f in ("x", "y", "z")]
+        return PositionSample(msg.usec * 1e-6, frames.flip(ned), np.full(3, math.nan))
+    if msg.frame_id != mav.MAV_FRAME_LOCAL_NED:
+        raise DecodeError(f"external ODOMETRY.frame_id is {msg.frame_id}, expected MAV_FRAME_LOCAL_NED (1)")
+    ned = [float(msg.x), float(msg.y), float(msg.z)]
+    if not all(math.isfinite(v) for v in ned):
+        return None
+    return PositionSample(msg.time_usec * 1e-6, frames.flip(ned), np.full(3, math.nan))
+
+
+def param_request_read(target_system: int, target_component: int, name: str):
+    return mav.MAVLink_param_request_read_message(target_system, target_component, name.encode("ascii"), -1)
+
+
+@dataclass(frozen=True)
 class Velocity:
     t_s: float
     vel: np.ndarray            # paper frame (m/s)

@@ -34,7 +34,6 @@ from . import codec
 from .connstr import Endpoint
 from .errors import CommandRefused, LinkError, NoHeartbeat
 
-SPIN_S = 0.0005       # how long recv() polls a UDP link before a blocking wait
 from .timesync import TimeSync
 from .tlog import TlogWriter
 
@@ -207,15 +206,9 @@ class Session:
         out = []
         conn = self.conn
         udp = isinstance(conn, mavutil.mavudp)
-        data = b""
-        if udp and timeout_s > 0.0:
-            # a lockstep vehicle answers within a fraction of a millisecond:
-            # polling that long saves the wake-up of a blocking wait
-            t0 = time.perf_counter()
-            end = t0 + min(SPIN_S, timeout_s)
-            while not data and time.perf_counter() < end:
-                data = self._read(udp)
-            timeout_s -= time.perf_counter() - t0
+        # what is there already, else a blocking wait (no polling: on a
+        # machine with few cores a spinning client takes the vehicle's CPU)
+        data = self._read(udp) if udp else b""
         if not data:
             if not conn.select(max(timeout_s, 0.0)):
                 return out

@@ -44,6 +44,13 @@ class DelayLine:
             out.append(q.popleft()[1])
         return out
 
+    def pop_one_due(self, t: float):
+        """(True, item) for the first item whose time has come by t, else (False, None)."""
+        q = self._q
+        if q and q[0][0] <= t + 1e-9:
+            return True, q.popleft()[1]
+        return False, None
+
     def next_due(self) -> float | None:
         return self._q[0][0] if self._q else None
 

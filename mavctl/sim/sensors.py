@@ -243,3 +243,58 @@ class AttitudeSensor:
             r = r + self.rng.normal(0.0, self.rate_noise, 3)
         self._memo = (t, a, r)
         return a, r
+
+
+class EstimatorKind(enum.IntEnum):     # values are those of the SIM_EST_MODE parameter
+    PAPER = 0      # the paper's world: LOCAL_POSITION_NED carries the late GPS samples (eq. 16)
+    PX4 = 1        # PX4's: LOCAL_POSITION_NED / ODOMETRY the EKF's current estimate, GPS_RAW_INT the late fixes
+
+    @property
+    def label(self) -> str:
+        return self.name.lower()
+
+
+class PositionEstimate:
+    """What an EKF2-like estimator publishes as the *current* position
+    (PX4's LOCAL_POSITION_NED / ODOMETRY): the GPS latency is compensated
+    inside it (fusion horizon and output predictor), so what is left is
+
+        p_hat(t) = p(t - lag) + b(t) + n(t)
+
+    - lag: what is left behind of the output predictor (a few ms; 0 = none),
+      taken to second order, p(t - lag) ~ p - lag v + lag^2 a / 2 (exact for
+      a constant acceleration; lag is bounded by 0.1 s, over which the
+      vehicle's acceleration hardly changes);
+    - b: the slow wander of a GPS-aided estimate, a first-order Gauss-Markov
+      process with stationary std `wander` and correlation time `tau_s`
+      (b_k+1 = a b_k + sqrt(1 - a^2) wander w, a = exp(-dt / tau));
+    - n: white noise, std `noise` per axis.
+    One reading per time, so every message of one instant carries the same
+    one; pure (the generator is passed in)."""
+
+    LAG_MAX_S = 0.1
+
+    def __init__(self, rng: np.random.Generator, noise: float = 0.0, wander: float = 0.0,
+                 tau_s: float = 10.0, lag_s: float = 0.0):
+        self.rng, self.noise, self.wander, self.tau, self.lag = rng, noise, wander, tau_s, lag_s
+        self.b = rng.normal(0.0, wander, 3) if wander > 0.0 else np.zeros(3)
+        self.t: float | None = None
+        self._last = None
+
+    def measure(self, t: float, pos, vel, acc=(0.0, 0.0, 0.0)) -> np.ndarray:
+        if self.t == t and self._last is not None:
+            return self._last
+        lag = min(max(self.lag, 0.0), self.LAG_MAX_S)
+        p = np.asarray(pos, dtype=float) - lag * np.asarray(vel, dtype=float) \
+            + 0.5 * lag * lag * np.asarray(acc, dtype=float)          # p(t - lag), second order
+        if self.wander > 0.0 and self.t is not None and t > self.t:
+            a = math.exp(-(t - self.t) / self.tau)
+            self.b = a * self.b + math.sqrt(1.0 - a * a) * self.wander * self.rng.normal(0.0, 1.0, 3)
+        elif self.wander <= 0.0:
+            self.b = np.zeros(3)
+        self.t = t
+        p = p + self.b
+        if self.noise > 0.0:
+            p = p + self.rng.normal(0.0, self.noise, 3)
+        self._last = p
+        return p

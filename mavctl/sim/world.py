@@ -102,7 +102,7 @@ class World:
         """Demand U1..U4: the firmware's mixer makes rotor commands of it.
         Returns the U the firmware believes it commanded (nominal eq. 2)."""
         w2 = self.firmware_mixer.allocate(U_demand)
-        self.w2_cmd = [float(w) for w in w2]
+        self.w2_cmd = w2.tolist()
         return self.firmware_mixer.forward(w2)
 
     def idle(self) -> None:
@@ -116,14 +116,18 @@ class World:
     def step(self) -> list:
         """One physics step: sample the GPS if due, move the rotors and the
         plant.  Returns the GPS samples released by the end of the step."""
-        t = self.t
-        if self.gps.sample_due(t):
+        t = self.t_us * 1e-6
+        gps = self.gps
+        if gps.sample_due(t):
             s = self.s
-            self.gps.take(t, (s[X], s[Y], s[Z]), (s[7], s[9], s[11]))
-        self.U = self.rotors.step(self.w2_cmd, self.h)
-        self._integrate(t)
+            gps.take(t, (s[X], s[Y], s[Z]), (s[7], s[9], s[11]))
+        U = self.U = self.rotors.step(self.w2_cmd, self.h)
+        if self.ground or self.contact:
+            self._integrate(t)
+        else:
+            self.s = self.quad.step(t, self.s, U, self.h)          # eq. 1, RK4 (_integrate in the air)
         self.t_us += self.h_us
-        return self.gps.release(self.t) if self.gps._queue else []
+        return gps.release(self.t_us * 1e-6) if gps._queue else []
 
     def _integrate(self, t: float) -> None:
         """Eq. 1 by RK4, plus ground contact (if the world has a ground): it
@@ -145,19 +149,19 @@ class World:
     # ------------------------------------------------------------ truth and sensors
     @property
     def angles(self) -> np.ndarray:
-        return np.array([self.s[0], self.s[2], self.s[4]])
+        return np.array((self.s[0], self.s[2], self.s[4]))
 
     @property
     def euler_rates(self) -> np.ndarray:
-        return np.array([self.s[1], self.s[3], self.s[5]])
+        return np.array((self.s[1], self.s[3], self.s[5]))
 
     @property
     def pos(self) -> np.ndarray:
-        return np.array([self.s[6], self.s[8], self.s[10]])
+        return np.array((self.s[6], self.s[8], self.s[10]))
 
     @property
     def vel(self) -> np.ndarray:
-        return np.array([self.s[7], self.s[9], self.s[11]])
+        return np.array((self.s[7], self.s[9], self.s[11]))
 
     def disturbance(self) -> tuple:
         return self.quad.disturbance(self.t)

@@ -1,0 +1,379 @@
+"""PX4's navigator for the simulated vehicle: what the auto modes fly.
+
+Given the vehicle's state (paper frame: x north, y west, z up, as the
+Vehicle keeps it), the home position and the PARAM table, each of these
+turns the current task into a position setpoint for the vehicle's PX4
+position controller (mavctl.control.px4.Px4PositionControl):
+
+- Rtl: PX4's return mode, direct to home (src/modules/navigator/rtl.cpp,
+  rtl_direct.cpp, RTL_TYPE 0): climb to RTL_RETURN_ALT above home unless
+  already higher, fly home at the cruise speed, descend to RTL_DESCEND_ALT,
+  wait RTL_LAND_DELAY (-1: hold there for good), land.  PX4's return cone
+  (RTL_CONE_ANG, RTL_MIN_DIST) is left out: the vehicle always climbs to
+  RTL_RETURN_ALT.
+- MissionRun: PX4's mission mode for a multicopter (src/modules/navigator/
+  mission.cpp, mission_block.cpp): a waypoint is reached within its
+  acceptance radius (param2, or NAV_ACC_RAD when it has none) and
+  NAV_MC_ALT_RAD of its altitude, then held for its hold time (param1)
+  before MISSION_ITEM_REACHED; a takeoff item climbs over the vehicle to its
+  altitude; a land item flies over its position at the current altitude,
+  then descends at MPC_LAND_SPEED and is reached on touchdown; a return item
+  hands over to the return mode (PX4 switches to RTL); DO_CHANGE_SPEED sets
+  the cruise speed; every other DO item is reached at once, as PX4 marks
+  them.  A mission started on the ground takes off to MIS_TAKEOFF_ALT first
+  (PX4's mission takeoff).  At the end PX4 holds where the last item left
+  it (or stays landed after a land item).
+- Hold and goto (DO_REPOSITION) need no state here: the hold position
+  (moved by a goto) at the cruise speed (or the goto's ground speed).
+
+Yaw: an item's yaw (param4, deg) where it has one, else towards the item
+when it is more than 2 m away (PX4's MPC_YAW_MODE 0: towards the waypoint),
+else kept.
+
+Geographic <-> local: one conversion, to_local / to_global here, through
+sim_bridge.streams.global_to_ned / ned_to_global about the vehicle's local
+origin (Vehicle.origin, the params file's [home]); altitudes AMSL are
+z = alt - origin_alt, altitudes above home (the RELATIVE frames) are taken
+about the current home, as PX4 takes them.
+
+Pure: no sockets, no clock, no files.  Time comes in as vehicle time (us).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import mission as MS
+
+NAN3 = (math.nan, math.nan, math.nan)
+YAW_TOWARDS_MIN_M = 2.0          # below this distance the yaw is kept
+# A landing begins over its point only once the vehicle is this near and this slow.  PX4's
+# trajectory brings it there at once; the paper's vehicle, whose attitude loop is slow,
+# can still be a metre or two off and moving when it is within NAV_ACC_RAD, and would
+# touch down there.  (A departure from PX4's rule, which is NAV_ACC_RAD alone.)
+LAND_SETTLE_M, LAND_SETTLE_M_S = 0.5, 0.5
+
+
+def settled_over(pos, vel, xy) -> bool:
+    return (math.hypot(pos[0] - xy[0], pos[1] - xy[1]) <= LAND_SETTLE_M
+            and (vel is None or math.hypot(vel[0], vel[1]) <= LAND_SETTLE_M_S))
+
+
+@dataclass
+class Home:
+    """The home position: geographic (deg, AMSL) and in the local frame (paper, m)."""
+    lat: float
+    lon: float
+    alt: float                    # AMSL, m
+    local: np.ndarray             # paper frame x, y, z
+    yaw: float = 0.0              # paper psi
+
+
+def to_local(lat: float, lon: float, alt_amsl: float, origin) -> np.ndarray:
+    """(lat, lon deg, alt AMSL m) -> paper-frame position about the local
+    origin (lat, lon, alt AMSL).  The one geographic -> local conversion."""
+    from .streams import global_to_ned            # streams imports vehicle, vehicle imports us: lazily
+    n, e = global_to_ned(lat, lon, origin[:2])
+    return np.array([n, -e, alt_amsl - origin[2]])
+
+
+def to_global(pos, origin) -> tuple[float, float, float]:
+    """Paper-frame position -> (lat, lon deg, alt AMSL m): to_local's inverse."""
+    from .streams import ned_to_global
+    lat, lon = ned_to_global(float(pos[0]), -float(pos[1]), origin[:2])
+    return lat, lon, float(pos[2]) + origin[2]
+
+
+def item_alt_amsl(frame: int, alt: float, home: Home) -> float:
+    """An item's (command's) altitude as AMSL: the RELATIVE frames are above home."""
+    return alt + home.alt if frame in MS.RELATIVE_FRAMES else alt
+
+
+def item_target(it: MS.Item, here, home: Home, origin) -> np.ndarray:
+    """A position item's target, paper frame; NaN latitude/longitude (or
+    altitude) of a takeoff or land item: here."""
+    if math.isfinite(it.lat) and math.isfinite(it.lon):
+        alt = item_alt_amsl(it.frame, it.alt, home) if math.isfinite(it.alt) else here[2] + origin[2]
+        return to_local(it.lat, it.lon, alt, origin)
+    z = item_alt_amsl(it.frame, it.alt, home) - origin[2] if math.isfinite(it.alt) else float(here[2])
+    return np.array([here[0], here[1], z])
+
+
+def yaw_towards(here, target, keep: float) -> float:
+    d = np.asarray(target[:2], dtype=float) - np.asarray(here[:2], dtype=float)
+    if not np.all(np.isfinite(d)) or math.hypot(*d) < YAW_TOWARDS_MIN_M:
+        return keep
+    return math.atan2(d[1], d[0])                 # paper psi: atan2(west, north) = -(NED yaw)
+
+
+@dataclass
+class Target:
+    """What the position controller flies: position and velocity setpoints
+    (paper frame, NaN = not set), yaw, speed limits (horizontal, up, down),
+    and whether it may leave the ground."""
+    pos: np.ndarray
+    vel: np.ndarray
+    yaw: float
+    limits: tuple
+    leave_ground: bool = True
+
+
+def hold_target(pos, yaw: float, limits: tuple, leave_ground: bool = False) -> Target:
+    return Target(np.asarray(pos, dtype=float), np.full(3, math.nan), yaw, limits, leave_ground)
+
+
+def land_target(xy, yaw: float, land_speed: float, limits: tuple) -> Target:
+    return Target(np.array([xy[0], xy[1], math.nan]), np.array([math.nan, math.nan, -land_speed]), yaw, limits,
+                  False)
+
+
+# ---------------------------------------------------------------- return mode
+RTL_CLIMB, RTL_RETURN, RTL_DESCEND, RTL_LOITER, RTL_LAND, RTL_LANDED = (
+    "climb", "return", "descend", "loiter", "land", "landed")
+
+
+@dataclass
+class Rtl:
+    """PX4's direct return (see the module docstring).  start() fixes the
+    return altitude; step() gives the setpoint and moves through the
+    phases."""
+    return_z: float = 0.0         # paper z of the return leg
+    descend_z: float = 0.0
+    phase: str = RTL_CLIMB
+    yaw: float = 0.0
+    t_phase_us: int = 0
+    climb_xy: tuple = (0.0, 0.0)
+    said: list = field(default_factory=list)       # STATUSTEXTs (severity, text)
+
+    def start(self, pos, yaw: float, home: Home, p, t_us: int, contact: bool = False) -> None:
+        above = float(pos[2]) - float(home.local[2])
+        self.return_z = home.local[2] + max(above, p["RTL_RETURN_ALT"])
+        self.descend_z = home.local[2] + min(max(above, p["RTL_RETURN_ALT"]), p["RTL_DESCEND_ALT"])
+        self.yaw = yaw
+        self.climb_xy = (float(pos[0]), float(pos[1]))          # the climb is over where RTL began
+        self.phase = RTL_CLIMB
+        self.t_phase_us = t_us
+        if contact:                                 # on the ground already: nothing to return from
+            self.phase = RTL_LANDED
+            return
+        self.said.append((6, f"RTL: start return at {self.return_z - home.local[2]:.1f} m above home"))
+
+    def _to(self, phase: str, t_us: int) -> None:
+        self.phase, self.t_phase_us = phase, t_us
+
+    def step(self, pos, contact: bool, home: Home, p, t_us: int, cruise: float, limits: tuple,
+             vel=None) -> Target:
+        hx, hy = float(home.local[0]), float(home.local[1])
+        xy_lim = (cruise, limits[1], limits[2])
+        alt_rad, acc_rad = p["NAV_MC_ALT_RAD"], p["NAV_ACC_RAD"]
+        if self.phase == RTL_CLIMB:
+            if pos[2] >= self.return_z - alt_rad:
+                self.yaw = yaw_towards(pos, home.local, self.yaw)
+                self._to(RTL_RETURN, t_us)
+            else:
+                return hold_target((self.climb_xy[0], self.climb_xy[1], self.return_z), self.yaw, xy_lim, True)
+        if self.phase == RTL_RETURN:
+            if math.hypot(pos[0] - hx, pos[1] - hy) <= acc_rad:
+                self._to(RTL_DESCEND, t_us)
+                self.said.append((6, "RTL: descend to land altitude"))
+            else:
+                return hold_target((hx, hy, self.return_z), self.yaw, xy_lim, True)
+        if self.phase == RTL_DESCEND:
+            if pos[2] <= self.descend_z + alt_rad:
+                self._to(RTL_LOITER, t_us)
+            else:
+                return hold_target((hx, hy, self.descend_z), self.yaw, xy_lim, True)
+        if self.phase == RTL_LOITER:
+            delay = p["RTL_LAND_DELAY"]
+            if delay < 0 or (t_us - self.t_phase_us) * 1e-6 < delay or not settled_over(pos, vel, (hx, hy)):
+                return hold_target((hx, hy, self.descend_z), self.yaw, xy_lim, True)
+            self._to(RTL_LAND, t_us)
+            self.said.append((6, "RTL: land at home"))
+        if self.phase == RTL_LAND and contact:
+            self._to(RTL_LANDED, t_us)
+            self.said.append((6, "RTL: landed"))
+        return land_target((hx, hy), self.yaw, p["MPC_LAND_SPEED"], xy_lim)
+
+
+# ---------------------------------------------------------------- mission mode
+@dataclass
+class MissionOut:
+    target: Target | None = None  # None: nothing to fly (the mission is over)
+    reached: list = field(default_factory=list)    # seqs for MISSION_ITEM_REACHED
+    then: str | None = None       # "rtl" (an RTL item), "done" (hold), "landed"
+    set_home: tuple | None = None  # a DO_SET_HOME item: (use current, lat, lon, alt AMSL)
+
+
+@dataclass
+class MissionRun:
+    """Flies the mission store's items from `seq` on (see the module docstring)."""
+    seq: int = 0
+    phase: str = "start"          # start, takeoff (mission takeoff), fly, hold, land_move, land, done
+    target: np.ndarray | None = None
+    yaw: float = 0.0
+    t_reached_us: int | None = None
+    cruise: float | None = None   # DO_CHANGE_SPEED (m/s); None: MPC_XY_CRUISE
+
+    def restart(self, seq: int) -> None:
+        self.seq, self.phase, self.target, self.t_reached_us = seq, "start", None, None
+
+    def step(self, items: list, pos, yaw_now: float, contact: bool, home: Home, origin, p, t_us: int,
+             limits: tuple, vel=None) -> MissionOut:
+        out = MissionOut()
+        cruise = self.cruise if self.cruise is not None else p["MPC_XY_CRUISE"]
+        lim = (cruise, limits[1], limits[2])
+        for _ in range(len(items) + 2):             # DO items fall through at once
+            if self.phase == "done":
+                out.then = out.then or "done"
+                return out
+            if self.seq >= len(items):
+                self.phase = "done"
+                out.then = "done"
+                return out
+            it = items[self.seq]
+            if self.phase == "start":
+                self.t_reached_us = None
+                if it.command in MS.NAV_WITH_POSITION:
+                    self.target = item_target(it, pos, home, origin)
+                    self.yaw = (math.radians(-it.params[3]) if math.isfinite(it.params[3])
+                                else yaw_towards(pos, self.target, yaw_now))
+                if contact and it.command not in (MS.NAV_TAKEOFF, MS.NAV_RTL, MS.NAV_LAND) and \
+                        it.command not in MS.DO_ITEMS:
+                    # on the ground with a waypoint to fly: PX4's mission takeoff first
+                    self._takeoff_z = home.local[2] + p["MIS_TAKEOFF_ALT"]
+                    self._takeoff_xy = (float(pos[0]), float(pos[1]))
+                    self.phase = "takeoff"
+                elif it.command == MS.NAV_TAKEOFF:
+                    self.target = np.array([pos[0], pos[1], self.target[2]])   # straight up (multicopter)
+                    self.yaw = yaw_now if not math.isfinite(it.params[3]) else self.yaw
+                    self.phase = "fly"
+                elif it.command == MS.NAV_LAND:
+                    self.phase = "land_move" if not contact else "land"
+                else:
+                    self.phase = "fly"
+            c = it.command
+            if c in MS.DO_ITEMS:
+                if c == MS.DO_CHANGE_SPEED and it.params[1] > 0:
+                    self.cruise = min(it.params[1], 20.0)        # ground/air speed, m/s
+                elif c == MS.DO_CHANGE_SPEED and it.params[1] == -1:
+                    self.cruise = None                          # -1: back to the default
+                elif c == MS.DO_SET_HOME:
+                    out.set_home = (it.params[0] == 1, it.lat, it.lon, item_alt_amsl(it.frame, it.alt, home))
+                out.reached.append(it.seq)
+                self._next()
+                continue
+            if c == MS.NAV_RTL:
+                out.reached.append(it.seq)
+                self._next()
+                if self.seq >= len(items):
+                    self.phase = "done"          # the last item: the mission is complete (MISSION_STATE 5)
+                out.then = "rtl"
+                return out
+            if self.phase == "takeoff":
+                if pos[2] >= self._takeoff_z - p["NAV_MC_ALT_RAD"]:
+                    self.phase = "start"
+                    continue
+                out.target = hold_target((*self._takeoff_xy, self._takeoff_z), yaw_now if self.target is None
+                                         else self.yaw, lim, True)
+                return out
+            if c == MS.NAV_LAND:
+                if self.phase == "land_move":
+                    if settled_over(pos, vel, self.target):
+                        self.phase = "land"
+                    else:
+                        out.target = hold_target((self.target[0], self.target[1], pos[2] if self._z_move is None
+                                                  else self._z_move), self.yaw, lim, True)
+                        self._z_move = float(pos[2]) if self._z_move is None else self._z_move
+                        return out
+                if contact and self.phase == "land" and self._landing_started(t_us):
+                    out.reached.append(it.seq)
+                    self.phase = "done"
+                    out.then = "landed"
+                    return out
+                out.target = land_target(self.target[:2], self.yaw, p["MPC_LAND_SPEED"], lim)
+                return out
+            # waypoint, takeoff, loiter: fly there, then the hold time
+            tgt = self.target
+            radius = it.params[1] if c == MS.NAV_WAYPOINT and it.params[1] > 0 else p["NAV_ACC_RAD"]
+            out.target = hold_target(tgt, self.yaw, lim, True)
+            close = (math.hypot(pos[0] - tgt[0], pos[1] - tgt[1]) <= radius or c == MS.NAV_TAKEOFF) and \
+                abs(pos[2] - tgt[2]) <= p["NAV_MC_ALT_RAD"]
+            if self.t_reached_us is None:
+                if not close:
+                    return out
+                self.t_reached_us = t_us
+            if c == MS.NAV_LOITER_UNLIM:
+                return out                                      # loiters for good
+            hold_s = 0.0 if c == MS.NAV_TAKEOFF else max(it.params[0], 0.0)
+            if (t_us - self.t_reached_us) * 1e-6 < hold_s:
+                return out
+            out.reached.append(it.seq)
+            self._next()
+            if it.autocontinue == 0:
+                self.phase = "done"
+                out.then = "done"
+                return out
+        return out
+
+    _z_move: float | None = None
+    _t_land_us: int | None = None
+
+    def _landing_started(self, t_us: int) -> bool:
+        """On the ground after a land item has descended for a moment (not
+        the instant it began on the ground)."""
+        if self._t_land_us is None:
+            self._t_land_us = t_us
+        return t_us - self._t_land_us >= 200_000
+
+    def _next(self) -> None:
+        self.seq += 1
+        self.phase = "start"
+        self.t_reached_us = None
+        self._z_move = None
+        self._t_land_us = None
+
+
+# ---------------------------------------------------------------- the auto modes' trajectory
+MPC_ACC_HOR = 3.0        # m/s^2, PX4's default horizontal acceleration in the auto modes
+
+
+class Smoother:
+    """The horizontal trajectory the auto modes feed the position controller
+    with, after PX4's FlightTaskAutoLineSmoothVel
+    (src/modules/flight_mode_manager/tasks/AutoLineSmoothVel/): a setpoint
+    that moves towards the target at most at the speed limit, accelerating
+    and braking at MPC_ACC_HOR (PX4 limits the jerk too; left out), given
+    with its velocity and acceleration as feed-forward.  Without it a far target is a
+    position step, which PX4's velocity loop tracks with a large overshoot.
+    Paper frame, x and y only."""
+
+    def __init__(self):
+        self.p: np.ndarray | None = None
+        self.v = np.zeros(2)
+
+    def reset(self, pos, vel) -> None:
+        self.p = np.array(pos[:2], dtype=float)
+        self.v = np.array(vel[:2], dtype=float)
+
+    def step(self, target, dt: float, v_max: float, a_max: float = MPC_ACC_HOR):
+        """(position setpoint, velocity and acceleration feed-forward) in x, y for this step."""
+        d = np.asarray(target[:2], dtype=float) - self.p
+        dist = float(math.hypot(*d))
+        want = np.zeros(2) if dist < 1e-9 else d / dist * min(v_max, math.sqrt(2.0 * a_max * dist))
+        dv = want - self.v
+        n = float(math.hypot(*dv))
+        if n > a_max * dt:
+            dv *= a_max * dt / n
+        v0 = self.v
+        self.v = self.v + dv
+        step = self.v * dt
+        if float(step @ d) >= dist * dist:          # would pass the target: there
+            self.p = np.array(target[:2], dtype=float)
+            self.v = np.zeros(2)
+        else:
+            self.p = self.p + step
+        acc = (self.v - v0) / dt if dt > 0 else np.zeros(2)
+        return self.p.copy(), self.v.copy(), acc
