@@ -103,15 +103,17 @@ def fly(params: Params, controller: str = "c4", trajectory: str | Reference | No
         U, o, i = ctl.update(t, rp, att, rates, velocity=vel)
         s, d = world.s, world.disturbance()
         sig_now = o.observer.sigma_s if kd.delay_observer else math.nan
-        # the arrays as lists of floats: unpacking them element by element
-        # (numpy scalars) costs more than the rest of the row
+        # the vectors as lists of floats: unpacking them element by element
+        # (numpy scalars) costs more than the rest of the row; floats() reads
+        # the controller's outputs without making arrays of them
+        ob = o.observer
         rows.append((
             t, s[6], s[8], s[10], s[0], s[2], s[4], s[7], s[9], s[11],
-            *rp.pos.tolist(), rp.yaw, *o.attitude_sp.tolist(), o.thrust_n,
+            *rp.pos.tolist(), rp.yaw, *o.floats("attitude_sp"), o.thrust_n,
             *meas, sig_now, sig_true,
-            *o.observer.pos.tolist(), *o.observer.vel.tolist(),
-            *d, *i.d_hat.tolist(), *o.d_hat.tolist(),
-            *i.law.S.tolist(), *o.law.S_hat.tolist(), *U.tolist()))
+            *ob.pos.tolist(), *ob.vel.tolist(),
+            *d, *i.floats("d_hat"), *o.floats("d_hat"),
+            *i.law.floats("S"), *o.law.S_hat.tolist(), *U.tolist()))
         if k == n_ctrl:
             break
         world.command(U)

@@ -214,11 +214,11 @@ class Bridge:
             if px4:
                 # PX4: the raw fix alone, stamped when it arrived; LOCAL_POSITION_NED is the
                 # EKF's current estimate, a periodic stream (streams.local_position_estimate)
-                msgs = {S.GPS_RAW_INT: S.gps_raw_int(smp, smp.vel, v.home_alt_amsl, stamp_on_reception=True),
+                msgs = {S.GPS_RAW_INT: S.gps_raw_int(smp, smp.vel, v.origin, stamp_on_reception=True),
                         S.NAMED_VALUE_FLOAT: S.gt_sigma(smp)}
             else:
                 msgs = {S.LOCAL_POSITION_NED: S.local_position_ned(smp, smp.vel),
-                        S.GPS_RAW_INT: S.gps_raw_int(smp, smp.vel, v.home_alt_amsl),
+                        S.GPS_RAW_INT: S.gps_raw_int(smp, smp.vel, v.origin),
                         S.NAMED_VALUE_FLOAT: S.gt_sigma(smp)}
             for link in self.links:
                 for mid, m in msgs.items():

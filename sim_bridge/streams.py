@@ -321,13 +321,14 @@ def local_position_estimate(v):
     return M.MAVLink_local_position_ned_message(_ms(v.t_us), *p, *vv)
 
 
-def gps_raw_int(sample, vel, home_alt_amsl: float, stamp_on_reception: bool = False):
-    """A raw fix.  time_usec = its sample time t_k (the paper mode), or, as
-    PX4 stamps it (stamp_on_reception, the px4 estimator mode), the time it
-    reached the autopilot, t_k + the receiver's latency (EKF2_GPS_DELAY)."""
+def gps_raw_int(sample, vel, origin, stamp_on_reception: bool = False):
+    """A raw fix about the local origin (lat, lon, alt AMSL: Vehicle.origin).
+    time_usec = its sample time t_k (the paper mode), or, as PX4 stamps it
+    (stamp_on_reception, the px4 estimator mode), the time it reached the
+    autopilot, t_k + the receiver's latency (EKF2_GPS_DELAY)."""
     p, vv = _pos_ned(sample, vel)
-    lat, lon = ned_to_global(p[0], p[1])                         # flat earth about home
-    alt_mm = int(round((home_alt_amsl - p[2]) * 1000))
+    lat, lon = ned_to_global(p[0], p[1], origin[:2])             # flat earth about the origin
+    alt_mm = int(round((origin[2] - p[2]) * 1000))
     speed = math.hypot(vv[0], vv[1]) if all(math.isfinite(x) for x in vv) else 0.0
     cog = int(round(math.degrees(math.atan2(vv[1], vv[0])) % 360 * 100)) if speed > 0.01 else 65535
     t_stamp = sample.t_release if stamp_on_reception else sample.t_sample

@@ -60,12 +60,13 @@ def test_position_estimate_noise_wander_and_lag():
 def test_gps_raw_int_round_trip_and_the_sources():
     home = codec.Home(S.HOME_LAT_DEG, S.HOME_LON_DEG, 488.0, np.zeros(3))
     smp = GpsSample(2.0, 2.2, frames.flip((12.3, -4.5, -2.5)), (0, 0, 0), 0.2)   # paper frame: N, W, up
-    m = S.gps_raw_int(smp, (0.0, 0.0, 0.0), 488.0, stamp_on_reception=True)
+    m = S.gps_raw_int(smp, (0.0, 0.0, 0.0), (S.HOME_LAT_DEG, S.HOME_LON_DEG, 488.0), stamp_on_reception=True)
     assert m.time_usec == 2_200_000                                       # stamped on reception (PX4)
     s = codec.decode_gps_raw(m, home, 0.2)
     assert s.t_s == pytest.approx(2.0)                                    # stamp - EKF2_GPS_DELAY
     np.testing.assert_allclose(frames.flip(s.pos), (12.3, -4.5, -2.5), atol=0.012)   # 1e-7 deg is ~1 cm
-    assert S.gps_raw_int(smp, (0.0, 0.0, 0.0), 488.0).time_usec == 2_000_000   # the paper mode: t_k
+    origin = (S.HOME_LAT_DEG, S.HOME_LON_DEG, 488.0)
+    assert S.gps_raw_int(smp, (0.0, 0.0, 0.0), origin).time_usec == 2_000_000    # the paper mode: t_k
 
     def msg(m, src=(1, 1)):
         m.pack(M.MAVLink(None, srcSystem=src[0], srcComponent=src[1]))

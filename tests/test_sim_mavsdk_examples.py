@@ -64,6 +64,7 @@ class Api:
                     break
             d = self.drone
             self.telemetry, self.action, self.offboard, self.mission = d.telemetry, d.action, d.offboard, d.mission
+            self.param = d.param
         else:
             from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
             from mavsdk.asyncio.plugins.action import ActionAsync
@@ -78,6 +79,8 @@ class Api:
             assert system is not None, "no autopilot seen"
             self.telemetry, self.action = TelemetryAsync(system), ActionAsync(system)
             self.offboard, self.mission = OffboardAsync(system), MissionAsync(system)
+            from mavsdk.asyncio.plugins.param import ParamAsync
+            self.param = ParamAsync(system)
         self.types_offboard, self.types_mission = offboard, mission
 
     async def close(self):
@@ -223,7 +226,10 @@ async def goto_and_mission(api: Api, truth: Truth, seen: dict) -> None:
     seen["goto_s"] = (time.monotonic() - t0) * SPEED
     await vsleep(3.0)
     seen["goto_err"] = float(np.linalg.norm(truth.pos() - [-4.0, 2.0, -5.0]))
-    # four waypoints 5 m above home, then return to launch
+    # four waypoints 5 m above home, then return to launch; PX4's RTL climbs
+    # to RTL_RETURN_ALT (60 m by default) first: 10 m here, descending to 5 m
+    await api.param.set_param_float("RTL_RETURN_ALT", 10.0)
+    await api.param.set_param_float("RTL_DESCEND_ALT", 5.0)
     corners = [(5.0, 0.0), (5.0, 5.0), (0.0, 5.0), (0.0, 0.0)]
     items = [api.waypoint(*S.ned_to_global(n, e), 5.0) for n, e in corners]
     await api.mission.set_return_to_launch_after_mission(True)

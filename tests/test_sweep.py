@@ -94,7 +94,7 @@ def test_a_sweep_dir_of_another_sweep_is_refused_and_a_bad_grid_is_one_line(loca
 
 
 def test_a_setting_the_params_check_refuses_is_reported_not_flown(tmp_path):
-    sets = sweep.settings("params/sitl.toml", {"delay_observer.kn": [0.5, 3.0]}, {}, "c4", None, tmp_path)
+    sets = sweep.settings("params/sitl.toml", {"delay_observer.kb": [1.0, 6.0]}, {}, "c4", None, tmp_path)
     assert not sets[0].refused and "unstable" in sets[1].refused and sets[1].raw is None
 
 

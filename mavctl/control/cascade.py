@@ -23,7 +23,7 @@ from .mixer import Mixer
 from .observers import DelayObserver, DelayObserverState, DisturbanceObserver
 from .position import PositionGains, PositionLaw, PositionOutput, attitude_to_virtual, eq3
 from .reference import RefPoint
-from .util import check_dt, wrap_pi
+from .util import ArrayField, Lazy, check_dt, wrap_pi
 from .vehicle import VehicleParams
 
 
@@ -129,13 +129,19 @@ def kind(name: str) -> ControllerKind:
         raise ValueError(f"unknown controller {name!r}; choose one of {', '.join(KINDS)}") from None
 
 
-@dataclass(frozen=True)
-class OuterOutput:
-    attitude_sp: np.ndarray     # phi_d, theta_d, psi_d (rad)
-    thrust_n: float             # U4
-    law: PositionOutput
-    observer: DelayObserverState
-    d_hat: np.ndarray           # position disturbance estimate (m/s^2)
+class OuterOutput(Lazy):
+    """attitude_sp: phi_d, theta_d, psi_d (rad); thrust_n: U4; law; observer;
+    d_hat: the position disturbance estimate (m/s^2).  The vectors may be
+    given as floats: they are made arrays when read (util.Lazy)."""
+
+    __slots__ = ("_attitude_sp", "_d_hat", "law", "observer", "thrust_n")
+    _fields = ("attitude_sp", "thrust_n", "law", "observer", "d_hat")
+    attitude_sp = ArrayField()
+    d_hat = ArrayField()
+
+    def __init__(self, attitude_sp, thrust_n: float, law: PositionOutput, observer: DelayObserverState, d_hat):
+        self._attitude_sp, self.thrust_n, self.law, self.observer, self._d_hat = \
+            attitude_sp, thrust_n, law, observer, d_hat
 
 
 class OuterLoop:
@@ -168,6 +174,7 @@ class OuterLoop:
         self.t = None
         self.raw_pos = None
         self.samples = 0
+        self._axes_of = None
 
     def reset(self, t: float, pos, vel=None, attitude=(0.0, 0.0, 0.0)) -> None:
         vel = np.zeros(3) if vel is None else np.asarray(vel, dtype=float)
@@ -196,6 +203,10 @@ class OuterLoop:
             return True
         return self.obs.add_sample(t_sample, pos)
 
+    # the velocity of the last update, kept as Python floats
+    v_prev = property(lambda self: np.array(self._v_prev),
+                      lambda self, v: setattr(self, "_v_prev", _floats(np.asarray(v, dtype=float))))
+
     def update(self, t: float, ref: RefPoint, attitude, velocity=None, lead_s: float = 0.0) -> OuterOutput:
         """attitude: measured phi, theta, psi (rad) and velocity: current
         velocity (m/s) or None, both measured at t; lead_s: how long after t
@@ -206,7 +217,7 @@ class OuterLoop:
         # each axis on Python floats: numpy's per-call overhead is most of the cost of 3-vectors
         gap = t - self.t
         use_dob = self.kind.disturbance_observers and velocity is not None
-        att = tuple(float(a) for a in attitude)
+        att = _floats(attitude)
         vel_f = None if velocity is None else _floats(velocity)
         axes = self._axes()
         if gap > 1e-9:
@@ -214,21 +225,23 @@ class OuterLoop:
             # earlier), the attitude averaged
             th = self.history.at(t - lead_s)
             a0, a1 = eq3(*self._att, th, self.m), eq3(*att, th, self.m)
-            u_held = [0.5 * (a0[i] + a1[i]) for i in (0, 1, 2)]
+            u_held = [0.5 * (a0[0] + a1[0]), 0.5 * (a0[1] + a1[1]), 0.5 * (a0[2] + a1[2])]
             # a long gap (a stalled link) is crossed in steps of at most max_dt, so
             # the observers stay stable and the delay observer's clock stays on t
-            n = max(1, math.ceil(gap / self.cfg.max_dt_s - 1e-9))
+            max_dt = self.cfg.max_dt_s
+            n = 1 if gap <= max_dt else max(1, math.ceil(gap / max_dt - 1e-9))
             h = check_dt(gap / n)
-            zeros = [0.0, 0.0, 0.0]
+            d_for_obs = [0.0, 0.0, 0.0]
             for _ in range(n):
                 if use_dob:
-                    vp = _floats(self.v_prev)
-                    a_known = [-c * vp[i] + u_held[i] - g for i, (c, g) in enumerate(axes)]   # eq. 6 without d
-                    self.d_lpf.update(h, self.dob.update(h, vel_f, a_known))   # eq. 8
-                d_for_obs = self.d_lpf.y.tolist() if use_dob else zeros
+                    vp = self._v_prev
+                    (c0, g0), (c1, g1), (c2, g2) = axes
+                    a_known = [-c0 * vp[0] + u_held[0] - g0, -c1 * vp[1] + u_held[1] - g1,
+                               -c2 * vp[2] + u_held[2] - g2]                             # eq. 6 without d
+                    d_for_obs = self.d_lpf.update_floats(h, _dob_floats(self.dob, h, vel_f, a_known))   # eq. 8
                 self._state = self.obs._update_floats(h, u_held, d_for_obs, vel_f)   # eq. 18
             self.t = t
-        d_hat = self.d_lpf.y if use_dob else np.zeros(3)
+        d_hat = self.d_lpf.y_floats() if use_dob else [0.0, 0.0, 0.0]
         if self.kind.delay_observer:
             pos_hat, vel_hat = self._state.pos, self._state.vel
         else:
@@ -238,30 +251,37 @@ class OuterLoop:
             # link latency: the state when this setpoint takes effect, with the
             # thrusts already sent but not yet applied
             th = self.history.mean_after(t - lead_s)
-            a3, vh, dh = eq3(*att, th, self.m), _floats(vel_hat), d_hat.tolist()
-            a = np.array([a3[i] - g - c * vh[i] + dh[i] for i, (c, g) in enumerate(axes)])   # eq. 6
+            a3, vh = eq3(*att, th, self.m), _floats(vel_hat)
+            a = np.array([a3[i] - g - c * vh[i] + d_hat[i] for i, (c, g) in enumerate(axes)])   # eq. 6
             pos_hat, vel_hat = predict(pos_hat, vel_hat, a, lead_s)
         out = self.law.update(pos_hat, vel_hat, ref.pos, ref.vel, ref.acc, d_hat, att[2])
-        self.v_prev = np.asarray(velocity, dtype=float) if velocity is not None else self._state.vel
+        self._v_prev = vel_f if vel_f is not None else self._state.vel.tolist()
         self._att = att
         self.commit(out.thrust_n)
-        sp = np.array((out.phi_d, out.theta_d, ref.yaw))
-        return OuterOutput(sp, out.thrust_n, out, self._state, d_hat.copy())
+        return OuterOutput((out.phi_d, out.theta_d, float(ref.yaw)), out.thrust_n, out, self._state, d_hat)
 
     def _axes(self):
         """Per-axis floats (c, g) of eq. 6, rebuilt if c or gvec is replaced."""
-        if getattr(self, "_axes_of", None) != (id(self.c), id(self.gvec)):
+        of = self._axes_of
+        if of is None or of[0] is not self.c or of[1] is not self.gvec:
             self._axes_c = _axes3(self.c, self.gvec)
-            self._axes_of = (id(self.c), id(self.gvec))
+            self._axes_of = (self.c, self.gvec)
         return self._axes_c
 
 
-@dataclass(frozen=True)
-class InnerOutput:
-    law: AttitudeOutput
-    ref: np.ndarray          # filtered desired angles
-    ref_dot: np.ndarray
-    d_hat: np.ndarray        # attitude disturbance estimate (rad/s^2)
+class InnerOutput(Lazy):
+    """law; ref, ref_dot: the filtered desired angles and their rates; d_hat:
+    the attitude disturbance estimate (rad/s^2).  The vectors may be given as
+    floats: they are made arrays when read (util.Lazy)."""
+
+    __slots__ = ("_d_hat", "_ref", "_ref_dot", "law")
+    _fields = ("law", "ref", "ref_dot", "d_hat")
+    ref = ArrayField()
+    ref_dot = ArrayField()
+    d_hat = ArrayField()
+
+    def __init__(self, law: AttitudeOutput, ref, ref_dot, d_hat):
+        self.law, self._ref, self._ref_dot, self._d_hat = law, ref, ref_dot, d_hat
 
     @property
     def torque_nm(self) -> np.ndarray:
@@ -282,9 +302,16 @@ class InnerLoop:
         self.filter = CommandFilter(cfg.filter_omega, cfg.filter_zeta)
         self.dob = DisturbanceObserver(cfg.att_dob_L)
         self.t = None
+        self._axes_of = None
         self.u_prev = np.zeros(3)
         self.rates_prev = np.zeros(3)
-        self._ref = (np.zeros(3), np.zeros(3), np.zeros(3))
+        self._ref = ([0.0] * 3, [0.0] * 3, [0.0] * 3)
+
+    # the torques committed and the rates of the last update, kept as Python floats
+    u_prev = property(lambda self: np.array(self._u_prev),
+                      lambda self, v: setattr(self, "_u_prev", _floats(np.asarray(v, dtype=float))))
+    rates_prev = property(lambda self: np.array(self._rates_prev),
+                          lambda self, v: setattr(self, "_rates_prev", _floats(np.asarray(v, dtype=float))))
 
     def reset(self, t: float, angles, rates=None) -> None:
         rates = np.zeros(3) if rates is None else np.asarray(rates, dtype=float)
@@ -292,38 +319,44 @@ class InnerLoop:
         self.filter.reset(angles)
         self.dob.reset(rates)
         self.u_prev = np.zeros(3)
-        self.rates_prev = rates.copy()
-        self._ref = (np.asarray(angles, dtype=float).copy(), np.zeros(3), np.zeros(3))
+        self.rates_prev = rates
+        self._ref = (_floats(np.asarray(angles, dtype=float)), [0.0] * 3, [0.0] * 3)
 
     def update(self, t: float, angles, rates, attitude_sp) -> InnerOutput:
         if self.t is None:
             raise RuntimeError("InnerLoop.update before reset")
+        # each axis on Python floats (numpy's per-call overhead is most of a 3-vector's cost)
         dt = min(t - self.t, self.cfg.max_dt_s)
-        rates = np.asarray(rates, dtype=float)
+        rates = _floats(rates)
+        dobs = self.kind.disturbance_observers
         if dt > 1e-9:
-            if self.kind.disturbance_observers:
-                # each axis on Python floats (numpy's per-call overhead is most of a 3-vector's cost)
-                if getattr(self, "_axes_of", None) != (id(self.c), id(self.b)):
-                    self._axes_c, self._axes_of = _axes3(self.c, self.b), (id(self.c), id(self.b))
-                rp, up = _floats(self.rates_prev), _floats(self.u_prev)
-                a_known = [-c * rp[i] + b * up[i] for i, (c, b) in enumerate(self._axes_c)]   # f(X) + b u
-                self.dob.update(dt, rates, a_known)                          # eq. 7
-            sp = _floats(attitude_sp)
-            r2 = float(self.filter.r[2])
+            if dobs:
+                of = self._axes_of
+                if of is None or of[0] is not self.c or of[1] is not self.b:
+                    self._axes_c, self._axes_of = _axes3(self.c, self.b), (self.c, self.b)
+                rp, up = self._rates_prev, self._u_prev
+                (c0, b0), (c1, b1), (c2, b2) = self._axes_c
+                a_known = [-c0 * rp[0] + b0 * up[0], -c1 * rp[1] + b1 * up[1], -c2 * rp[2] + b2 * up[2]]   # f(X) + b u
+                _dob_floats(self.dob, dt, rates, a_known)                     # eq. 7
+            sp = attitude_sp.tolist() if type(attitude_sp) is np.ndarray else \
+                [float(attitude_sp[0]), float(attitude_sp[1]), float(attitude_sp[2])]
+            r2 = self.filter.r_floats()[2]
             sp[2] = r2 + wrap_pi(sp[2] - r2)                                 # no yaw wrap jumps
-            self._ref = self.filter.update(dt, sp)
+            self._ref = self.filter.update_floats(dt, sp)
             self.t = t
-        d_hat = self.dob.d_hat if self.kind.disturbance_observers else np.zeros(3)
+        d_hat = self.dob.d_hat.tolist() if dobs else [0.0, 0.0, 0.0]
         r, rd, rdd = self._ref
-        out = self.law.update(angles, rates, r, rd, rdd, d_hat)
-        self.commit(out.torque_nm)
-        self.rates_prev = rates
-        return InnerOutput(out, r, rd, d_hat.copy())
+        f = self.law.update_floats(_floats(angles), rates, r, rd, rdd, d_hat)    # eq. 26-31
+        out = AttitudeOutput(*f)
+        self._u_prev = list(f[0])                                 # commit(): the law's output within the box
+        self._rates_prev = rates
+        return InnerOutput(out, r, rd, d_hat)
 
     def commit(self, torque_nm) -> None:
         """Record the torques U1..U3 really applied until the next update
         (default: the law's output within the torque box)."""
-        self.u_prev = np.asarray(torque_nm, dtype=float)[:3].copy()
+        v = torque_nm
+        self._u_prev = [float(v[0]), float(v[1]), float(v[2])]
 
 
 class Cascade:
@@ -342,11 +375,22 @@ class Cascade:
     def update(self, t: float, ref: RefPoint, attitude, rates, velocity=None, lead_s: float = 0.0):
         """Returns (U1..U4 that the rotors can deliver, OuterOutput, InnerOutput)."""
         o = self.outer.update(t, ref, attitude, velocity, lead_s)
-        i = self.inner.update(t, attitude, rates, o.attitude_sp)
-        U = self.mixer.feasible((*i.torque_nm.tolist(), o.thrust_n))
-        self.inner.commit(U[:3])
+        i = self.inner.update(t, attitude, rates, o._attitude_sp)
+        tq = i.law.floats("torque_nm")
+        U = self.mixer.feasible_floats([tq[0], tq[1], tq[2], o.thrust_n])   # eq. 2
+        self.inner.commit(U)
         self.outer.commit(U[3])
-        return U, o, i
+        return np.array(U), o, i
+
+
+def _dob_floats(dob: DisturbanceObserver, dt: float, x2: list, a_known: list) -> list:
+    """dob.update() for one vehicle on 3 Python floats each; returns d_hat as floats."""
+    if type(dob._Z) is not list:
+        return dob.update(dt, x2, a_known).tolist()
+    check_dt(dt)
+    d = dob._update_floats(dt, x2, a_known)
+    dob.d_hat = np.array(d)
+    return d
 
 
 def make_outer(cfg: ControllerConfig, vehicle: VehicleParams, kind: ControllerKind):

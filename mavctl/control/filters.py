@@ -9,6 +9,8 @@ any step; r'' is the mean acceleration over the step.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy.linalg import expm
 
@@ -22,14 +24,40 @@ class CommandFilter:
         self.r = np.zeros(3)
         self.rd = np.zeros(3)
         self._dt = None
+        self._dt_in = None
         self._phi = None
         self._axes_of = None         # the _phi that _axes was made from
+
+    # r and r' are arrays ((3,) or (3, N) for a batch); one vehicle's update
+    # keeps them as Python floats and makes the arrays only when they are read
+    @property
+    def r(self):
+        if self._r is None:
+            self._r = np.array(self._rf)
+        return self._r
+
+    @r.setter
+    def r(self, value) -> None:
+        self._r, self._rf = value, None
+
+    @property
+    def rd(self):
+        if self._rd is None:
+            self._rd = np.array(self._rdf)
+        return self._rd
+
+    @rd.setter
+    def rd(self, value) -> None:
+        self._rd, self._rdf = value, None
 
     def reset(self, value, rate=None) -> None:
         self.r = np.asarray(value, dtype=float).copy()
         self.rd = np.zeros(3) if rate is None else np.asarray(rate, dtype=float).copy()
 
     def _matrices(self, dt: float):
+        if dt == self._dt_in and self._phi is not None:     # the step of last time, unrounded
+            return self._phi
+        self._dt_in = dt
         dt = round(dt, 9)                      # steps of one rate compare equal
         if self._dt != dt:
             mats = []
@@ -42,23 +70,38 @@ class CommandFilter:
             self._dt = dt
         return self._phi
 
+    def r_floats(self) -> list:
+        """r as Python floats (one vehicle)."""
+        return self._rf if self._rf is not None else self._r.tolist()
+
     def update(self, dt: float, u):
         """Advance by dt toward the held input u; returns (r, r', r'')."""
+        if type(self.r) is not np.ndarray or self.r.ndim != 1:      # a batch: (3, N) (mavctl.batch)
+            check_dt(dt)
+            r, rd, rdd = _zoh_step(*self._matrices(dt), self.r, self.rd, u, dt)
+            self.r, self.rd = r, rd
+            return r, rd, rdd
+        rdd = self.update_floats(dt, u.tolist() if type(u) is np.ndarray else [float(x) for x in u])[2]
+        return self.r, self.rd, np.array(rdd)
+
+    def update_floats(self, dt: float, u) -> tuple:
+        """update() for one vehicle on 3 Python floats: (r, r', r'') as lists
+        of floats (each axis on floats: numpy's overhead is most of a
+        3-vector's cost)."""
         check_dt(dt)
         phi = self._matrices(dt)
-        if type(self.r) is not np.ndarray or self.r.ndim != 1:      # a batch: (3, N) (mavctl.batch)
-            r, rd, rdd = _zoh_step(*phi, self.r, self.rd, u, dt)
-        else:                     # one vehicle: each axis on floats (numpy's overhead is most of a 3-vector's cost)
-            if self._axes_of is not phi:
-                self._axes = tuple(zip(*(np.broadcast_to(a, (3,)).tolist() for a in phi)))
-                self._axes_of = phi
-            uu = u.tolist() if type(u) is np.ndarray else [float(x) for x in u]
-            r0, rd0 = self.r.tolist(), self.rd.tolist()
-            cols = [_zoh_step(*self._axes[i], r0[i], rd0[i], uu[i], dt) for i in range(3)]
-            (r0, rd0, rdd0), (r1, rd1, rdd1), (r2, rd2, rdd2) = cols
-            r, rd, rdd = np.array((r0, r1, r2)), np.array((rd0, rd1, rd2)), np.array((rdd0, rdd1, rdd2))
-        self.r, self.rd = r, rd
-        return r, rd, rdd
+        if self._axes_of is not phi:
+            self._axes = tuple(zip(*(np.broadcast_to(a, (3,)).tolist() for a in phi)))
+            self._axes_of = phi
+        r0 = self._rf if self._rf is not None else self._r.tolist()
+        rd0 = self._rdf if self._rdf is not None else self._rd.tolist()
+        a0, a1, a2 = self._axes
+        x0, v0, c0 = _zoh_step(*a0, r0[0], rd0[0], u[0], dt)
+        x1, v1, c1 = _zoh_step(*a1, r0[1], rd0[1], u[1], dt)
+        x2, v2, c2 = _zoh_step(*a2, r0[2], rd0[2], u[2], dt)
+        r, rd = [x0, x1, x2], [v0, v1, v2]
+        self._rf, self._rdf, self._r, self._rd = r, rd, None, None
+        return r, rd, [c0, c1, c2]
 
 
 def _zoh_step(a00, a01, a02, a10, a11, a12, r, rd, u, dt):
@@ -80,17 +123,43 @@ class LowPass:
         self.y = np.zeros(3)
         self._k_of = None
 
+    @property
+    def y(self):
+        if self._y is None:                  # kept as floats by update_floats
+            self._y = np.array(self._yf)
+        return self._y
+
+    @y.setter
+    def y(self, value) -> None:
+        self._y, self._yf = value, None
+
+    def y_floats(self) -> list:
+        return self._yf if self._yf is not None else self._y.tolist()
+
     def reset(self, y) -> None:
         self.y = np.asarray(y, dtype=float).copy()
+
+    def _gain(self, dt: float) -> float:
+        key = (self.w, dt)
+        if self._k_of != key:        # the gain of a step, kept while w and dt stay the same
+            self._k = 1.0 - math.exp(-self.w * check_dt(dt))
+            self._k_of = key
+        return self._k
 
     def update(self, dt: float, u) -> np.ndarray:
         u = np.asarray(u, dtype=float)
         if self.w <= 0.0:
             self.y = u.copy()
         else:
-            key = (self.w, dt)
-            if self._k_of != key:        # the gain of a step, kept while w and dt stay the same
-                self._k = 1.0 - np.exp(-self.w * check_dt(dt))
-                self._k_of = key
-            self.y = self.y + self._k * (u - self.y)
+            self.y = self.y + self._gain(dt) * (u - self.y)
         return self.y
+
+    def update_floats(self, dt: float, u) -> list:
+        """update() for one vehicle (y of 3 entries) on 3 Python floats; returns y as floats."""
+        if self.w <= 0.0:
+            y = [float(x) for x in u]
+        else:
+            k, y0 = self._gain(dt), self.y_floats()
+            y = [y0[i] + k * (u[i] - y0[i]) for i in (0, 1, 2)]
+        self._y, self._yf = None, y
+        return y

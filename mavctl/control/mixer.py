@@ -30,11 +30,30 @@ class Mixer:
                            [v.k_thrust] * 4])
         self.A_inv = np.linalg.inv(self.A)
         self.w2_max = v.omega2_max
+        self._rows_of = self._rows_inv_of = None
+
+    def _rows(self):
+        """A and A_inv as lists of row tuples (Python floats), rebuilt if replaced."""
+        if self._rows_of is not self.A or self._rows_inv_of is not self.A_inv:
+            self._rows_c = (tuple(map(tuple, self.A.tolist())), tuple(map(tuple, self.A_inv.tolist())))
+            self._rows_of, self._rows_inv_of = self.A, self.A_inv
+        return self._rows_c
 
     def forward(self, omega2) -> np.ndarray:
         """Rotor speeds squared -> U1..U4 (eq. 2)."""
-        return self.A @ np.asarray(omega2, dtype=float)
+        w = np.asarray(omega2, dtype=float)
+        if w.ndim == 1:
+            return np.array(self.forward_floats(w.tolist()))
+        return self.A @ w                                                    # eq. 2
 
+    def forward_floats(self, omega2) -> list:
+        """forward() on 4 Python floats (one vehicle): U1..U4 as floats."""
+        w0, w1, w2, w3 = omega2
+        r0, r1, r2, r3 = self._rows()[0]
+        return [r0[0] * w0 + r0[1] * w1 + r0[2] * w2 + r0[3] * w3,           # eq. 2
+                r1[0] * w0 + r1[1] * w1 + r1[2] * w2 + r1[3] * w3,
+                r2[0] * w0 + r2[1] * w1 + r2[2] * w2 + r2[3] * w3,
+                r3[0] * w0 + r3[1] * w1 + r3[2] * w2 + r3[3] * w3]
     def inverse(self, U) -> np.ndarray:
         """U1..U4 -> rotor speeds squared, unbounded (eq. 2 inverted)."""
         return self.A_inv @ np.asarray(U, dtype=float)
@@ -44,30 +63,51 @@ class Mixer:
         rotor limits, yaw torque is given up first, then roll and pitch torque
         together; thrust is kept as long as it is feasible; what remains
         infeasible is clipped.  Returns omega^2 in [0, w2_max]."""
-        U = np.array(U, dtype=float)
-        w2 = self.A_inv @ U
-        a, b, c, d = w2.tolist()
+        return np.array(self.allocate_floats(U.tolist() if type(U) is np.ndarray else [float(u) for u in U]))
+
+    def allocate_floats(self, U) -> list:
+        """allocate() on 4 Python floats: omega^2 as 4 floats."""
+        r0, r1, r2, r3 = self._rows()[1]
+        u0, u1, u2, u3 = U
+        w2 = [r0[0] * u0 + r0[1] * u1 + r0[2] * u2 + r0[3] * u3,            # eq. 2 inverted
+              r1[0] * u0 + r1[1] * u1 + r1[2] * u2 + r1[3] * u3,
+              r2[0] * u0 + r2[1] * u1 + r2[2] * u2 + r2[3] * u3,
+              r3[0] * u0 + r3[1] * u1 + r3[2] * u2 + r3[3] * u3]
+        a, b, c, d = w2
         hi = self.w2_max
         if 0.0 <= a <= hi and 0.0 <= b <= hi and 0.0 <= c <= hi and 0.0 <= d <= hi:   # feasible (not NaN)
             return w2
-        for axes in ((2,), (0, 1)):
-            base = U.copy()
-            base[list(axes)] = 0.0
-            w_base = self.A_inv @ base
-            w_dir = w2 - w_base
-            if np.all((w_base >= 0.0) & (w_base <= self.w2_max)):
-                # largest k in [0, 1] keeping w_base + k w_dir feasible
-                k = 1.0
-                for wb, wd in zip(w_base, w_dir):
-                    if wd > 0.0:
-                        k = min(k, (self.w2_max - wb) / wd)
-                    elif wd < 0.0:
-                        k = min(k, -wb / wd)
-                return np.clip(w_base + max(k, 0.0) * w_dir, 0.0, self.w2_max)
-            U = base
-            w2 = w_base
-        return np.clip(w2, 0.0, self.w2_max)
+        # yaw given up: the demand (U1, U2, 0, U4) (its zero terms dropped: they add nothing)
+        w_base = [r0[0] * u0 + r0[1] * u1 + r0[3] * u3, r1[0] * u0 + r1[1] * u1 + r1[3] * u3,
+                  r2[0] * u0 + r2[1] * u1 + r2[3] * u3, r3[0] * u0 + r3[1] * u1 + r3[3] * u3]
+        a, b, c, d = w_base
+        if 0.0 <= a <= hi and 0.0 <= b <= hi and 0.0 <= c <= hi and 0.0 <= d <= hi:
+            return _toward(w_base, w2, hi)
+        # roll and pitch given up too: (0, 0, 0, U4)
+        w_thr = [r0[3] * u3, r1[3] * u3, r2[3] * u3, r3[3] * u3]
+        a, b, c, d = w_thr
+        if 0.0 <= a <= hi and 0.0 <= b <= hi and 0.0 <= c <= hi and 0.0 <= d <= hi:
+            return _toward(w_thr, w_base, hi)
+        return [min(max(w, 0.0), hi) for w in w_thr]
 
     def feasible(self, U) -> np.ndarray:
         """The U1..U4 that the rotors really deliver for the demand U."""
-        return self.forward(self.allocate(U))
+        return np.array(self.feasible_floats(U.tolist() if type(U) is np.ndarray else [float(u) for u in U]))
+
+    def feasible_floats(self, U) -> list:
+        """feasible() on 4 Python floats."""
+        return self.forward_floats(self.allocate_floats(U))
+
+
+def _toward(w_base: list, w_full: list, hi: float) -> list:
+    """w_base + k (w_full - w_base) for the largest k in [0, 1] that keeps
+    every rotor within [0, hi] (w_base is feasible), clipped."""
+    k = 1.0
+    for wb, w in zip(w_base, w_full):
+        wd = w - wb
+        if wd > 0.0:
+            k = min(k, (hi - wb) / wd)
+        elif wd < 0.0:
+            k = min(k, -wb / wd)
+    k = max(k, 0.0)
+    return [min(max(wb + k * (w - wb), 0.0), hi) for wb, w in zip(w_base, w_full)]

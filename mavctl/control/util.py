@@ -10,8 +10,11 @@ import numpy as np
 def sig(x, a):
     """sign(x) * |x|**a, the fractional power of every terminal surface.
 
-    Defined for negative x (never NaN) and equal to 0 at x = 0.
+    Defined for negative x (never NaN) and equal to 0 at x = 0.  A Python
+    float x (one axis of one vehicle) is computed on floats.
     """
+    if type(x) is float:
+        return ((x > 0.0) - (x < 0.0)) * abs(x) ** a
     return np.sign(x) * np.abs(x) ** a
 
 
@@ -27,3 +30,46 @@ def check_dt(dt: float) -> float:
     if not (dt > 0.0 and math.isfinite(dt)):
         raise ValueError(f"dt must be positive and finite, got {dt!r}")
     return dt
+
+
+def floats3(v) -> list:
+    """A vector's entries as Python floats (exactly)."""
+    return v.tolist() if type(v) is np.ndarray else [float(x) for x in v]
+
+
+class ArrayField:
+    """A read-only attribute of a Lazy record, held as given (floats or an
+    array) and read as a float array, made on the first read."""
+
+    def __set_name__(self, owner, name):
+        self.slot = "_" + name
+
+    def __get__(self, obj, owner=None):
+        if obj is None:
+            return self
+        v = getattr(obj, self.slot)
+        if type(v) is not np.ndarray:
+            v = np.array(v, dtype=float)
+            setattr(obj, self.slot, v)
+        return v
+
+    def __set__(self, obj, value):
+        raise AttributeError(f"cannot assign to field {self.slot[1:]!r}")
+
+
+class Lazy:
+    """An immutable record whose vector fields (ArrayField) are kept as the
+    Python floats they were computed on and made arrays only when read: one
+    vehicle's controller step builds several records per step, and most of
+    their arrays are never read.  Subclasses list their fields in _fields."""
+
+    __slots__ = ()
+    _fields: tuple = ()
+
+    def floats(self, name: str) -> list:
+        """Field `name` as a list of Python floats, without making an array."""
+        v = getattr(self, "_" + name)
+        return v.tolist() if type(v) is np.ndarray else list(v)
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({', '.join(f'{f}={getattr(self, f)!r}' for f in self._fields)})"

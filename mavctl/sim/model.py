@@ -91,8 +91,8 @@ class Quadrotor:
         d4 = tuple(dist(t4))
         self._d_next = (t4, dist, d4)
         U1, U2, U3, U4 = U
-        return list(rk4_step(tuple(s), float(U1), float(U2), float(U3), float(U4), dt,
-                                 self._b, self._cr, self._cl, self._m, self._g, d1, dm, d4))
+        return list(rk4_step(s, float(U1), float(U2), float(U3), float(U4), dt,
+                             self._b, self._cr, self._cl, self._m, self._g, d1, dm, d4))
 
     def accel(self, t: float, s, U) -> list:
         """Linear acceleration (x'', y'', z''), for an accelerometer model."""
@@ -177,6 +177,8 @@ class Rotors:
         self._A = self.mixer.A.tolist()
         self._h = None
         self._a = 1.0
+        self._cmd_raw = None         # the last command (a list), and it clipped to the limits
+        self._cmd = None
 
     def reset(self, w2=None) -> None:
         self.w2 = [0.0] * 4 if w2 is None else [float(w) for w in w2]
@@ -186,14 +188,19 @@ class Rotors:
         if self._h != h:
             self._h = h
             self._a = 1.0 - math.exp(-h / self.tau) if self.tau > 0.0 else 1.0
-        a, hi = self._a, self.w2_max
+        a = self._a
         w = self.w2
-        c0, c1, c2, c3 = w2_cmd
-        # exact first-order step for a held command, each within [0, w2_max]
-        w0 = w[0] + a * (min(max(float(c0), 0.0), hi) - w[0])
-        w1 = w[1] + a * (min(max(float(c1), 0.0), hi) - w[1])
-        w2 = w[2] + a * (min(max(float(c2), 0.0), hi) - w[2])
-        w3 = w[3] + a * (min(max(float(c3), 0.0), hi) - w[3])
+        if type(w2_cmd) is not list or w2_cmd != self._cmd_raw:
+            # each command within [0, w2_max], kept while the command is held
+            hi = self.w2_max
+            self._cmd = [min(max(float(c), 0.0), hi) for c in w2_cmd]
+            self._cmd_raw = list(w2_cmd) if type(w2_cmd) is list else None
+        c0, c1, c2, c3 = self._cmd
+        # exact first-order step for a held command
+        w0 = w[0] + a * (c0 - w[0])
+        w1 = w[1] + a * (c1 - w[1])
+        w2 = w[2] + a * (c2 - w[2])
+        w3 = w[3] + a * (c3 - w[3])
         w[0], w[1], w[2], w[3] = w0, w1, w2, w3
         r0, r1, r2, r3 = self._A
         return (r0[0] * w0 + r0[1] * w1 + r0[2] * w2 + r0[3] * w3,          # eq. 2

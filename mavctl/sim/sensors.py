@@ -54,6 +54,9 @@ PAPER_RATE = 0.9
 PAPER_HOLD_S = 1.0
 
 
+_PAPER = DelayKind.PAPER        # (looked up once: sample_due runs every physics step)
+
+
 @dataclass
 class DelayModel:
     kind: DelayKind = DelayKind.UNIFORM
@@ -161,7 +164,7 @@ class DelayedGps:
             self._release_next = r + self.period
 
     def sample_due(self, t: float) -> bool:
-        if self.delay.kind is DelayKind.PAPER:
+        if self.delay.kind is _PAPER:
             self._plan_paper(t)
             return bool(self._plan) and t + 1e-9 >= self._plan[0][0]
         return t + 1e-9 >= self._next

@@ -101,9 +101,11 @@ class World:
     def command(self, U_demand) -> np.ndarray:
         """Demand U1..U4: the firmware's mixer makes rotor commands of it.
         Returns the U the firmware believes it commanded (nominal eq. 2)."""
-        w2 = self.firmware_mixer.allocate(U_demand)
-        self.w2_cmd = w2.tolist()
-        return self.firmware_mixer.forward(w2)
+        mixer = self.firmware_mixer
+        w2 = mixer.allocate_floats(U_demand.tolist() if type(U_demand) is np.ndarray
+                                   else [float(u) for u in U_demand])
+        self.w2_cmd = w2
+        return np.array(mixer.forward_floats(w2))
 
     def idle(self) -> None:
         self.w2_cmd = [0.0] * 4
