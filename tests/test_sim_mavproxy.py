@@ -21,6 +21,18 @@ if not os.path.exists(MAVPROXY):
     pytest.skip("MAVProxy is not installed", allow_module_level=True)
 
 
+def _stop(mp, vehicle) -> tuple[str, str]:
+    """End MAVProxy, then the vehicle; the vehicle's output."""
+    mp.terminate()
+    try:
+        mp.wait(timeout=5)
+    except subprocess.TimeoutExpired:
+        mp.kill()
+        mp.wait()
+    vehicle.terminate()
+    return vehicle.communicate(timeout=10)
+
+
 def test_mavproxy_shows_mode_reads_and_sets_a_parameter(tmp_path):
     probe = Peer()                 # only to hold a free port until MAVProxy takes it
     port = probe.port
@@ -53,14 +65,7 @@ def test_mavproxy_shows_mode_reads_and_sets_a_parameter(tmp_path):
         mp.stdin.flush()
         out.wait("Mode POSCTL")
     finally:
-        mp.terminate()
-        try:
-            mp.wait(timeout=5)
-        except subprocess.TimeoutExpired:
-            mp.kill()
-            mp.wait()
-        vehicle.terminate()
-        vout, verr = vehicle.communicate(timeout=10)
+        vout, verr = _stop(mp, vehicle)
     assert fetched < 8.0               # the FTP NAK let it fall back to the PARAM protocol at once
     assert vehicle.returncode == 0 and "sim-bridge: stopped" in vout, verr
 
@@ -134,13 +139,6 @@ def test_mavproxy_mode_takeoff_rtl_wp_load_and_list(tmp_path):
         out.wait("RTL: landed", timeout=40)
         out.wait("DISARMED", timeout=20)
     finally:
-        mp.terminate()
-        try:
-            mp.wait(timeout=5)
-        except subprocess.TimeoutExpired:
-            mp.kill()
-            mp.wait()
-        vehicle.terminate()
-        vout, verr = vehicle.communicate(timeout=10)
+        vout, verr = _stop(mp, vehicle)
     assert vehicle.returncode == 0 and "sim-bridge: stopped" in vout, verr
     assert "Traceback" not in verr, verr
