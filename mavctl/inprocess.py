@@ -91,6 +91,7 @@ def fly(params: Params, controller: str = "c4", trajectory: str | Reference | No
     sig_true = math.nan
     released: list = []
     rows = []
+    s = world.s
     for k in range(n_ctrl + 1):
         t = world.t
         for smp in released:
@@ -101,7 +102,7 @@ def fly(params: Params, controller: str = "c4", trajectory: str | Reference | No
         vel = world.velocity_estimate() if current_velocity else None
         rp = ref.at(t)
         U, o, i = ctl.update(t, rp, att, rates, velocity=vel)
-        s, d = world.s, world.disturbance()
+        d = world.disturbance()
         sig_now = o.observer.sigma_s if kd.delay_observer else math.nan
         # the vectors as lists of floats: unpacking them element by element
         # (numpy scalars) costs more than the rest of the row; floats() reads
@@ -117,10 +118,9 @@ def fly(params: Params, controller: str = "c4", trajectory: str | Reference | No
         if k == n_ctrl:
             break
         world.command(U)
-        step = world.step
-        for _ in range(n_sub):
-            released += step()
-        if not all(map(math.isfinite, world.s)):
+        released = world.advance(n_sub)           # = n_sub calls of world.step()
+        s = world.s
+        if not all(map(math.isfinite, s)):
             raise FloatingPointError(f"{controller}: the simulation diverged at t = {t:.2f} s")
     return FlightLog.from_rows(rows, controller=controller, trajectory=getattr(ref, "name", "table"),
                                seed=seed)

@@ -160,8 +160,9 @@ class Bridge:
             link.set_latency(self.table["SIM_LINK_LAT"], self.table["SIM_LINK_JIT"], self.seed * 1000 + k)
 
     # ------------------------------------------------------------ simulation
-    def run_until(self, t_end_us: int) -> None:
-        """Advance simulated time to t_end_us, sending what falls due."""
+    def run_until(self, t_end_us: int, flush: bool = True) -> None:
+        """Advance simulated time to t_end_us, sending what falls due (put
+        on the wire at the end unless flush is False: the caller flushes)."""
         v = self.v
         if self.duration_us is not None:
             t_end_us = min(t_end_us, self.duration_us)
@@ -180,7 +181,8 @@ class Bridge:
                 self._send_due()
         if self.duration_us is not None and v.t_us >= self.duration_us:
             self.stop = True
-        self.flush()
+        if flush:
+            self.flush()
 
     def flush(self) -> None:
         for link in self.links:
@@ -299,10 +301,14 @@ class Bridge:
                 # with latency a tick runs until the next ATTITUDE comes out of
                 # the delay line (not to the ATTITUDE grid), so that the client
                 # gets one ATTITUDE per setpoint, each as late as the link makes it
+                # one datagram per tick (what the steps release is sent together at
+                # the end): the client reads up to the ATTITUDE either way
+                v = self.v
                 n0 = link.attitudes_out
-                limit = self.v.t_us + 1_000_000
-                while link.attitudes_out == n0 and self.v.t_us < limit and not self.stop:
-                    self.run_until(self.v.t_us + self.v.h_us)
+                limit = v.t_us + 1_000_000
+                while link.attitudes_out == n0 and v.t_us < limit and not self.stop:
+                    self.run_until(v.t_us + v.h_us, flush=False)
+                self.flush()
             else:
                 self.run_until(self.quantum_end_us(link))
 

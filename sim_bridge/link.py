@@ -21,7 +21,7 @@ import numpy as np
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from mavctl.mavlink.codec import reset_parser  # noqa: E402
+from mavctl.mavlink.codec import FastMAVLink, parse_datagram_fast, reset_parser  # noqa: E402
 from mavctl.sim.link import DelayLine  # noqa: E402
 
 from .streams import StreamSet  # noqa: E402
@@ -122,6 +122,9 @@ def parse_datagram(parser, data: bytes) -> tuple[list, str | None]:
     that is whole MAVLink packets with good checksums, else (the good
     messages in it, why it is bad).  An unknown message id is bad: its
     checksum cannot be checked (PX4's parser refuses it on the checksum)."""
+    fast = parse_datagram_fast(parser, data)        # plain packets: without the byte-wise parser
+    if fast is not None:
+        return fast, None
     msgs, why = [], None
     reset_parser(parser)
     parser.buf.extend(data)
@@ -168,7 +171,7 @@ class Link:
         self.local = self.sock.getsockname()
         self.peer = default_peer
         self.talked = False
-        self.mav = mavlink.MAVLink(self, srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)
+        self.mav = FastMAVLink(self, srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)   # signed: as pymavlink packs
         self.parser = mavlink.MAVLink(None, srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)
         self.parser.robust_parsing = True
         # signing: the codec signs; the parser has no key (pymavlink would check

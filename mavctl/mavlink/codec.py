@@ -358,3 +358,160 @@ def ftp_reply(payload) -> list[int] | None:
         op, data = FTP_NAK, [FTP_ERR_FAIL]
     out = [seq & 0xFF, seq >> 8 & 0xFF, session, op, len(data), opcode, 0, 0, 0, 0, 0, 0] + data
     return out + [0] * (251 - len(out))
+
+
+# ---------------------------------------------------------------- fast datagram parsing
+# pymavlink's parser walks a datagram byte buffer one packet at a time
+# (parse_char, its state machine, then decode); at the lockstep rate that is
+# most of a client's receive time.  parse_datagram_fast does what decode does,
+# with the per-message work (field order, arrays, lengths) worked out once per
+# message type, for the common case only: whole, unsigned MAVLink 2 packets
+# of known ids with good checksums.  Anything else returns None and the
+# caller takes pymavlink's parser, so every odd case is handled as before.
+_H2 = __import__("struct").Struct("<BBBBBBBHB")
+_CRC = __import__("struct").Struct("<H")
+_PLANS: dict = {}
+try:
+    _mcrf4xx = mav.mcrf4xx
+except AttributeError:                  # pragma: no cover - pymavlink without fastcrc
+    _mcrf4xx = None
+
+
+def _plan(msg_id: int):
+    cls = mav.mavlink_map.get(msg_id)
+    if cls is None:
+        return None
+    orders, lengths = cls.orders, cls.lengths
+    if sum(lengths) == len(lengths):
+        arrays = None
+    else:
+        arrays = [(sum(lengths[:o]), lengths[o]) for o in orders]
+    fmt = cls.unpacker.format
+    fmt = fmt.decode() if isinstance(fmt, bytes) else fmt
+    strings = "s" in fmt or "c" in fmt
+    p = (cls, cls.unpacker, cls.unpacker.size, bytes([cls.crc_extra]), tuple(orders), arrays, strings)
+    _PLANS[msg_id] = p
+    return p
+
+
+def parse_datagram_fast(parser, data) -> list | None:
+    """The messages of one UDP datagram as pymavlink's parser would give them
+    (the same objects: fields, header, _msgbuf, _payload, _crc), or None if
+    the datagram is not entirely unsigned MAVLink 2 packets of known message
+    ids with good checksums (the caller then parses it with pymavlink), or
+    if the parser signs or checks signatures."""
+    if _mcrf4xx is None or parser.signing.secret_key is not None or not data:
+        return None
+    out = []
+    n = len(data)
+    i = 0
+    plans = _PLANS
+    while i < n:
+        if n - i < 12 or data[i] != 0xFD or data[i + 2] != 0:
+            return None
+        plen = data[i + 1]
+        end = i + 12 + plen
+        if end > n:
+            return None
+        _, mlen, iflags, cflags, seq, src_sys, src_comp, id_lo, id_hi = _H2.unpack_from(data, i)
+        msg_id = id_lo | id_hi << 16
+        p = plans.get(msg_id) or _plan(msg_id)
+        if p is None:
+            return None
+        cls, unpacker, csize, crc_extra, orders, arrays, strings = p
+        crc = _CRC.unpack_from(data, end - 2)[0]
+        if _mcrf4xx(crc_extra, _mcrf4xx(bytes(data[i + 1:end - 2]), 0xFFFF)) != crc:
+            return None
+        msgbuf = bytearray(data[i:end])
+        body = data[i + 10:end - 2]
+        if len(body) < csize:
+            body = bytes(body) + bytes(csize - len(body))
+        elif len(body) > csize:
+            body = body[:csize]
+        t = unpacker.unpack(body)
+        if arrays is None:
+            tlist = [t[o] for o in orders]
+        else:
+            tlist = []
+            for tip, L in arrays:
+                f = t[tip]
+                tlist.append(f if L == 1 or isinstance(f, bytes) else list(t[tip:tip + L]))
+        if strings:
+            tlist = [e.rstrip(b"\x00") if isinstance(e, bytes) else e for e in tlist]
+        m = cls(*tlist)
+        m._signed = False
+        m._msgbuf = msgbuf
+        m._payload = msgbuf[6:-2]
+        m._crc = crc
+        m._header = mav.MAVLink_header(msg_id, iflags, cflags, mlen, seq, src_sys, src_comp)
+        out.append(m)
+        i = end
+    parser.total_bytes_received += n
+    parser.total_packets_received += len(out)
+    return out
+
+
+# ---------------------------------------------------------------- fast packing
+# pymavlink's _pack strips a payload's trailing zeros one byte at a time in
+# Python and builds its header and checksum through objects; FastMAVLink.send
+# packs unsigned MAVLink 2 messages to the same bytes (and leaves the same
+# _header, _payload, _msgbuf, _crc on the message) with a plan per type.
+# Signed or MAVLink 1 sends go through pymavlink.
+_PACK_PLANS: dict = {}
+
+
+def _pack_plan(cls):
+    fields = []
+    for name, L, ftype in zip(cls.ordered_fieldnames, cls.array_lengths,
+                              [cls.fieldtypes[cls.fieldnames.index(n)] for n in cls.ordered_fieldnames]):
+        # a char array goes as its raw bytes (pymavlink keeps them as _<name>_raw)
+        fields.append((name, -1 if ftype == "char" else L))
+    p = (cls.id, bytes([cls.crc_extra]), cls.unpacker.pack, tuple(fields),
+         all(L == 0 for _, L in fields), tuple(n for n, _ in fields))
+    _PACK_PLANS[cls] = p
+    return p
+
+
+def pack_fast(m, mav_obj) -> bytes:
+    """The bytes pymavlink's m.pack(mav_obj) gives for an unsigned MAVLink 2 message."""
+    cls = type(m)
+    p = _PACK_PLANS.get(cls) or _pack_plan(cls)
+    msg_id, crc_extra, pack, fields, flat, names = p
+    if flat:
+        payload = pack(*[getattr(m, n) for n in names])
+    else:
+        vals = []
+        for n, L in fields:
+            if L > 0:
+                v = getattr(m, n)
+                vals.extend([v[k] for k in range(L)])
+            elif L < 0:
+                vals.append(m.__dict__.get(f"_{n}_raw", getattr(m, n)))
+            else:
+                vals.append(getattr(m, n))
+        payload = pack(*vals)
+    body = payload.rstrip(b"\x00") or payload[:1]
+    hdr = mav.MAVLink_header(msg_id, 0, 0, len(body), mav_obj.seq, mav_obj.srcSystem, mav_obj.srcComponent)
+    buf = bytearray(_H2.pack(253, len(body), 0, 0, mav_obj.seq, mav_obj.srcSystem, mav_obj.srcComponent,
+                             msg_id & 0xFFFF, msg_id >> 16))
+    buf += body
+    crc = _mcrf4xx(crc_extra, _mcrf4xx(bytes(buf[1:]), 0xFFFF))
+    buf += _CRC.pack(crc)
+    m._payload = body
+    m._header = hdr
+    m._msgbuf = buf
+    m._crc = crc
+    return bytes(buf)
+
+
+class FastMAVLink(mav.MAVLink):
+    """pymavlink's codec with unsigned MAVLink 2 messages packed by pack_fast."""
+
+    def send(self, mavmsg, force_mavlink1: bool = False) -> None:
+        if force_mavlink1 or self.signing.sign_outgoing or _mcrf4xx is None or self.send_callback is not None:
+            return super().send(mavmsg, force_mavlink1=force_mavlink1)
+        buf = pack_fast(mavmsg, self)
+        self.file.write(buf)
+        self.seq = (self.seq + 1) % 256
+        self.total_packets_sent += 1
+        self.total_bytes_sent += len(buf)

@@ -49,7 +49,7 @@ def signing_time_now() -> int:
     return int((time.time() - SIGN_EPOCH_S) * 100_000)
 
 
-class SigningMAVLink(mav.MAVLink):
+class SigningMAVLink(codec.FastMAVLink):
     """pymavlink's MAVLink 2 codec with the incoming signature checked in the
     spec's order: pymavlink records a stream's timestamp before it checks the
     signature, so one forged packet with a huge timestamp would lock the
@@ -214,15 +214,19 @@ class Session:
                 return out
             data = self._read(udp)
         while data:
-            if udp:
-                codec.reset_parser(self.mav)          # each datagram on its own
-            try:
-                msgs = self.mav.parse_buffer(data)
-            except Exception:                         # pymavlink raises more than MAVError on garbage
-                msgs = None
-                self.bad += 1
-            if udp:
-                codec.reset_parser(self.mav)
+            # a datagram of plain packets (the common case) without pymavlink's
+            # byte-wise parser; anything else (signed, odd, bad) through it
+            msgs = codec.parse_datagram_fast(self.mav, data) if udp else None
+            if msgs is None:
+                if udp:
+                    codec.reset_parser(self.mav)          # each datagram on its own
+                try:
+                    msgs = self.mav.parse_buffer(data)
+                except Exception:                         # pymavlink raises more than MAVError on garbage
+                    msgs = None
+                    self.bad += 1
+                if udp:
+                    codec.reset_parser(self.mav)
             if msgs:
                 for m in msgs:
                     if m.get_type() == "BAD_DATA":

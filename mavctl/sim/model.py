@@ -6,7 +6,12 @@ State (paper frame, eq. 5/6 order):
 rad, rad/s, m, m/s; x north, y west, z up.  This module is the truth: a
 controller never reads it, it gets measurements from the sensor models.
 
-Plain floats and `math` keep one RK4 step at about four microseconds.
+The RK4 step (rk4_step) and a world's run of physics steps (world_steps:
+rotor lag, eq. 2, the section 4 disturbances, RK4, ground contact) are
+kernels (mavctl.jit): compiled by numba when it is there, else the same
+source as plain Python.  They are loaded (from numba's on-disk cache, or
+compiled once) when the first Quadrotor is made, not at the first step of a
+flight.
 
 Rotors: the rotor speeds follow their commands with a first-order lag (the
 motor time constant) and are limited to [0, omega_max]; U of eq. 1 is eq. 2
@@ -19,6 +24,7 @@ import math
 from dataclasses import dataclass
 from typing import Callable
 
+from .. import jit
 from ..control.mixer import Mixer
 from ..control.vehicle import VehicleParams
 
@@ -55,6 +61,7 @@ class Quadrotor:
         self._cl = tuple(float(k / v.mass_kg) for k in v.drag_lin)
         self._m, self._g = float(v.mass_kg), float(v.gravity_m_s2)
         self._d_next = None          # (t, disturbance fn, its value): the end of the last step
+        load_kernels()
 
     def derivative(self, t: float, s, U) -> list:
         """x' of eq. 1 at time t, state s, inputs U."""
@@ -91,8 +98,12 @@ class Quadrotor:
         d4 = tuple(dist(t4))
         self._d_next = (t4, dist, d4)
         U1, U2, U3, U4 = U
-        return list(rk4_step(s, float(U1), float(U2), float(U3), float(U4), dt,
-                             self._b, self._cr, self._cl, self._m, self._g, d1, dm, d4))
+        return list(rk4_step(tuple(map(float, s)), float(U1), float(U2), float(U3), float(U4), float(dt),
+                             self._b, self._cr, self._cl, self._m, self._g, _f6(d1), _f6(dm), _f6(d4)))
+
+    def constants(self) -> list:
+        """The constants world_steps reads (K_* offsets), disturbance and mixing aside."""
+        return [*self._b, *self._cr, *self._cl, self._m, self._g]
 
     def accel(self, t: float, s, U) -> list:
         """Linear acceleration (x'', y'', z''), for an accelerometer model."""
@@ -100,6 +111,12 @@ class Quadrotor:
         return [d[DX], d[DY], d[DZ]]
 
 
+def _f6(d) -> tuple:
+    d1, d2, d3, d4, d5, d6 = d
+    return (float(d1), float(d2), float(d3), float(d4), float(d5), float(d6))
+
+
+@jit.kernel
 def rk4_step(s, U1, U2, U3, U4, dt, b, cr, cl, m, g, d1, dm, d4):
     """One classic RK4 step of eq. 1 with U held, written out stage by stage
     with the derivative inlined (the same arithmetic, operation for
@@ -107,7 +124,7 @@ def rk4_step(s, U1, U2, U3, U4, dt, b, cr, cl, m, g, d1, dm, d4):
     check, at about a sixth of the cost).  s: the 12 states; b, cr, cl: the
     input gains 1/I, the rotational and the linear drag over inertia/mass;
     d1, dm, d4: the disturbance at t, t + dt/2 and t + dt.  Returns the 12
-    states at t + dt.  Plain floats and tuples."""
+    states at t + dt.  Plain floats and tuples (s: a tuple or an array)."""
     b1, b2, b3 = b
     c1, c2, c3 = cr
     c4, c5, c6 = cl
@@ -157,6 +174,106 @@ def rk4_step(s, U1, U2, U3, U4, dt, b, cr, cl, m, g, d1, dm, d4):
             z + h6 * (Z1 + 2 * Z2 + 2 * Z3 + Z4), Z1 + h6 * (az1 + 2 * az2 + 2 * az3 + az4))
 
 
+# world_steps' buffer (B_*) and constants (K_*): offsets into two float arrays
+B_STATE, B_W2, B_U, B_CMD, B_LEN = 0, 12, 16, 20, 24
+K_B, K_CR, K_CL, K_M, K_G, K_ATT, K_POS, K_DIST, K_A, K_LEN = 0, 3, 6, 9, 10, 11, 12, 13, 14, 30
+
+
+@jit.kernel
+def world_steps(buf, k, a_lag, t_us, h_us, n, ground, contact, p1a, p1b, p1t, p2a, p2b, p2t):
+    """Up to n physics steps of a world (World.step without its sensors):
+    the rotor lag toward the held commands and eq. 2 (Rotors.step), the
+    section 4 disturbances (paper_disturbance), RK4 of eq. 1 (rk4_step) and
+    ground contact (World._integrate), on buf (B_* offsets: state, rotor
+    speeds squared, applied U, clipped commands) in place, with the
+    constants k (K_* offsets).  A step is not begun if at its time t
+    (t + p1a) + p1b >= p1t or (t + p2a) + p2b >= p2t (the sensors have
+    something to do then: DelayedGps.quiet).  Returns (steps done, contact)."""
+    b = (k[0], k[1], k[2])
+    cr = (k[3], k[4], k[5])
+    cl = (k[6], k[7], k[8])
+    m, g = k[9], k[10]
+    att, pos, dist = k[11], k[12], k[13] != 0.0
+    h = h_us * 1e-6
+    h2 = h / 2
+    done = 0
+    while done < n:
+        t = t_us * 1e-6
+        if (t + p1a) + p1b >= p1t or (t + p2a) + p2b >= p2t:
+            break
+        # Rotors.step: exact first-order step toward the held command, then eq. 2
+        w0 = buf[12] + a_lag * (buf[20] - buf[12])
+        w1 = buf[13] + a_lag * (buf[21] - buf[13])
+        w2 = buf[14] + a_lag * (buf[22] - buf[14])
+        w3 = buf[15] + a_lag * (buf[23] - buf[15])
+        buf[12], buf[13], buf[14], buf[15] = w0, w1, w2, w3
+        U1 = k[14] * w0 + k[15] * w1 + k[16] * w2 + k[17] * w3
+        U2 = k[18] * w0 + k[19] * w1 + k[20] * w2 + k[21] * w3
+        U3 = k[22] * w0 + k[23] * w1 + k[24] * w2 + k[25] * w3
+        U4 = k[26] * w0 + k[27] * w1 + k[28] * w2 + k[29] * w3
+        buf[16], buf[17], buf[18], buf[19] = U1, U2, U3, U4
+        # paper_disturbance at t, t + h/2, t + h
+        if dist:
+            sa, ca = att * math.sin(t), pos * math.cos(t)
+            d1 = (sa, sa, sa, ca, ca, ca)
+            sa, ca = att * math.sin(t + h2), pos * math.cos(t + h2)
+            dm = (sa, sa, sa, ca, ca, ca)
+            sa, ca = att * math.sin(t + h), pos * math.cos(t + h)
+            d4 = (sa, sa, sa, ca, ca, ca)
+        else:
+            d1 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+            dm = d1
+            d4 = d1
+        integrate = True
+        if contact:
+            # World._integrate: resting until eq. 1 would lift the vehicle
+            if U4 == 0.0 and pos < g:
+                integrate = False
+            else:
+                ct = math.cos(buf[2])
+                if (U4 / m) * (math.cos(buf[0]) * ct) - g - cl[2] * buf[11] + d1[5] <= 0.0:
+                    integrate = False
+                else:
+                    contact = False
+        if integrate:
+            s = rk4_step((buf[0], buf[1], buf[2], buf[3], buf[4], buf[5],
+                          buf[6], buf[7], buf[8], buf[9], buf[10], buf[11]),
+                         U1, U2, U3, U4, h, b, cr, cl, m, g, d1, dm, d4)
+            if ground and s[10] < 0.0:
+                # touchdown: initial_state((x, y, 0), yaw=psi)
+                for i in range(12):
+                    buf[i] = 0.0
+                buf[4], buf[6], buf[8] = s[4], s[6], s[8]
+                contact = True
+            else:
+                for i in range(12):
+                    buf[i] = s[i]
+        t_us += h_us
+        done += 1
+    return done, contact
+
+
+_loaded = False
+
+
+def load_kernels() -> None:
+    """Load (or compile, once: numba caches it on disk) the kernels now, with
+    the argument types the simulator calls them with, so that no call in the
+    middle of a flight waits for the compiler."""
+    global _loaded
+    if _loaded:
+        return
+    _loaded = True
+    if not jit.ENABLED:
+        return
+    import numpy as np
+    z6 = (0.0,) * 6
+    rk4_step((0.0,) * 12, 0.0, 0.0, 0.0, 0.0, 0.001, (1.0,) * 3, (0.0,) * 3, (0.0,) * 3, 1.0, 9.8, z6, z6, z6)
+    buf, k = np.zeros(B_LEN), np.zeros(K_LEN)
+    k[K_M] = 1.0
+    world_steps(buf, k, 1.0, 0, 1000, 1, False, False, 0.0, 0.0, math.inf, 0.0, 0.0, math.inf)
+
+
 def initial_state(pos=(0.0, 0.0, 0.0), yaw: float = 0.0) -> list:
     s = [0.0] * N_STATE
     s[PSI] = yaw
@@ -167,41 +284,71 @@ def initial_state(pos=(0.0, 0.0, 0.0), yaw: float = 0.0) -> list:
 class Rotors:
     """Four rotors of the *plant*: speeds squared follow their commands with a
     first-order lag of time constant tau_s (0: none), within [0, omega_max^2];
-    U = eq. 2 of the plant's constants at the speeds reached."""
+    U = eq. 2 of the plant's constants at the speeds reached.
+
+    The speeds live in a store (a list of their own, or four places of a
+    world's buffer: bind()), which world_steps advances in a world."""
 
     def __init__(self, plant: VehicleParams, tau_s: float = 0.0):
         self.mixer = Mixer(plant)
         self.tau = float(tau_s)
         self.w2_max = plant.omega2_max
-        self.w2 = [0.0] * 4
+        self._store, self._o = [0.0] * 4, 0
         self._A = self.mixer.A.tolist()
         self._h = None
         self._a = 1.0
+        self._lag_key = None
         self._cmd_raw = None         # the last command (a list), and it clipped to the limits
         self._cmd = None
+
+    def bind(self, store, offset: int) -> None:
+        """Keep the speeds in store[offset:offset + 4] from now on."""
+        w = self.w2
+        self._store, self._o = store, offset
+        self.w2 = w
+
+    @property
+    def w2(self) -> list:
+        o = self._o
+        return [float(w) for w in self._store[o:o + 4]]
+
+    @w2.setter
+    def w2(self, w2) -> None:
+        o, st = self._o, self._store
+        for i, w in enumerate(w2):
+            st[o + i] = float(w)
 
     def reset(self, w2=None) -> None:
         self.w2 = [0.0] * 4 if w2 is None else [float(w) for w in w2]
 
+    def lag(self, h: float) -> float:
+        """The fraction of the way to the command covered in one step of h."""
+        key = (h, self.tau)
+        if key != self._lag_key:
+            self._lag_key = key
+            self._a = 1.0 - math.exp(-h / self.tau) if self.tau > 0.0 else 1.0
+        return self._a
+
+    def clip(self, w2_cmd) -> list:
+        """Each command within [0, w2_max]."""
+        hi = self.w2_max
+        return [min(max(float(c), 0.0), hi) for c in w2_cmd]
+
     def step(self, w2_cmd, h: float) -> tuple:
         """Advance by h toward the commanded speeds squared; returns U1..U4 (eq. 2)."""
-        if self._h != h:
-            self._h = h
-            self._a = 1.0 - math.exp(-h / self.tau) if self.tau > 0.0 else 1.0
-        a = self._a
-        w = self.w2
+        a = self.lag(h)
+        w, o = self._store, self._o
         if type(w2_cmd) is not list or w2_cmd != self._cmd_raw:
             # each command within [0, w2_max], kept while the command is held
-            hi = self.w2_max
-            self._cmd = [min(max(float(c), 0.0), hi) for c in w2_cmd]
+            self._cmd = self.clip(w2_cmd)
             self._cmd_raw = list(w2_cmd) if type(w2_cmd) is list else None
         c0, c1, c2, c3 = self._cmd
-        # exact first-order step for a held command
-        w0 = w[0] + a * (c0 - w[0])
-        w1 = w[1] + a * (c1 - w[1])
-        w2 = w[2] + a * (c2 - w[2])
-        w3 = w[3] + a * (c3 - w[3])
-        w[0], w[1], w[2], w[3] = w0, w1, w2, w3
+        # exact first-order step for a held command (world_steps does the same)
+        w0 = w[o] + a * (c0 - w[o])
+        w1 = w[o + 1] + a * (c1 - w[o + 1])
+        w2 = w[o + 2] + a * (c2 - w[o + 2])
+        w3 = w[o + 3] + a * (c3 - w[o + 3])
+        w[o], w[o + 1], w[o + 2], w[o + 3] = w0, w1, w2, w3
         r0, r1, r2, r3 = self._A
         return (r0[0] * w0 + r0[1] * w1 + r0[2] * w2 + r0[3] * w3,          # eq. 2
                 r1[0] * w0 + r1[1] * w1 + r1[2] * w2 + r1[3] * w3,

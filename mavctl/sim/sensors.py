@@ -169,6 +169,19 @@ class DelayedGps:
             return bool(self._plan) and t + 1e-9 >= self._plan[0][0]
         return t + 1e-9 >= self._next
 
+    def quiet(self):
+        """(a1, b1, c1, a2, b2, c2) such that sample_due(t) does nothing and
+        returns False at every t with (t + a1) + b1 < c1 and (t + a2) + b2 < c2
+        (the same comparisons sample_due makes, so a kernel can skip the
+        steps in between); None when sample_due must be called."""
+        d = self.delay
+        if d.kind is _PAPER:
+            if self._paper is None:
+                return None
+            return (1e-9, 0.0, float(self._plan[0][0]) if self._plan else math.inf,
+                    float(d.max_s), 1e-9, float(self._release_next))
+        return (1e-9, 0.0, float(self._next), 0.0, 0.0, math.inf)
+
     def take(self, t: float, true_pos, true_vel=None) -> None:
         """Sample the truth at time t (call when sample_due(t))."""
         if self.delay.kind is DelayKind.PAPER:

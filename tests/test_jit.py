@@ -1,0 +1,90 @@
+"""The compiled kernels (mavctl.jit, numba) against their plain-Python source,
+and the world's kernel path against its generic Python path, to 1e-9."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from mavctl import jit
+from mavctl import params as P
+from mavctl.sim import model
+from mavctl.sim.world import World
+
+SITL = P.load("params/sitl.toml")
+compiled = pytest.mark.skipif(not jit.ENABLED, reason="numba not available or MAVCTL_JIT=0")
+
+
+def _rand_rk4_args(rng):
+    s = tuple(float(v) for v in rng.uniform(-1.0, 1.0, 12) * [0.5, 2, 0.5, 2, 3, 2, 50, 5, 50, 5, 50, 5])
+    U = tuple(float(v) for v in rng.uniform(-0.5, 0.5, 3)) + (float(rng.uniform(0.0, 40.0)),)
+    tri = lambda lo, hi: tuple(float(v) for v in rng.uniform(lo, hi, 3))
+    d = [tuple(float(v) for v in rng.uniform(-0.2, 0.2, 6)) for _ in range(3)]
+    return (s, *U, float(rng.uniform(1e-4, 1e-2)), tri(10.0, 200.0), tri(0.0, 2.0), tri(0.0, 1.0),
+            float(rng.uniform(0.5, 3.0)), 9.80665, *d)
+
+
+@compiled
+def test_compiled_rk4_matches_its_python_source_on_random_inputs():
+    rng = np.random.default_rng(11)
+    for _ in range(500):
+        a = _rand_rk4_args(rng)
+        np.testing.assert_allclose(model.rk4_step(*a), model.rk4_step.py_func(*a), rtol=1e-9, atol=1e-12)
+
+
+@compiled
+def test_compiled_world_steps_matches_its_python_source_on_random_inputs():
+    rng = np.random.default_rng(12)
+    for trial in range(300):
+        buf = rng.uniform(-1.0, 1.0, model.B_LEN)
+        buf[model.B_W2:model.B_W2 + 4] = rng.uniform(0.0, 5e5, 4)
+        buf[model.B_CMD:model.B_CMD + 4] = rng.uniform(0.0, 5e5, 4)
+        buf[10] = rng.uniform(-0.01, 0.5)              # near the ground: touchdowns and lift-offs
+        k = np.concatenate([rng.uniform(10.0, 200.0, 3), rng.uniform(0.0, 2.0, 3), rng.uniform(0.0, 1.0, 3),
+                            [rng.uniform(1.0, 3.0), 9.80665, rng.uniform(0, 0.2), rng.uniform(0, 0.2),
+                             float(trial % 2)], rng.uniform(-1e-5, 1e-5, 16)])
+        k[model.K_A + 12:] = abs(k[model.K_A + 12:]) * 3   # thrust row: positive
+        ground, contact = bool(trial % 3), bool(trial % 3 == 2)
+        a_lag, t_us, n = float(rng.uniform(0.01, 1.0)), int(rng.integers(0, 10 ** 7)), int(rng.integers(1, 40))
+        stop = (1e-9, 0.0, (t_us + 1000 * int(rng.integers(0, 50))) * 1e-6, 0.0, 0.0, math.inf)
+        b1, b2 = buf.copy(), list(buf)
+        r1 = model.world_steps(b1, k, a_lag, t_us, 1000, n, ground, contact, *stop)
+        r2 = model.world_steps.py_func(b2, list(k), a_lag, t_us, 1000, n, ground, contact, *stop)
+        assert (r1[0], bool(r1[1])) == (r2[0], bool(r2[1]))
+        np.testing.assert_allclose(b1, b2, rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.parametrize("delay", ["paper", "uniform", "none"])
+def test_the_world_kernel_flies_as_the_generic_python_step_for_3000_steps(delay):
+    # the kernel path (advance: rotors, eq. 2, disturbances, RK4, ground, with the
+    # GPS stopping it) against step() through Rotors.step and Quadrotor.step,
+    # which a disturbance function of its own forces
+    from dataclasses import replace
+
+    from mavctl.sim.sensors import DelayKind
+    sens = replace(SITL.sensors, delay_kind=DelayKind.from_label(delay))
+
+    def world():
+        w = World(SITL.plant, SITL.vehicle, sens, 3, 1000.0, 0.1, 0.1, ground=True)
+        w.place((0.0, 0.0, 0.0), hover=False)
+        return w
+
+    wk, wg = world(), world()
+    d = wg.quad.disturbance
+    wg.quad.disturbance = lambda t: d(t)          # not the world's own: the generic step
+    m, g = SITL.vehicle.mass_kg, SITL.vehicle.gravity_m_s2
+    rk, rg = [], []
+    for c in range(300):
+        U = (0.02 * math.sin(c / 7), 0.0, 0.01, m * g * (1.3 if c < 100 else 0.0))    # lift off, fall back
+        wk.command(U)
+        wg.command(U)
+        rk += [(s.t_sample, s.pos) for s in wk.advance(10)]
+        for _ in range(10):
+            rg += [(s.t_sample, s.pos) for s in wg.step()]
+        np.testing.assert_allclose(wk.s, wg.s, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(wk.U, wg.U, rtol=1e-9, atol=1e-9)
+        assert wk.contact == wg.contact and wk.t_us == wg.t_us
+    assert rk == rg and len(rk) > 20
+    assert wg.contact                                   # it came back down
