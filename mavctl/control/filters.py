@@ -14,7 +14,7 @@ import math
 import numpy as np
 from scipy.linalg import expm
 
-from .util import check_dt
+from .util import LazyVector, check_dt
 
 
 class CommandFilter:
@@ -28,27 +28,9 @@ class CommandFilter:
         self._phi = None
         self._axes_of = None         # the _phi that _axes was made from
 
-    # r and r' are arrays ((3,) or (3, N) for a batch); one vehicle's update
-    # keeps them as Python floats and makes the arrays only when they are read
-    @property
-    def r(self):
-        if self._r is None:
-            self._r = np.array(self._rf)
-        return self._r
-
-    @r.setter
-    def r(self, value) -> None:
-        self._r, self._rf = value, None
-
-    @property
-    def rd(self):
-        if self._rd is None:
-            self._rd = np.array(self._rdf)
-        return self._rd
-
-    @rd.setter
-    def rd(self, value) -> None:
-        self._rd, self._rdf = value, None
+    # r and r': one vehicle's update keeps them as floats, a batch as (3, N) arrays
+    r = LazyVector()
+    rd = LazyVector()
 
     def reset(self, value, rate=None) -> None:
         self.r = np.asarray(value, dtype=float).copy()
@@ -72,11 +54,11 @@ class CommandFilter:
 
     def r_floats(self) -> list:
         """r as Python floats (one vehicle)."""
-        return self._rf if self._rf is not None else self._r.tolist()
+        return CommandFilter.r.floats(self)
 
     def update(self, dt: float, u):
         """Advance by dt toward the held input u; returns (r, r', r'')."""
-        if type(self.r) is not np.ndarray or self.r.ndim != 1:      # a batch: (3, N) (mavctl.batch)
+        if type(self._r) is np.ndarray and self._r.ndim != 1:       # a batch: (3, N) (mavctl.batch)
             check_dt(dt)
             r, rd, rdd = _zoh_step(*self._matrices(dt), self.r, self.rd, u, dt)
             self.r, self.rd = r, rd
@@ -93,14 +75,13 @@ class CommandFilter:
         if self._axes_of is not phi:
             self._axes = tuple(zip(*(np.broadcast_to(a, (3,)).tolist() for a in phi)))
             self._axes_of = phi
-        r0 = self._rf if self._rf is not None else self._r.tolist()
-        rd0 = self._rdf if self._rdf is not None else self._rd.tolist()
+        r0, rd0 = CommandFilter.r.floats(self), CommandFilter.rd.floats(self)
         a0, a1, a2 = self._axes
         x0, v0, c0 = _zoh_step(*a0, r0[0], rd0[0], u[0], dt)
         x1, v1, c1 = _zoh_step(*a1, r0[1], rd0[1], u[1], dt)
         x2, v2, c2 = _zoh_step(*a2, r0[2], rd0[2], u[2], dt)
         r, rd = [x0, x1, x2], [v0, v1, v2]
-        self._rf, self._rdf, self._r, self._rd = r, rd, None, None
+        self.r, self.rd = r, rd
         return r, rd, [c0, c1, c2]
 
 
@@ -123,18 +104,10 @@ class LowPass:
         self.y = np.zeros(3)
         self._k_of = None
 
-    @property
-    def y(self):
-        if self._y is None:                  # kept as floats by update_floats
-            self._y = np.array(self._yf)
-        return self._y
-
-    @y.setter
-    def y(self, value) -> None:
-        self._y, self._yf = value, None
+    y = LazyVector()             # kept as floats by update_floats
 
     def y_floats(self) -> list:
-        return self._yf if self._yf is not None else self._y.tolist()
+        return LowPass.y.floats(self)
 
     def reset(self, y) -> None:
         self.y = np.asarray(y, dtype=float).copy()
@@ -161,5 +134,5 @@ class LowPass:
         else:
             k, y0 = self._gain(dt), self.y_floats()
             y = [y0[i] + k * (u[i] - y0[i]) for i in (0, 1, 2)]
-        self._y, self._yf = None, y
+        self.y = y
         return y

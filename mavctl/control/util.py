@@ -37,9 +37,12 @@ def floats3(v) -> list:
     return v.tolist() if type(v) is np.ndarray else [float(x) for x in v]
 
 
-class ArrayField:
-    """A read-only attribute of a Lazy record, held as given (floats or an
-    array) and read as a float array, made on the first read."""
+class LazyVector:
+    """An attribute held as given (Python floats, or an array) and read as a
+    float array, made on the first read and kept; floats(obj) reads it as
+    floats without making one.  One vehicle's laws keep their vectors as
+    floats (numpy's overhead is most of a 3-vector's cost); a batch keeps
+    (3, N) arrays."""
 
     def __set_name__(self, owner, name):
         self.slot = "_" + name
@@ -52,6 +55,18 @@ class ArrayField:
             v = np.array(v, dtype=float)
             setattr(obj, self.slot, v)
         return v
+
+    def __set__(self, obj, value):
+        setattr(obj, self.slot, value)
+
+    def floats(self, obj) -> list:
+        """The value as Python floats (the list held, if it is one: read it, do not change it)."""
+        v = getattr(obj, self.slot)
+        return v if type(v) is list else (v.tolist() if type(v) is np.ndarray else list(v))
+
+
+class ArrayField(LazyVector):
+    """A read-only LazyVector: a field of a Lazy record."""
 
     def __set__(self, obj, value):
         raise AttributeError(f"cannot assign to field {self.slot[1:]!r}")
