@@ -326,6 +326,15 @@ async def mavsdk_flight(port: int, truth: Truth) -> dict:
         assert system is not None, "no autopilot seen"
         tel, act, off = TelemetryAsync(system), ActionAsync(system), OffboardAsync(system)
 
+        async def mean_velocity():
+            """The true velocity 7 s on, averaged over 1 s."""
+            await asyncio.sleep(7.0)
+            vs = []
+            for _ in range(20):
+                vs.append(truth.vel())
+                await asyncio.sleep(0.05)
+            return np.mean(vs, axis=0)
+
         async def first_position():
             async for p in tel.subscribe_position():
                 return p
@@ -365,12 +374,7 @@ async def mavsdk_flight(port: int, truth: Truth) -> dict:
 
         # offboard velocity NED: 1 m/s north
         await off.set_velocity_ned(VelocityNedYaw(1.0, 0.0, 0.0, 0.0))
-        await asyncio.sleep(7.0)
-        vs = []
-        for _ in range(20):
-            vs.append(truth.vel())
-            await asyncio.sleep(0.05)
-        seen["vel_ned"] = np.mean(vs, axis=0)
+        seen["vel_ned"] = await mean_velocity()
 
         # yaw to 90 deg (east), then body velocity: 1 m/s forward = east
         here = truth.pos()
@@ -378,12 +382,7 @@ async def mavsdk_flight(port: int, truth: Truth) -> dict:
         await until(lambda: abs(truth.yaw() - math.pi / 2) < 0.05 and np.linalg.norm(truth.vel()) < 0.2, 15.0,
                     "the yaw of 90 deg")
         await off.set_velocity_body(VelocityBodyYawspeed(1.0, 0.0, 0.0, 0.0))
-        await asyncio.sleep(7.0)
-        vs = []
-        for _ in range(20):
-            vs.append(truth.vel())
-            await asyncio.sleep(0.05)
-        seen["vel_body"] = np.mean(vs, axis=0)
+        seen["vel_body"] = await mean_velocity()
         # a body yaw rate
         y0 = truth.yaw()
         await off.set_velocity_body(VelocityBodyYawspeed(0.0, 0.0, 0.0, 30.0))
