@@ -41,9 +41,9 @@ from mavctl.sim.sensors import EstimatorKind
 
 from .clock import Clock
 from .params import MAV_PARAM_TYPE_INT32, ParamRefused, ParamTable
-from .vehicle import (ACCEPTED, CMD_NAV_LAND, CMD_NAV_TAKEOFF, DENIED, FAILED, SEV_NOTICE, SEV_WARNING, TM_THRUST,
-                      UNSUPPORTED, SetpointError, Vehicle, command_problem, decode_actuator_target,
-                      decode_attitude_target)
+from .vehicle import (ACCEPTED, CMD_DO_REPOSITION, CMD_DO_SET_HOME, CMD_NAV_LAND, CMD_NAV_TAKEOFF, DENIED, FAILED,
+                      SEV_NOTICE, SEV_WARNING, TM_THRUST, UNSUPPORTED, SetpointError, Vehicle, command_problem,
+                      decode_actuator_target, decode_attitude_target)
 
 log = logging.getLogger("sim_bridge.bridge")
 
@@ -74,8 +74,9 @@ def command_params(msg, home_alt_amsl: float) -> list[float]:
                 float(msg.param5), float(msg.param6), float(msg.param7)]
     x, y = (math.nan if v == 0x7FFFFFFF else v / 1e7 for v in (msg.x, msg.y))
     z = float(msg.z)
-    if msg.command in (CMD_NAV_TAKEOFF, CMD_NAV_LAND, 179, 192) and msg.frame in FRAMES_RELATIVE_ALT:
-        z += home_alt_amsl          # NAV_TAKEOFF, NAV_LAND, DO_SET_HOME, DO_REPOSITION: above home
+    if msg.command in (CMD_NAV_TAKEOFF, CMD_NAV_LAND, CMD_DO_SET_HOME, CMD_DO_REPOSITION) and \
+            msg.frame in FRAMES_RELATIVE_ALT:
+        z += home_alt_amsl          # above home
     return [float(msg.param1), float(msg.param2), float(msg.param3), float(msg.param4), x, y, z]
 
 
@@ -144,6 +145,7 @@ class Bridge:
         self.ticks = 0
         self._next_due = 0
         self._warned: dict[str, int] = {}
+        self._mission_link = None            # the link of the mission transfer under way
         self.bad = dict.fromkeys(BAD_KINDS, 0)      # setpoint, command, param (the links count the rest)
         self.sig_rejects = dict.fromkeys(SIG_KINDS, 0)   # messages ignored for their signature (signing on)
         self.signing = any(getattr(lk, "signing", None) is not None for lk in links)
@@ -213,15 +215,11 @@ class Bridge:
         v = self.v
         px4 = v.estimator is EstimatorKind.PX4
         for smp in samples:
-            if px4:
-                # PX4: the raw fix alone, stamped when it arrived; LOCAL_POSITION_NED is the
-                # EKF's current estimate, a periodic stream (streams.local_position_estimate)
-                msgs = {S.GPS_RAW_INT: S.gps_raw_int(smp, smp.vel, v.origin, stamp_on_reception=True),
-                        S.NAMED_VALUE_FLOAT: S.gt_sigma(smp)}
-            else:
-                msgs = {S.LOCAL_POSITION_NED: S.local_position_ned(smp, smp.vel),
-                        S.GPS_RAW_INT: S.gps_raw_int(smp, smp.vel, v.origin),
-                        S.NAMED_VALUE_FLOAT: S.gt_sigma(smp)}
+            # PX4: the raw fix alone, stamped when it arrived; LOCAL_POSITION_NED is the
+            # EKF's current estimate, a periodic stream (streams.local_position_estimate)
+            msgs = {} if px4 else {S.LOCAL_POSITION_NED: S.local_position_ned(smp, smp.vel)}
+            msgs[S.GPS_RAW_INT] = S.gps_raw_int(smp, smp.vel, v.origin, stamp_on_reception=px4)
+            msgs[S.NAMED_VALUE_FLOAT] = S.gt_sigma(smp)
             for link in self.links:
                 for mid, m in msgs.items():
                     if link.streams.enabled_events[mid]:
@@ -430,7 +428,7 @@ class Bridge:
 
     def _mission_poll(self) -> None:
         """Retries and timeouts of a mission transfer (in vehicle time)."""
-        link = getattr(self, "_mission_link", None)
+        link = self._mission_link
         if link is None or self.v.missions.transfer is None:
             return
         for m in self.v.missions.poll(self.v.t_us):
