@@ -199,6 +199,7 @@ class Link:
         self.aux_out = DelayLine()
         self.aux_in = DelayLine()
         self.replying = False           # set by the bridge while it answers such a message
+        self._now = False               # send_now: past the delay lines
         self.now_s = 0.0
         self.attitudes_out = 0          # ATTITUDE messages that have left (lockstep with latency)
         self._is_att = False
@@ -217,7 +218,7 @@ class Link:
     # Messages are queued and sent several to a datagram, as PX4 does; the
     # bridge flushes at the end of every quantum and after every command.
     def write(self, buf: bytes) -> None:
-        if self.delay_out.active:
+        if self.delay_out.active and not self._now:
             (self.aux_out if self.replying else self.delay_out).push(self.now_s, (bytes(buf), self._is_att))
             return
         self._emit(buf, self._is_att)
@@ -259,36 +260,34 @@ class Link:
         self._out = bytearray()
 
     def send(self, msg) -> None:
+        """A message by the link's delay lines (the answers' line while the
+        bridge answers a message: Link.replying)."""
+        self._send(msg, LINK_ID_AUX if self.replying and self.delay_out.active else 0)
+
+    def send_now(self, msg) -> None:
+        """Past the delay lines: what a vehicle frozen in time still says."""
+        self._now = True
+        try:
+            self._send(msg, LINK_ID_NOW)
+        finally:
+            self._now = False
+
+    def _send(self, msg, link_bits: int) -> None:
+        """What may overtake what waits in a delay line (link_bits) is signed
+        on a link id of its own: a receiver keeps one timestamp order per
+        link id, and would take it, or what it overtook, for a replay."""
         self._is_att = msg.get_msgId() == 30          # ATTITUDE
-        aux = self.replying and self.delay_out.active and self.signing is not None
+        sg, own_id = self.mav.signing, self.signing is not None and link_bits
         if self.signing is not None:
             self.signing.stamp()
-        if aux:
-            # signed on a link id of its own: the answers' line may overtake
-            # the other, and a receiver keeps one timestamp order per link id
-            sg = self.mav.signing
-            link_id, sg.link_id = sg.link_id, self.signing.link_id | LINK_ID_AUX
+        if own_id:
+            link_id, sg.link_id = sg.link_id, self.signing.link_id | link_bits
         try:
             self.mav.send(msg)
         finally:
             self._is_att = False
-            if aux:
+            if own_id:
                 sg.link_id = link_id
-
-    def send_now(self, msg) -> None:
-        """Past the delay line: what a vehicle frozen in time still says.
-        Signed on a link id of its own: it overtakes what waits in the delay
-        line, which would otherwise arrive older than it and look replayed."""
-        line, self.delay_out = self.delay_out, DelayLine()
-        sg = self.mav.signing
-        link_id = sg.link_id
-        if self.signing is not None:
-            sg.link_id = self.signing.link_id | LINK_ID_NOW
-        try:
-            self.send(msg)
-        finally:
-            self.delay_out = line
-            sg.link_id = link_id
 
     def fileno(self) -> int:
         return self.sock.fileno()
