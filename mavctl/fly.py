@@ -409,10 +409,18 @@ class Flight:
         answer has no such parameter: a FlightConfigError (exit 2)."""
         s = self.session
         name = "EKF2_GPS_DELAY"
+        kick_at = s.wall() + self.cfg.kick_s
         for _ in range(3):
             s.send(codec.param_request_read(*s.target, name))
             t_end = s.wall() + self.cfg.param_timeout_s / 3
             while s.wall() < t_end:
+                if s.wall() >= kick_at:
+                    # a lockstep vehicle whose link has latency takes the request
+                    # only as its time goes on: the level, zero-thrust tick of
+                    # _wait_attitude (a vehicle that answers at once never gets one)
+                    kick_at = s.wall() + self.cfg.kick_s
+                    self.stats.kicks += 1
+                    s.send(self._neutral(0.0).msg)
                 for m in s.recv(0.05):
                     pid = m.param_id if m.get_type() == "PARAM_VALUE" else None
                     if isinstance(pid, bytes):

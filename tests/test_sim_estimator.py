@@ -225,6 +225,21 @@ def test_fly_with_gps_raw_int_in_px4_mode_compensates_the_delay(tmp_path):
     assert doc["errors_against"] == "ground truth" and max(m[k] for k in "xyz") < 0.03, m
 
 
+def test_gps_raw_reads_its_delay_from_a_lockstep_vehicle_behind_a_link_with_latency(tmp_path):
+    """Such a vehicle takes the PARAM request only as its time goes on: the
+    client ticks it (the level, zero-thrust setpoint of its first tick)."""
+    from mavctl.mavlink import simulator
+    out = tmp_path / "fly"
+    with simulator.start(str(ROOT / "params/paper.toml"), seed=1, lockstep=True,
+                         extra=("--estimator", "px4", "--latency", "0.025")) as sim:
+        r = subprocess.run([sys.executable, "-m", "mavctl", "fly", "--connect", sim.connect, "--params",
+                            str(ROOT / "params/paper.toml"), "--position-source", "gps_raw", "--duration", "3",
+                            "--out", str(out)], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stdout + r.stderr
+    ps = json.loads((out / "flight.json").read_text())["position_source"]
+    assert ps["ekf2_gps_delay_ms"] == 110.0 and ps["samples"] > 50
+
+
 class SilentAutopilot:
     """HEARTBEATs from system 1 component 1 (PX4), nothing else: no PARAM table."""
 
