@@ -53,9 +53,9 @@ import numpy as np
 
 from .control.attitude import AttitudeGains, AttitudeLaw
 from .control.cascade import kind as controller_kind
-from .control.filters import CommandFilter
+from .control.filters import BandwidthSchedule, CommandFilter
 from .control.mixer import Mixer
-from .control.observers import DisturbanceObserver
+from .control.observers import DisturbanceObserver, RampDisturbanceObserver
 from .control.reference import Reference, make as make_reference
 from .control.util import check_dt, wrap_pi
 from .params import Params
@@ -386,20 +386,21 @@ def plan_gps(gps: DelayedGps, h_us: int, n_phys: int, n_sub: int) -> GpsPlan:
 # ---------------------------------------------------------------- the laws
 class BatchCommandFilter(CommandFilter):
     """CommandFilter.update on (3, N) arrays, with each vehicle's exact
-    discretisation from its own CommandFilter."""
+    discretisation from its own CommandFilter (one per distinct bandwidth:
+    a BandwidthSchedule moves each vehicle's roll/pitch bandwidth on a grid)."""
 
     def __init__(self, omegas, zetas):
         self._filters = {}
-        self._keys = []
-        for w, z in zip(omegas, zetas):
-            key = (tuple(float(x) for x in np.asarray(w, float) * np.ones(3)), float(z))
-            if key not in self._filters:
-                self._filters[key] = CommandFilter(np.array(key[0]), key[1])
-            self._keys.append(key)
-        N = len(self._keys)
+        self.w = np.stack([np.asarray(w, float) * np.ones(3) for w in omegas], axis=1)    # (3, N)
+        self._zeta = np.array([float(z) for z in zetas])
+        N = self.w.shape[1]
         self.r, self.rd = np.zeros((3, N)), np.zeros((3, N))
-        self._dt = None
+        self._key = None
         self._phi = None
+
+    def set_roll_pitch_omega(self, w, where) -> None:
+        """Roll and pitch bandwidths w (N,) for the vehicles where `where` (N,) holds."""
+        self.w = np.vstack([np.where(where, w, self.w[0]), np.where(where, w, self.w[1]), self.w[2]])
 
     def reset(self, value, rate=None) -> None:
         self.r = np.array(value, dtype=float)
@@ -407,10 +408,18 @@ class BatchCommandFilter(CommandFilter):
 
     def _matrices(self, dt: float):
         dt = round(dt, 9)
-        if self._dt != dt:
-            per = {key: f._matrices(dt) for key, f in self._filters.items()}
-            self._phi = tuple(np.stack([per[key][i] for key in self._keys], axis=1) for i in range(6))
-            self._dt = dt
+        cols = np.vstack([self.w, self._zeta])                      # (4, N): a vehicle's filter
+        key = (dt, cols.tobytes())
+        if self._key != key:
+            uniq, inv = np.unique(cols, axis=1, return_inverse=True)
+            per = []
+            for w0, w1, w2, z in uniq.T:
+                f = self._filters.get((w0, w1, w2, z))
+                if f is None:
+                    f = self._filters[(w0, w1, w2, z)] = CommandFilter(np.array([w0, w1, w2]), z)
+                per.append(f._matrices(dt))
+            self._phi = tuple(np.stack([m[i] for m in per], axis=1)[:, inv.ravel()] for i in range(6))
+            self._key = key
         return self._phi
 
 
@@ -705,6 +714,9 @@ def fly_batch(params_list, seeds, controller: str = "c4", trajectory: str | Refe
                            drag_lin, _col([v.thrust_max_n for v in vehicles]), _col([c.max_tilt_rad for c in cfgs]),
                            _col([c.uz_min for c in cfgs]))
     pdob = DisturbanceObserver(_axes([c.pos_dob_L for c in cfgs]))
+    ramp_w = _axes([c.pos_dob_omega for c in cfgs])
+    ramp = ramp_w[0] > 0.0                        # the vehicles with the ramp observer instead of eq. 8
+    rdob = RampDisturbanceObserver(ramp_w) if np.any(ramp) else None
     lpf_w = _col([c.pos_dob_lpf for c in cfgs])
     obs = BatchDelayObserver(_axes([c.delay_k1 for c in cfgs]), _axes([c.delay_k2 for c in cfgs]), c_lin, gvec,
                              _col([c.delay_history_s for c in cfgs]), _axes([c.delay_kv for c in cfgs]),
@@ -720,6 +732,9 @@ def fly_batch(params_list, seeds, controller: str = "c4", trajectory: str | Refe
     att_law = AttitudeLaw(kd.surface, gains, I, drag_rot, arm, np.stack([v.torque_max_nm for v in vehicles], axis=1))
     b_in, c_in = 1.0 / I, drag_rot * arm / I
     cfilter = BatchCommandFilter([c.filter_omega for c in cfgs], [c.filter_zeta for c in cfgs])
+    budget = _col([c.filter_budget for c in cfgs])
+    schedule = BandwidthSchedule(budget, _col([c.filter_omega_min for c in cfgs]),
+                                 np.max(cfilter.w[:2], axis=0)) if np.any(budget > 0.0) else None
     adob = DisturbanceObserver(_axes([c.att_dob_L for c in cfgs]))
     dobs = kd.disturbance_observers
 
@@ -729,12 +744,17 @@ def fly_batch(params_list, seeds, controller: str = "c4", trajectory: str | Refe
     vel = vel_sensor.measure(t, V)
     obs.reset(t, np.tile(np.asarray(r0.pos, float)[:, None], (1, N)), vel)
     pdob.reset(vel, np.zeros((3, N)))
+    if rdob is not None:
+        rdob.reset(vel)
     lpf_y = np.zeros((3, N))
     v_prev = vel.copy()
     att_prev = att.copy()
     thrust_prev = m * g                               # OuterLoop.reset: as if hovering
     t_outer = t
     cfilter.reset(att)
+    if schedule is not None:
+        w0 = schedule.reset(att[0], att[1])
+        cfilter.set_roll_pitch_omega(w0, budget > 0.0)
     adob.reset(rates, np.zeros((3, N)))
     u_prev_in = np.zeros((3, N))
     rates_prev = rates.copy()
@@ -787,6 +807,8 @@ def fly_batch(params_list, seeds, controller: str = "c4", trajectory: str | Refe
                     if dobs:
                         a_known = -c_lin * v_prev + u_held - gvec                  # eq. 6 without d
                         d8 = pdob.update(gap / n, vel, a_known)                    # eq. 8
+                        if rdob is not None:
+                            d8 = np.where(ramp, rdob.update(gap / n, vel, a_known), d8)
                         lpf_y = np.where(lpf_w > 0.0, lpf_y + (1.0 - np.exp(-lpf_w * (gap / n))) * (d8 - lpf_y),
                                          d8)
                     obs.update(gap / n, u_held, lpf_y if dobs else zeros3, vel)   # eq. 18
@@ -803,6 +825,8 @@ def fly_batch(params_list, seeds, controller: str = "c4", trajectory: str | Refe
                 if dobs:
                     adob.update(dt, rates, -c_in * rates_prev + b_in * u_prev_in)      # eq. 7
                 sp[2] = cfilter.r[2] + wrap_pi(sp[2] - cfilter.r[2])
+                if schedule is not None:
+                    cfilter.set_roll_pitch_omega(schedule.update(dt, sp[0], sp[1]), budget > 0.0)
                 ref_in = cfilter.update(dt, sp)
                 t_inner = t
             d_att = adob.d_hat if dobs else zeros3

@@ -15,6 +15,7 @@ import math
 import numpy as np
 
 from .control.cascade import Cascade, make_outer
+from .control.observers import make_position_dob
 from .control.reference import RefPoint
 from .mavlink import codec
 from .mavlink.errors import ControllerFault
@@ -117,7 +118,12 @@ class ControlStep:
         o.cfg = cfg
         if hasattr(o, "law"):                     # eq. 39-41 (c1-c4)
             o.law.g = cfg.position
+            dob = make_position_dob(cfg.pos_dob_L, cfg.pos_dob_omega)
+            if type(dob) is not type(o.dob):          # eq. 8 <-> the ramp observer: start from the estimate
+                dob.reset(o.v_prev, o.dob.d_hat)
+                o.dob = dob
             o.dob.L = np.asarray(cfg.pos_dob_L, dtype=float)
+            o.dob.omega = np.asarray(cfg.pos_dob_omega, dtype=float)
             o.d_lpf.w = float(cfg.pos_dob_lpf)
         obs = o.obs
         obs.k1, obs.k2 = np.asarray(cfg.delay_k1, dtype=float), np.asarray(cfg.delay_k2, dtype=float)

@@ -183,6 +183,14 @@ FILE_DECLS: tuple[Spec, ...] = (
     # the controller's robustness (departures from the paper, README)
     Spec("position_dob.filter", "PDOB_LPF", "rad/s", "float", **NONNEG, hi=1000.0, default=0.0,
          desc="first-order low-pass on the eq. 8 estimate (0: none)"),
+    Spec("position_dob.omega", "PDOB_OMEGA", "rad/s", "float", **NONNEG, hi=1000.0, default=0.0,
+         desc="triple pole of the ramp-model observer used instead of eq. 8 (0: eq. 8 with L; "
+              "observers.RampDisturbanceObserver)"),
+    Spec("command_filter.noise_budget", "ACF_BUDGET", "rad^2/s^5", "float", **NONNEG, hi=1e6, default=0.0,
+         desc="roll/pitch bandwidth from the setpoints' noise q: omega = (budget/q)^(1/4), up to "
+              "command_filter.omega (0: omega fixed; filters.BandwidthSchedule)"),
+    Spec("command_filter.omega_min", "ACF_OMEGA_MIN", "rad/s", "float", **POS, hi=1000.0, default=2.0,
+         desc="lowest roll/pitch bandwidth that noise_budget may choose, and the one it starts at"),
     # sensors: what the vehicle's estimator publishes (mavctl.sim.sensors)
     Spec("sensors.gps_rate", "SNS_GPS_RATE", "Hz", "float", lo=0.5, hi=100.0, default=30.0,
          desc="position sample rate"),
@@ -555,15 +563,27 @@ def _delay_observer(f):
             return
 
 
-def _euler_step(key):
+def _euler_step(key, pole_gain: float = 1.0):
     def rule(f):
         import numpy as np
         # eq. 7/8 are stepped at the control rate: Euler is stable for L dt < 2
+        # (the ramp observer: for its largest gain 3 omega)
         dt = 1.0 / f["scenario.control_rate"]
-        if float(np.max(f[key])) * dt >= 2.0:
-            yield (key, f"times the control period ({dt:g} s) must stay below 2 "
-                   f"(the observer's step diverges): L < {2.0 / dt:g} 1/s", float(np.max(f[key])))
+        v = float(np.max(f[key]))
+        if pole_gain * v * dt >= 2.0:
+            what = "" if pole_gain == 1.0 else f"{pole_gain:g} "
+            yield (key, f"{what}times the control period ({dt:g} s) must stay below 2 "
+                   f"(the observer's step diverges): below {2.0 / dt / pole_gain:g}", v)
     return rule
+
+
+def _omega_min(f):
+    import numpy as np
+    if f["command_filter.noise_budget"] > 0.0:
+        w = float(np.min((np.asarray(f["command_filter.omega"], dtype=float) * np.ones(3))[:2]))
+        if f["command_filter.omega_min"] > w:
+            yield ("command_filter.omega_min", f"must not exceed command_filter.omega on roll and pitch ({w:g})",
+                   f["command_filter.omega_min"])
 
 
 def _order(lo, hi):
@@ -632,6 +652,12 @@ RULES: tuple[Rule, ...] = (
          _delay_observer),
     Rule(("position_dob.L", "scenario.control_rate"),
          "position_dob.L times the control period below 2 (eq. 8 stepped by Euler)", _euler_step("position_dob.L")),
+    Rule(("position_dob.omega", "scenario.control_rate"),
+         "3 position_dob.omega times the control period below 2 (the ramp observer stepped by Euler)",
+         _euler_step("position_dob.omega", 3.0)),
+    Rule(("command_filter.omega_min", "command_filter.omega", "command_filter.noise_budget"),
+         "command_filter.omega_min <= command_filter.omega on roll and pitch (with a noise_budget)",
+         _omega_min),
     Rule(("attitude_dob.L", "scenario.control_rate"),
          "attitude_dob.L times the control period below 2 (eq. 7 stepped by Euler)", _euler_step("attitude_dob.L")),
     Rule(("scenario.delay_min", "scenario.delay_max"), "scenario.delay_min <= scenario.delay_max "

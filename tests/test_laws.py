@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from mavctl.control.attitude import AttitudeGains, AttitudeLaw, Surface, nftsmc_gamma, surface
-from mavctl.control.filters import CommandFilter
+from mavctl.control.filters import BandwidthSchedule, CommandFilter
 from mavctl.control.position import PositionGains, PositionLaw, attitude_to_virtual, virtual_to_attitude
 from mavctl.control.util import sig
 
@@ -112,3 +112,43 @@ def test_command_filter_is_stable_at_any_step():
     for _ in range(100):
         r, rd, _ = f.update(0.05, np.ones(3))
     np.testing.assert_allclose(r, 1.0, atol=1e-9)
+
+
+def test_the_bandwidth_schedule_keeps_omega_squared_times_the_noise_at_the_budget():
+    # white setpoint noise of std s at 100 Hz: q = mean of (change)^2 per second
+    # = 2 s^2 * 100, and omega = (budget / q)^(1/4) on the schedule's grid
+    rng = np.random.default_rng(1)
+    for s in (0.002, 0.004, 0.008):
+        sch = BandwidthSchedule(18.0, 2.0, 40.0)
+        assert sch.reset(0.0, 0.0) == 2.0                       # it starts at omega_min
+        for _ in range(3000):
+            w = sch.update(0.01, float(rng.normal(0, s)), float(rng.normal(0, s)))
+        # the larger of two squared normal draws has mean 1 + 2/pi times theirs
+        q_white = (1 + 2 / math.pi) * 2 * s * s * 100.0
+        expect = (18.0 / q_white) ** 0.25
+        assert expect - 0.5 <= w <= expect * 1.03, (s, w, expect)
+    # the same noise at 250 Hz with setpoints held 2.5 steps measures the same q
+    sch = BandwidthSchedule(18.0, 2.0, 40.0)
+    sch.reset(0.0, 0.0)
+    held = [0.0, 0.0]
+    for k in range(7500):
+        if k % 5 in (0, 2):
+            held = [float(rng.normal(0, 0.004)), float(rng.normal(0, 0.004))]
+        sch.update(0.004, *held)
+    assert abs(sch.q / ((1 + 2 / math.pi) * 2 * 0.004 ** 2 * 100.0) - 1.0) < 0.2
+    # no noise: the top; a step is not noise for long
+    sch = BandwidthSchedule(18.0, 2.0, 10.0)
+    sch.reset(0.0, 0.0)
+    for _ in range(2000):
+        w = sch.update(0.01, 0.1, 0.1)
+    assert w == 10.0
+
+
+def test_a_command_filter_given_a_new_bandwidth_keeps_its_state():
+    f = CommandFilter([5.0, 5.0, 5.0])
+    f.reset([0.1, 0.2, 0.3], [0.01, 0.02, 0.03])
+    f.set_roll_pitch_omega(7.0)
+    assert f.w.tolist() == [7.0, 7.0, 5.0]
+    np.testing.assert_array_equal(f.r, [0.1, 0.2, 0.3])
+    r, rd, _ = f.update(0.01, np.array([0.1, 0.2, 0.3]))
+    assert np.all(np.isfinite(r)) and abs(r[0] - 0.1) < 1e-3

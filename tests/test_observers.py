@@ -6,7 +6,8 @@ import math
 import numpy as np
 import pytest
 
-from mavctl.control.observers import DelayObserver, DisturbanceObserver, delay_margin_s
+from mavctl.control.observers import (DelayObserver, DisturbanceObserver, RampDisturbanceObserver, delay_margin_s,
+                                      make_position_dob)
 
 
 def test_disturbance_observer_error_decays_like_exp_minus_L_t():
@@ -178,3 +179,47 @@ def test_the_compensated_innovation_is_stable_below_k1_over_kb_where_eq_18_is_no
     assert _biased_at_rest(1.0, False)[-1] > 1.0           # ... so a 1 s delay diverges
     assert _biased_at_rest(1.5, True)[-1] < 1e-4           # compensated: stable up to k1 / kb = 2 s
     assert _biased_at_rest(2.5, True)[-1] > 1.0            # and unstable beyond it
+
+
+def test_the_ramp_observer_follows_a_ramp_with_no_steady_error_and_decays_like_t2_exp_minus_w_t():
+    # x2' = a_known + d with d = d0 + r t: the ramp model's error has the
+    # polynomial (s + w)^3, so e(t) ~ t^2 e^(-w t) and no steady error; eq. 8
+    # with L = 3 w (the same high-frequency gain l1) is left r / L behind
+    w, dt, r = 5.0, 1e-4, np.array([0.2, -0.1, 0.05])
+    ramp, eq8 = RampDisturbanceObserver(w), DisturbanceObserver([3 * w] * 3)
+    x2 = np.zeros(3)
+    ramp.reset(x2)
+    eq8.reset(x2)
+    a_known = np.array([0.5, 0.0, -1.0])
+    errs = []
+    for k in range(int(6.0 / dt)):
+        d = 0.3 + r * ((k + 0.5) * dt)          # the mean over the step
+        x2 = x2 + dt * (a_known + d)
+        ramp.update(dt, x2, a_known)
+        eq8.update(dt, x2, a_known)
+        errs.append(np.abs(d - ramp.d_hat))
+    errs = np.array(errs)
+    assert np.all(errs[-1] <= 3 * np.abs(r) * dt)            # a few steps of the ramp (Euler's lag), not r / L
+    np.testing.assert_allclose(0.3 + r * 6.0 - eq8.d_hat, r / (3 * w), rtol=0.01)
+    # the decay rate: ln(e / t^2) falls at w (t from 1.5 to 2.5 s)
+    t1, t2 = 1.5, 2.5
+    e1, e2 = errs[int(t1 / dt), 0], errs[int(t2 / dt), 0]
+    rate = -np.log(e2 / e1) + 2.0 * np.log(t2 / t1)
+    assert abs(rate - w) < 0.1 * w, rate
+
+
+def test_the_ramp_observer_floats_and_arrays_are_one_law():
+    rng = np.random.default_rng(3)
+    one, many = RampDisturbanceObserver(4.0), RampDisturbanceObserver(np.full((3, 2), 4.0))
+    one.reset([0.1, 0.2, 0.3])
+    many.reset(np.tile([[0.1], [0.2], [0.3]], (1, 2)))
+    for _ in range(200):
+        x2, a = rng.normal(size=3), rng.normal(size=3)
+        d1 = one.update_floats(0.01, x2.tolist(), a.tolist())
+        dn = many.update(0.01, np.tile(x2[:, None], (1, 2)), np.tile(a[:, None], (1, 2)))
+    np.testing.assert_allclose(dn[:, 1], d1, rtol=0, atol=1e-12)
+
+
+def test_make_position_dob_picks_eq8_at_omega_zero():
+    assert type(make_position_dob([10.0] * 3, 0.0)) is DisturbanceObserver
+    assert type(make_position_dob([10.0] * 3, 5.0)) is RampDisturbanceObserver

@@ -18,9 +18,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from .attitude import AttitudeGains, AttitudeLaw, AttitudeOutput, Surface
-from .filters import CommandFilter, LowPass
+from .filters import BandwidthSchedule, CommandFilter, LowPass
 from .mixer import Mixer
-from .observers import DelayObserver, DelayObserverState, DisturbanceObserver
+from .observers import DelayObserver, DelayObserverState, DisturbanceObserver, make_position_dob
 from .position import PositionGains, PositionLaw, PositionOutput, attitude_to_virtual, eq3
 from .reference import RefPoint
 from .util import ArrayField, Lazy, check_dt, wrap_pi
@@ -45,6 +45,9 @@ class ControllerConfig:
     delay_kv: np.ndarray | float = 0.0   # 1/s, current-velocity gain of the delay observer (0: eq. 18)
     delay_kb: np.ndarray | float = 0.0   # 1/s, its velocity-bias gain
     delay_compensate: bool = False       # innovation carried to the present (observers.DelayObserver)
+    pos_dob_omega: np.ndarray | float = 0.0  # rad/s, poles of the ramp-model observer instead of eq. 8 (0: eq. 8)
+    filter_budget: float = 0.0           # rad^2/s^5, the command filter's noise budget (0: fixed omega)
+    filter_omega_min: float = 2.0        # rad/s, the lowest roll/pitch bandwidth the budget may choose
 
 
 @dataclass(frozen=True)
@@ -166,7 +169,7 @@ class OuterLoop:
         self.gvec = np.array([0.0, 0.0, vehicle.gravity_m_s2])
         self.law = PositionLaw(cfg.position, self.m, vehicle.gravity_m_s2, vehicle.drag_lin,
                                vehicle.thrust_max_n, cfg.max_tilt_rad, cfg.uz_min)
-        self.dob = DisturbanceObserver(cfg.pos_dob_L)
+        self.dob = make_position_dob(cfg.pos_dob_L, cfg.pos_dob_omega)
         self.d_lpf = LowPass(cfg.pos_dob_lpf)
         self.obs = DelayObserver(cfg.delay_k1, cfg.delay_k2, self.c, self.gvec,
                                  cfg.delay_history_s, kv=cfg.delay_kv, kb=cfg.delay_kb,
@@ -238,7 +241,7 @@ class OuterLoop:
                     (c0, g0), (c1, g1), (c2, g2) = axes
                     a_known = [-c0 * vp[0] + u_held[0] - g0, -c1 * vp[1] + u_held[1] - g1,
                                -c2 * vp[2] + u_held[2] - g2]                             # eq. 6 without d
-                    d_for_obs = self.d_lpf.update_floats(h, _dob_floats(self.dob, h, vel_f, a_known))   # eq. 8
+                    d_for_obs = self.d_lpf.update_floats(h, self.dob.update_floats(h, vel_f, a_known))   # eq. 8
                 self._state = self.obs._update_floats(h, u_held, d_for_obs, vel_f)   # eq. 18
             self.t = t
         d_hat = self.d_lpf.y_floats() if use_dob else [0.0, 0.0, 0.0]
@@ -300,6 +303,10 @@ class InnerLoop:
         self.law = AttitudeLaw(kind.surface, cfg.attitude, I, vehicle.drag_rot, vehicle.arm_m,
                                vehicle.torque_max_nm)
         self.filter = CommandFilter(cfg.filter_omega, cfg.filter_zeta)
+        # departure: the roll/pitch bandwidth from the setpoints' noise (filters.BandwidthSchedule)
+        self.schedule = BandwidthSchedule(cfg.filter_budget, cfg.filter_omega_min,
+                                          float(np.max((np.asarray(cfg.filter_omega) * np.ones(3))[:2]))) \
+            if cfg.filter_budget > 0.0 else None
         self.dob = DisturbanceObserver(cfg.att_dob_L)
         self.t = None
         self._axes_of = None
@@ -317,6 +324,9 @@ class InnerLoop:
         rates = np.zeros(3) if rates is None else np.asarray(rates, dtype=float)
         self.t = float(t)
         self.filter.reset(angles)
+        if self.schedule is not None:
+            a = _floats(np.asarray(angles, dtype=float))
+            self.filter.set_roll_pitch_omega(self.schedule.reset(a[0], a[1]))
         self.dob.reset(rates)
         self.u_prev = np.zeros(3)
         self.rates_prev = rates
@@ -337,11 +347,15 @@ class InnerLoop:
                 rp, up = self._rates_prev, self._u_prev
                 (c0, b0), (c1, b1), (c2, b2) = self._axes_c
                 a_known = [-c0 * rp[0] + b0 * up[0], -c1 * rp[1] + b1 * up[1], -c2 * rp[2] + b2 * up[2]]   # f(X) + b u
-                _dob_floats(self.dob, dt, rates, a_known)                     # eq. 7
+                self.dob.update_floats(dt, rates, a_known)                     # eq. 7
             sp = attitude_sp.tolist() if type(attitude_sp) is np.ndarray else \
                 [float(attitude_sp[0]), float(attitude_sp[1]), float(attitude_sp[2])]
             r2 = self.filter.r_floats()[2]
             sp[2] = r2 + wrap_pi(sp[2] - r2)                                 # no yaw wrap jumps
+            if self.schedule is not None:
+                w = self.schedule.update(dt, sp[0], sp[1])
+                if w != self.filter.w[0]:
+                    self.filter.set_roll_pitch_omega(w)
             self._ref = self.filter.update_floats(dt, sp)
             self.t = t
         d_hat = self.dob.d_hat.tolist() if dobs else [0.0, 0.0, 0.0]
@@ -381,16 +395,6 @@ class Cascade:
         self.inner.commit(U)
         self.outer.commit(U[3])
         return np.array(U), o, i
-
-
-def _dob_floats(dob: DisturbanceObserver, dt: float, x2: list, a_known: list) -> list:
-    """dob.update() for one vehicle on 3 Python floats each; returns d_hat as floats."""
-    if type(dob._Z) is not list:
-        return dob.update(dt, x2, a_known).tolist()
-    check_dt(dt)
-    d = dob._update_floats(dt, x2, a_known)
-    dob.d_hat = np.array(d)
-    return d
 
 
 def make_outer(cfg: ControllerConfig, vehicle: VehicleParams, kind: ControllerKind):

@@ -23,9 +23,9 @@ class CommandFilter:
         self.zeta = float(zeta)
         self.r = np.zeros(3)
         self.rd = np.zeros(3)
-        self._dt = None
-        self._dt_in = None
+        self._dt_in = self._w_of = None   # the step and bandwidths of the last _matrices
         self._phi = None
+        self._cache = {}             # (dt, w) -> the step's coefficients (a schedule revisits a few w)
         self._axes_of = None         # the _phi that _axes was made from
 
     # r and r': one vehicle's update keeps them as floats, a batch as (3, N) arrays
@@ -36,21 +36,27 @@ class CommandFilter:
         self.r = np.asarray(value, dtype=float).copy()
         self.rd = np.zeros(3) if rate is None else np.asarray(rate, dtype=float).copy()
 
+    def set_roll_pitch_omega(self, w: float) -> None:
+        """A new bandwidth for roll and pitch (BandwidthSchedule); the state carries over."""
+        self.w = np.array([w, w, self.w[2]])
+
     def _matrices(self, dt: float):
-        if dt == self._dt_in and self._phi is not None:     # the step of last time, unrounded
+        w = self.w
+        if dt == self._dt_in and w is self._w_of and self._phi is not None:   # the step of last time
             return self._phi
-        self._dt_in = dt
-        dt = round(dt, 9)                      # steps of one rate compare equal
-        if self._dt != dt:
+        self._dt_in, self._w_of = dt, w
+        key = (round(dt, 9), w.tobytes())      # steps of one rate compare equal
+        phi = self._cache.get(key)
+        if phi is None:
             mats = []
-            for w in self.w:
-                a = np.array([[0.0, 1.0, 0.0], [-w * w, -2.0 * self.zeta * w, w * w], [0.0, 0.0, 0.0]])
-                mats.append(expm(a * dt))
+            for wi in w:
+                a = np.array([[0.0, 1.0, 0.0], [-wi * wi, -2.0 * self.zeta * wi, wi * wi], [0.0, 0.0, 0.0]])
+                mats.append(expm(a * key[0]))
             phi = np.array(mats)                # (3 axes, 3, 3) on [r, r', u]
             # the six coefficient vectors of the two rows used, one entry per axis
-            self._phi = tuple(phi[:, i, j].copy() for i in (0, 1) for j in (0, 1, 2))
-            self._dt = dt
-        return self._phi
+            phi = self._cache[key] = tuple(phi[:, i, j].copy() for i in (0, 1) for j in (0, 1, 2))
+        self._phi = phi
+        return phi
 
     def r_floats(self) -> list:
         """r as Python floats (one vehicle)."""
@@ -83,6 +89,57 @@ class CommandFilter:
         r, rd = [x0, x1, x2], [v0, v1, v2]
         self.r, self.rd = r, rd
         return r, rd, [c0, c1, c2]
+
+
+class BandwidthSchedule:
+    """Departure: the command filter's roll/pitch bandwidth chosen from the
+    noise on the desired angles it is given.
+
+    The filter's r'' (the angular acceleration eq. 31 asks for) carries
+    about w^2 times the noise on its input, and the rotors' torque is what it
+    spends: at a fixed w the filter must be slow enough for the worst noise
+    it will see (sitl.toml: 5 rad/s, for 0.1 m/s of velocity noise), and its
+    lag is then most of the x/y error in a quieter world.  The schedule
+    measures the noise as q, the mean over TAU_S of the squared change of
+    the roll and pitch setpoints per second (rad^2/s; it is the same at any
+    setpoint rate, and a smooth setpoint contributes almost nothing), and
+    sets w = (budget / q)^(1/4) within [omega_min, omega_max], on a grid of
+    STEP rad/s: the r'' noise w^2 sqrt(q) then stays near sqrt(budget).  It
+    starts at omega_min (the first seconds' transients are not noise).
+    Measured (sitl.toml, budget 18): w about 7 at 0.05 m/s of velocity
+    noise, 5 at 0.1 m/s (README, "The realistic world").
+    Floats for one vehicle; (N,) arrays for a batch (mavctl.batch).
+    """
+
+    TAU_S = 2.0
+    STEP = 0.25
+
+    def __init__(self, budget: float, omega_min: float, omega_max: float):
+        # floats for one vehicle, (N,) arrays for a batch
+        self.budget, self.omega_min, self.omega_max = (
+            float(v) if np.ndim(v) == 0 else np.asarray(v, dtype=float) for v in (budget, omega_min, omega_max))
+
+    def reset(self, roll, pitch):
+        """Start at omega_min with the setpoints (roll, pitch) of now; returns omega_min."""
+        self._last = (roll, pitch)
+        self.q = self.budget / self.omega_min ** 4 + 0.0 * roll
+        self.omega = self.omega_min + 0.0 * roll
+        return self.omega
+
+    def update(self, dt: float, roll, pitch):
+        """Take the setpoints held from now on; returns the bandwidth (rad/s) to use."""
+        r0, p0 = self._last
+        self._last = (roll, pitch)
+        k = min(1.0, dt / self.TAU_S)
+        if type(roll) is float:                  # one vehicle: floats (numpy's per-call cost is most of it)
+            q = self.q = self.q + k * (max((roll - r0) ** 2, (pitch - p0) ** 2) / dt - self.q)
+            w = math.floor((self.budget / q) ** 0.25 / self.STEP) * self.STEP if q > 0.0 else self.omega_max
+            self.omega = min(self.omega_max, max(self.omega_min, w))
+        else:
+            self.q = self.q + k * (np.maximum((roll - r0) ** 2, (pitch - p0) ** 2) / dt - self.q)
+            w = np.floor((self.budget / np.maximum(self.q, 1e-300)) ** 0.25 / self.STEP) * self.STEP
+            self.omega = np.clip(w, self.omega_min, self.omega_max)
+        return self.omega
 
 
 def _zoh_step(a00, a01, a02, a10, a11, a12, r, rd, u, dt):

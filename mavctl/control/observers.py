@@ -83,6 +83,99 @@ class DisturbanceObserver:
         return [Z[i] + L[i] * x2[i] for i in (0, 1, 2)]
 
 
+    def update_floats(self, dt: float, x2: list, a_known_prev: list) -> list:
+        """update() for one vehicle on 3 Python floats each; returns d_hat as floats."""
+        if type(self._Z) is not list:
+            return self.update(dt, x2, a_known_prev).tolist()
+        check_dt(dt)
+        d = self._update_floats(dt, x2, a_known_prev)
+        self.d_hat = np.array(d)
+        return d
+
+
+class RampDisturbanceObserver:
+    """Departure from eq. 8 (position_dob.omega > 0): a disturbance observer
+    whose model is a ramp (d' constant) instead of a constant, three axes at once.
+
+    It observes the measured velocity x2 with the modelled acceleration:
+
+        v_hat'  = a_known + d_hat + l1 (x2 - v_hat)
+        d_hat'  = dd_hat + l2 (x2 - v_hat)
+        dd_hat' = l3 (x2 - v_hat)
+
+    with l1, l2, l3 = 3 w, 3 w^2, w^3: the error (v~, d~, dd~) has the
+    characteristic polynomial (s + w)^3, so it decays like t^2 e^(-w t) and a
+    disturbance ramp is followed with no steady error (eq. 8 leaves d'/L).
+    Why: eq. 8 is a derivative of the measured velocity at gain L, so its
+    estimate carries L times the velocity's noise; with 0.05 m/s of noise
+    (sitl.toml) L = 15 and a 12 rad/s low-pass put 0.12 m/s^2 above 5 rad/s
+    on U, which the command filter turned into torque, so the filter had to
+    stay at 5 rad/s and its lag was most of the x/y error.  With w = 5 the
+    high-frequency gain from the velocity's noise to d_hat is l2 = 75 1/s^2
+    falling as 1/s (eq. 8 with the low-pass: 180 1/s^2 falling as 1/s),
+    and the lag on d4..d6 = 0.1 cos t is about the same (README, "The
+    realistic world").  Stepped by Euler like eq. 8 (3 w dt < 2).
+
+    One vehicle keeps its states as Python floats (update_floats), a batch
+    (mavctl.batch) as (3, N) arrays (update).
+    """
+
+    def __init__(self, omega):
+        self.omega = np.asarray(omega, dtype=float)
+        self.d_hat = np.zeros(3)
+        self._v = self._dd = None
+
+    def _gains(self):
+        w = self.omega
+        return 3.0 * w, 3.0 * w * w, w * w * w
+
+    def reset(self, x2, d0=None) -> None:
+        """Start with estimate d0 (default 0) at the measured velocity x2."""
+        x2 = np.asarray(x2, dtype=float)
+        d0 = np.zeros_like(x2) if d0 is None else np.asarray(d0, dtype=float)
+        self.d_hat = d0.copy()
+        if x2.ndim == 1 and self.omega.ndim <= 1:
+            self._v, self._d, self._dd = x2.tolist(), d0.tolist(), [0.0, 0.0, 0.0]
+        else:
+            self._v, self._d, self._dd = x2.copy(), d0.copy(), np.zeros_like(x2)
+
+    def update(self, dt: float, x2, a_known_prev) -> np.ndarray:
+        """Advance over dt with the modelled acceleration that held over it;
+        returns d_hat (arrays of one vehicle or of a batch)."""
+        if type(self._v) is list:
+            return np.array(self.update_floats(dt, _floats(x2), _floats(a_known_prev)))
+        check_dt(dt)
+        l1, l2, l3 = self._gains()
+        e = np.asarray(x2, dtype=float) - self._v
+        self._v = self._v + dt * (np.asarray(a_known_prev) + self._d + l1 * e)
+        self._d, self._dd = self._d + dt * (self._dd + l2 * e), self._dd + dt * l3 * e
+        self.d_hat = self._d
+        return self.d_hat
+
+    def update_floats(self, dt: float, x2: list, a_known_prev: list) -> list:
+        """update() for one vehicle on 3 Python floats each; returns d_hat as floats."""
+        check_dt(dt)
+        if self._gains_of is not self.omega:
+            self._lf = tuple(zip(*(np.broadcast_to(g, (3,)).tolist() for g in self._gains())))
+            self._gains_of = self.omega
+        v, d, dd = self._v, self._d, self._dd
+        for i, (l1, l2, l3) in enumerate(self._lf):
+            e = x2[i] - v[i]
+            v[i] += dt * (a_known_prev[i] + d[i] + l1 * e)
+            d[i] += dt * (dd[i] + l2 * e)
+            dd[i] += dt * l3 * e
+        self.d_hat = np.array(d)
+        return list(d)
+
+    _gains_of = None                 # the omega that _lf was made from (live tuning replaces omega)
+
+
+def make_position_dob(L, omega):
+    """Eq. 8 with gain L, or the ramp-model observer with poles at omega
+    where omega > 0 (a departure; RampDisturbanceObserver)."""
+    return RampDisturbanceObserver(omega) if np.any(np.asarray(omega) > 0.0) else DisturbanceObserver(L)
+
+
 def _floats(v) -> list:
     """A 3-vector's entries as Python floats (exactly)."""
     return v.tolist() if type(v) is np.ndarray else [float(x) for x in v]
