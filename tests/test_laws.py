@@ -121,8 +121,9 @@ def test_the_bandwidth_schedule_keeps_omega_squared_times_the_noise_at_the_budge
     for s in (0.002, 0.004, 0.008):
         sch = BandwidthSchedule(18.0, 2.0, 40.0)
         assert sch.reset(0.0, 0.0) == 2.0                       # it starts at omega_min
-        for _ in range(3000):
+        for k in range(6000):
             w = sch.update(0.01, float(rng.normal(0, s)), float(rng.normal(0, s)))
+            assert w <= 2.0 + sch.RISE * 0.01 * (k + 1) + 1e-9  # and rises slowly
         # the larger of two squared normal draws has mean 1 + 2/pi times theirs
         q_white = (1 + 2 / math.pi) * 2 * s * s * 100.0
         expect = (18.0 / q_white) ** 0.25
@@ -139,7 +140,7 @@ def test_the_bandwidth_schedule_keeps_omega_squared_times_the_noise_at_the_budge
     # no noise: the top; a step is not noise for long
     sch = BandwidthSchedule(18.0, 2.0, 10.0)
     sch.reset(0.0, 0.0)
-    for _ in range(2000):
+    for _ in range(4000):
         w = sch.update(0.01, 0.1, 0.1)
     assert w == 10.0
 

@@ -105,7 +105,12 @@ class BandwidthSchedule:
     setpoint rate, and a smooth setpoint contributes almost nothing), and
     sets w = (budget / q)^(1/4) within [omega_min, omega_max], on a grid of
     STEP rad/s: the r'' noise w^2 sqrt(q) then stays near sqrt(budget).  It
-    starts at omega_min (the first seconds' transients are not noise).
+    starts at omega_min and rises by at most RISE rad/s per second (it falls
+    at once): the paper's pi/3 yaw step saturates the yaw torque for about
+    6 s, and while the vehicle turns, a bandwidth that had risen to 6-7 rad/s
+    let the x/y loop oscillate and diverge (c2, seed 10; c4 over MAVLink,
+    circle, seed 2); the oscillation's large, smooth setpoints then read as
+    little noise and raised it further.
     Measured (sitl.toml, budget 18): w about 7 at 0.05 m/s of velocity
     noise, 5 at 0.1 m/s (README, "The realistic world").
     Floats for one vehicle; (N,) arrays for a batch (mavctl.batch).
@@ -113,6 +118,7 @@ class BandwidthSchedule:
 
     TAU_S = 2.0
     STEP = 0.25
+    RISE = 0.25                  # rad/s per s
 
     def __init__(self, budget: float, omega_min: float, omega_max: float):
         # floats for one vehicle, (N,) arrays for a batch
@@ -123,7 +129,7 @@ class BandwidthSchedule:
         """Start at omega_min with the setpoints (roll, pitch) of now; returns omega_min."""
         self._last = (roll, pitch)
         self.q = self.budget / self.omega_min ** 4 + 0.0 * roll
-        self.omega = self.omega_min + 0.0 * roll
+        self.omega = self._cap = self.omega_min + 0.0 * roll
         return self.omega
 
     def update(self, dt: float, roll, pitch):
@@ -133,12 +139,14 @@ class BandwidthSchedule:
         k = min(1.0, dt / self.TAU_S)
         if type(roll) is float:                  # one vehicle: floats (numpy's per-call cost is most of it)
             q = self.q = self.q + k * (max((roll - r0) ** 2, (pitch - p0) ** 2) / dt - self.q)
-            w = math.floor((self.budget / q) ** 0.25 / self.STEP) * self.STEP if q > 0.0 else self.omega_max
-            self.omega = min(self.omega_max, max(self.omega_min, w))
+            w = (self.budget / q) ** 0.25 if q > 0.0 else self.omega_max
+            cap = self._cap = min(w, self._cap + self.RISE * dt, self.omega_max)
+            self.omega = max(self.omega_min, math.floor(cap / self.STEP) * self.STEP)
         else:
             self.q = self.q + k * (np.maximum((roll - r0) ** 2, (pitch - p0) ** 2) / dt - self.q)
-            w = np.floor((self.budget / np.maximum(self.q, 1e-300)) ** 0.25 / self.STEP) * self.STEP
-            self.omega = np.clip(w, self.omega_min, self.omega_max)
+            w = (self.budget / np.maximum(self.q, 1e-300)) ** 0.25
+            cap = self._cap = np.minimum(np.minimum(w, self._cap + self.RISE * dt), self.omega_max)
+            self.omega = np.maximum(self.omega_min, np.floor(cap / self.STEP) * self.STEP)
         return self.omega
 
 
