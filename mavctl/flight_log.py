@@ -20,6 +20,7 @@ EXTRA_COLUMNS = ("t_vehicle", "phase", "phi_meas", "theta_meas", "psi_meas",
                  "vx_meas", "vy_meas", "vz_meas", "late_s", "compute_s", "lead_s")
 CSV_COLUMNS = COLUMNS + EXTRA_COLUMNS
 LOG_FILES = ("flight.csv", "flight.json", "flight.tlog")
+_CODES = {float: "%.9g", np.float64: "%.9g", int: "%d"}     # row(): value type -> its format
 
 
 def _json_default(v):
@@ -42,13 +43,26 @@ class FlightLogger:
         self._f = open(out / "flight.csv", "w", newline="")
         self._w = csv.writer(self._f)
         self._w.writerow(CSV_COLUMNS)
+        self._fmts: dict = {}
         self._f.flush()
         self.flush_s = flush_s
         self._t_flush = time.monotonic()
         self.rows = 0
 
     def row(self, values) -> None:
-        self._w.writerow([f"{v:.9g}" if isinstance(v, float) else v for v in values])
+        values = tuple(values)
+        # one format string per sequence of value types: the row csv.writer
+        # would write (floats as %.9g, ints as they are, nothing to quote);
+        # any other type goes through csv.writer
+        kinds = tuple(map(type, values))
+        fmt = self._fmts.get(kinds)
+        if fmt is None:
+            codes = [_CODES.get(k) for k in kinds]
+            fmt = self._fmts[kinds] = None if None in codes else ",".join(codes) + self._w.dialect.lineterminator
+        if fmt is None:
+            self._w.writerow([f"{v:.9g}" if isinstance(v, float) else v for v in values])
+        else:
+            self._f.write(fmt % values)
         self.rows += 1
         now = time.monotonic()
         if now - self._t_flush >= self.flush_s:

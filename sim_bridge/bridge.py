@@ -160,6 +160,7 @@ class Bridge:
     def _set_latency(self) -> None:
         for k, link in enumerate(self.links):
             link.set_latency(self.table["SIM_LINK_LAT"], self.table["SIM_LINK_JIT"], self.seed * 1000 + k)
+        self._delayed = [lk for lk in self.links if lk.delayed]     # a new list: a run keeps the one it began with
 
     # ------------------------------------------------------------ simulation
     def run_until(self, t_end_us: int, flush: bool = True) -> None:
@@ -168,23 +169,36 @@ class Bridge:
         v = self.v
         if self.duration_us is not None:
             t_end_us = min(t_end_us, self.duration_us)
-        delayed = [lk for lk in self.links if lk.delayed]
+        delayed = self._delayed
         while v.t_us < t_end_us and not self.stop:      # a signal sets stop: a long run ends at once
-            released = v.step()
-            if delayed:
-                self._deliver(delayed)
-            if released:
-                self._send_positions(released)
-            if v.events:
-                self._flush_events()
-            if v.mission_out:
-                self._flush_mission()
-            if v.t_us >= self._next_due:
-                self._send_due()
+            self._step(delayed)
         if self.duration_us is not None and v.t_us >= self.duration_us:
             self.stop = True
         if flush:
             self.flush()
+
+    def _step(self, delayed) -> None:
+        """One physics step and what falls due by its end (delayed: the links with latency)."""
+        v = self.v
+        released = v.step()
+        if delayed:
+            self._deliver(delayed)
+        if released:
+            self._send_positions(released)
+        if v.events:
+            self._flush_events()
+        if v.mission_out:
+            self._flush_mission()
+        if v.world.t_us >= self._next_due:
+            self._send_due()
+
+    def _step_one(self) -> None:
+        """run_until(one physics step on), without flushing."""
+        v, end = self.v, self.duration_us
+        if end is None or v.world.t_us < end:
+            self._step(self._delayed)
+        if end is not None and v.world.t_us >= end:
+            self.stop = True
 
     def flush(self) -> None:
         for link in self.links:
@@ -305,7 +319,7 @@ class Bridge:
                 n0 = link.attitudes_out
                 limit = v.t_us + 1_000_000
                 while link.attitudes_out == n0 and v.t_us < limit and not self.stop:
-                    self.run_until(v.t_us + v.h_us, flush=False)
+                    self._step_one()
                 self.flush()
             else:
                 self.run_until(self.quantum_end_us(link))

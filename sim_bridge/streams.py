@@ -373,7 +373,7 @@ def ground_truth(v) -> list:
     """One DEBUG_FLOAT_ARRAY "GT": position, velocity, attitude, d1..d3, d4..d6,
     all NED/FRD (docs/link.md).  One message, not five: it is sent every quantum."""
     d = v.disturbance()
-    att, _ = _to_ned(v.angles, v.euler_rates)          # truth, not the estimate
+    att = frames.flip(v.angles)                        # truth, not the estimate
     data = [*frames.flip(v.pos), *frames.flip(v.vel), *att, *frames.flip(d[:3]), *frames.flip(d[3:])]
     return [M.MAVLink_debug_float_array_message(v.t_us, b"GT", 0, [float(x) for x in data] + [0.0] * 43)]
 

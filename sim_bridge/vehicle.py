@@ -647,22 +647,24 @@ class Vehicle:
     def step(self) -> list:
         """Advance one physics step.  Returns the GPS samples released by the
         end of it (mavctl.sim.sensors.GpsSample, paper frame)."""
-        if self.t_us % LOGIC_PERIOD_US == 0:
+        w = self.world
+        t_us = w.t_us
+        if t_us % LOGIC_PERIOD_US == 0:
             self._logic()
-        if self._actuator_new or (self.t_us // self.h_us) % self._inner_div == 0:
+        if self._actuator_new or (t_us // self.h_us) % self._inner_div == 0:
             # an actuator setpoint goes to the rotors at the next physics step,
             # not at the inner loop's next turn: it bypasses that loop
             self._actuator_new = False
             self._inner_step()
-        was_down = self.world.contact
-        released = self.world.step()                   # sensors, rotors, eq. 1 and the ground
+        was_down = w.contact
+        released = w.step()                            # sensors, rotors, eq. 1 and the ground
         for smp in released:
             if self.last_fix is None or smp.t_sample >= self.last_fix.t_sample:
                 self.last_fix = smp
-        if was_down and not self.world.contact:
+        if was_down and not w.contact:
             self.has_flown = self.has_flown or self.armed
-        elif self.world.contact and not was_down:
-            self.t_landed_us = self.t_us
+        elif w.contact and not was_down:
+            self.t_landed_us = w.t_us
         return released
 
     # ------------------------------------------------------------ inner loop
@@ -713,7 +715,8 @@ class Vehicle:
         else:
             out = self.inner.update(t, ang, rat, angles_sp)
             tq = out if isinstance(self.inner, Px4Cascade) else out.torque_nm
-        U = self.world.command(np.append(tq, thrust * self.thrust_max))   # what the mixer commands
+        # what the mixer commands (World.command takes the four as floats)
+        U = self.world.command([tq[0], tq[1], tq[2], thrust * self.thrust_max])
         if isinstance(self.inner, Px4Cascade):
             self.inner.commit(tq, U)
         else:

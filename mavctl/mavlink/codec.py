@@ -11,6 +11,7 @@ when asked to send a non-finite number.
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass
 
 import numpy as np
@@ -43,7 +44,7 @@ FORCE_ARM_MAGIC = 21196
 
 def _finite(name: str, values) -> np.ndarray:
     a = np.asarray(values, dtype=float)
-    if not np.all(np.isfinite(a)):
+    if not np.isfinite(a).all():
         raise ControllerFault(f"{name} is not finite: {a.tolist()}")
     return a
 
@@ -368,13 +369,45 @@ def ftp_reply(payload) -> list[int] | None:
 # message type, for the common case only: whole, unsigned MAVLink 2 packets
 # of known ids with good checksums.  Anything else returns None and the
 # caller takes pymavlink's parser, so every odd case is handled as before.
-_H2 = __import__("struct").Struct("<BBBBBBBHB")
-_CRC = __import__("struct").Struct("<H")
+_H2 = struct.Struct("<BBBBBBBHB")
+_CRC = struct.Struct("<H")
 _PLANS: dict = {}
 try:
     _mcrf4xx = mav.mcrf4xx
 except AttributeError:                  # pragma: no cover - pymavlink without fastcrc
     _mcrf4xx = None
+
+
+def _maker(cls):
+    """A function (fields, header attributes) -> a message of cls with the
+    __dict__ cls(*fields) and decode give it (same keys, same order), built
+    without cls.__init__; None where __init__ does more than store its
+    arguments (char fields: it decodes them), so such types keep cls(*fields).
+    Checked once per type by constructing one with placeholders."""
+    names = list(cls.fieldnames)
+    probe = [object() for _ in names]
+    try:
+        d = vars(cls(*probe))
+    except Exception:                  # __init__ works on its arguments (char fields)
+        return None
+    keys = list(d)
+    if keys[len(keys) - len(names):] != names or any(d[n] is not v for n, v in zip(names, probe)):
+        return None
+    template = {k: v for k, v in d.items() if k not in names}
+    if set(template) != {"_header", "_payload", "_msgbuf", "_crc", "_fieldnames", "_type", "_signed", "_link_id",
+                         "_instances", "_instance_field", "_instance_offset"}:
+        return None
+    template["_signed"] = False
+    new, names = object.__new__, tuple(names)
+
+    def make(tlist, header, msgbuf, crc):
+        d = template.copy()
+        d["_header"], d["_payload"], d["_msgbuf"], d["_crc"] = header, msgbuf[6:-2], msgbuf, crc
+        d.update(zip(names, tlist))
+        m = new(cls)
+        m.__dict__ = d
+        return m
+    return make
 
 
 def _plan(msg_id: int):
@@ -389,7 +422,7 @@ def _plan(msg_id: int):
     fmt = cls.unpacker.format
     fmt = fmt.decode() if isinstance(fmt, bytes) else fmt
     strings = "s" in fmt or "c" in fmt
-    p = (cls, cls.unpacker, cls.unpacker.size, bytes([cls.crc_extra]), tuple(orders), arrays, strings)
+    p = (cls, cls.unpacker, cls.unpacker.size, bytes([cls.crc_extra]), tuple(orders), arrays, strings, _maker(cls))
     _PLANS[msg_id] = p
     return p
 
@@ -406,6 +439,8 @@ def parse_datagram_fast(parser, data) -> list | None:
     n = len(data)
     i = 0
     plans = _PLANS
+    view = memoryview(data)
+    header = mav.MAVLink_header
     while i < n:
         if n - i < 12 or data[i] != 0xFD or data[i + 2] != 0:
             return None
@@ -418,17 +453,15 @@ def parse_datagram_fast(parser, data) -> list | None:
         p = plans.get(msg_id) or _plan(msg_id)
         if p is None:
             return None
-        cls, unpacker, csize, crc_extra, orders, arrays, strings = p
+        cls, unpacker, csize, crc_extra, orders, arrays, strings, make = p
         crc = _CRC.unpack_from(data, end - 2)[0]
-        if _mcrf4xx(crc_extra, _mcrf4xx(bytes(data[i + 1:end - 2]), 0xFFFF)) != crc:
+        if _mcrf4xx(crc_extra, _mcrf4xx(view[i + 1:end - 2], 0xFFFF)) != crc:
             return None
-        msgbuf = bytearray(data[i:end])
-        body = data[i + 10:end - 2]
-        if len(body) < csize:
-            body = bytes(body) + bytes(csize - len(body))
-        elif len(body) > csize:
-            body = body[:csize]
-        t = unpacker.unpack(body)
+        msgbuf = bytearray(view[i:end])
+        if plen >= csize:                  # (longer: extension fields this dialect has not)
+            t = unpacker.unpack_from(data, i + 10)
+        else:                              # MAVLink 2 trims trailing zeros: pad them back
+            t = unpacker.unpack(bytes(view[i + 10:end - 2]) + bytes(csize - plen))
         if arrays is None:
             tlist = [t[o] for o in orders]
         else:
@@ -438,12 +471,16 @@ def parse_datagram_fast(parser, data) -> list | None:
                 tlist.append(f if L == 1 or isinstance(f, bytes) else list(t[tip:tip + L]))
         if strings:
             tlist = [e.rstrip(b"\x00") if isinstance(e, bytes) else e for e in tlist]
-        m = cls(*tlist)
-        m._signed = False
-        m._msgbuf = msgbuf
-        m._payload = msgbuf[6:-2]
-        m._crc = crc
-        m._header = mav.MAVLink_header(msg_id, iflags, cflags, mlen, seq, src_sys, src_comp)
+        hdr = header(msg_id, iflags, cflags, mlen, seq, src_sys, src_comp)
+        if make is not None:
+            m = make(tlist, hdr, msgbuf, crc)
+        else:
+            m = cls(*tlist)
+            m._signed = False
+            m._msgbuf = msgbuf
+            m._payload = msgbuf[6:-2]
+            m._crc = crc
+            m._header = hdr
         out.append(m)
         i = end
     parser.total_bytes_received += n
@@ -460,14 +497,25 @@ def parse_datagram_fast(parser, data) -> list | None:
 _PACK_PLANS: dict = {}
 
 
+def _raw(m, name: str):
+    """A char field as pymavlink packs it: its raw bytes (_<name>_raw) where kept."""
+    return m.__dict__.get(f"_{name}_raw", getattr(m, name))
+
+
 def _pack_plan(cls):
-    fields = []
+    # the payload's values in wire order, as pymavlink's generated pack()
+    # reads them (arrays element by element, char arrays raw), compiled once
+    parts = []
     for name, L, ftype in zip(cls.ordered_fieldnames, cls.array_lengths,
                               [cls.fieldtypes[cls.fieldnames.index(n)] for n in cls.ordered_fieldnames]):
-        # a char array goes as its raw bytes (pymavlink keeps them as _<name>_raw)
-        fields.append((name, -1 if ftype == "char" else L))
-    p = (cls.id, bytes([cls.crc_extra]), cls.unpacker.pack, tuple(fields),
-         all(L == 0 for _, L in fields), tuple(n for n, _ in fields))
+        if ftype == "char":
+            parts.append(f"raw(m, {name!r})")
+        elif L > 0:
+            parts += [f"m.{name}[{k}]" for k in range(L)]
+        else:
+            parts.append(f"m.{name}")
+    values = eval(f"lambda m, raw: ({', '.join(parts)},)")    # noqa: S307 - built from the dialect's names
+    p = (cls.id, bytes([cls.crc_extra]), cls.unpacker.pack, values)
     _PACK_PLANS[cls] = p
     return p
 
@@ -475,30 +523,16 @@ def _pack_plan(cls):
 def pack_fast(m, mav_obj) -> bytes:
     """The bytes pymavlink's m.pack(mav_obj) gives for an unsigned MAVLink 2 message."""
     cls = type(m)
-    p = _PACK_PLANS.get(cls) or _pack_plan(cls)
-    msg_id, crc_extra, pack, fields, flat, names = p
-    if flat:
-        payload = pack(*[getattr(m, n) for n in names])
-    else:
-        vals = []
-        for n, L in fields:
-            if L > 0:
-                v = getattr(m, n)
-                vals.extend([v[k] for k in range(L)])
-            elif L < 0:
-                vals.append(m.__dict__.get(f"_{n}_raw", getattr(m, n)))
-            else:
-                vals.append(getattr(m, n))
-        payload = pack(*vals)
+    msg_id, crc_extra, pack, values = _PACK_PLANS.get(cls) or _pack_plan(cls)
+    payload = pack(*values(m, _raw))
     body = payload.rstrip(b"\x00") or payload[:1]
-    hdr = mav.MAVLink_header(msg_id, 0, 0, len(body), mav_obj.seq, mav_obj.srcSystem, mav_obj.srcComponent)
-    buf = bytearray(_H2.pack(253, len(body), 0, 0, mav_obj.seq, mav_obj.srcSystem, mav_obj.srcComponent,
-                             msg_id & 0xFFFF, msg_id >> 16))
+    seq, src_sys, src_comp = mav_obj.seq, mav_obj.srcSystem, mav_obj.srcComponent
+    buf = bytearray(_H2.pack(253, len(body), 0, 0, seq, src_sys, src_comp, msg_id & 0xFFFF, msg_id >> 16))
     buf += body
-    crc = _mcrf4xx(crc_extra, _mcrf4xx(bytes(buf[1:]), 0xFFFF))
+    crc = _mcrf4xx(crc_extra, _mcrf4xx(memoryview(buf)[1:], 0xFFFF))
     buf += _CRC.pack(crc)
     m._payload = body
-    m._header = hdr
+    m._header = mav.MAVLink_header(msg_id, 0, 0, len(body), seq, src_sys, src_comp)
     m._msgbuf = buf
     m._crc = crc
     return bytes(buf)

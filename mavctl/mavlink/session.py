@@ -25,6 +25,7 @@ import errno
 import logging
 import time
 from collections import deque
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 from pymavlink import mavutil
@@ -150,6 +151,7 @@ class Session:
         self.peer = None                       # the autopilot's address, once found
         self.unsigned_rejected = 0           # signing on: messages dropped for their signature
         self.unsigned_heartbeats = {}        # signing on: (system, component) -> unsigned HEARTBEATs seen
+        self._batch: bytearray | None = None  # sends queued by batch()
 
     # ------------------------------------------------------------ transport
     def open(self) -> None:
@@ -201,6 +203,27 @@ class Session:
         if self.tlog is not None:
             self.tlog.write(msg.get_msgbuf())
 
+    @contextmanager
+    def batch(self):
+        """What is sent within goes out together, in order, as one write (one
+        UDP datagram): a control step's setpoint and what goes with it."""
+        if self._batch is not None:
+            yield
+            return
+        self._batch = bytearray()
+        self.mav.file = self
+        try:
+            yield
+        finally:
+            self.mav.file = self.conn
+            data, self._batch = bytes(self._batch), None
+            if data:
+                self.conn.write(data)
+
+    def write(self, buf) -> None:
+        """(The codec's file while a batch is open.)"""
+        self._batch += buf
+
     def recv(self, timeout_s: float) -> list:
         """Messages that arrived within timeout_s (all of them, once data is there)."""
         out = []
@@ -210,8 +233,8 @@ class Session:
         # machine with few cores a spinning client takes the vehicle's CPU)
         data = self._read(udp) if udp else b""
         if not data:
-            if not conn.select(max(timeout_s, 0.0)):
-                return out
+            if (udp and timeout_s <= 0.0) or not conn.select(max(timeout_s, 0.0)):
+                return out             # (UDP: the read above was the look at what is there)
             data = self._read(udp)
         while data:
             # a datagram of plain packets (the common case) without pymavlink's
