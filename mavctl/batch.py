@@ -543,8 +543,9 @@ def virtual_to_attitude(ux, uy, uz, psi, m):
 class BatchPositionLaw:
     """PositionLaw (eq. 41 with its limits) for N vehicles."""
 
-    def __init__(self, lam, K, m, g, drag_lin, thrust_max, max_tilt, uz_min):
+    def __init__(self, lam, K, m, g, drag_lin, thrust_max, max_tilt, uz_min, max_error):
         self.lam, self.K, self.m = lam, K, m
+        self.e_max = np.where(max_error > 0.0, max_error, np.inf)
         self.gvec = np.stack([np.zeros_like(g), np.zeros_like(g), g])
         self.c = drag_lin / m
         self.thrust_max, self.max_tilt, self.uz_min = thrust_max, max_tilt, uz_min
@@ -553,9 +554,10 @@ class BatchPositionLaw:
     def update(self, pos_hat, vel_hat, p_d, v_d, a_d, d_hat, psi):
         e = pos_hat - p_d[:, None]
         e_dot = vel_hat - v_d[:, None]
-        S = e_dot + self.lam * e                                               # eq. 39
+        inside = ~(np.abs(e) > self.e_max)                                     # (position._eq41)
+        S = e_dot + self.lam * np.where(inside, e, np.copysign(self.e_max, e))   # eq. 39
         f = -self.c * vel_hat
-        u = a_d[:, None] - f - self.lam * e_dot + self.gvec - d_hat - self.K * S   # eq. 41
+        u = a_d[:, None] - f - np.where(inside, self.lam * e_dot, 0.0) + self.gvec - d_hat - self.K * S   # eq. 41
         uz = np.maximum(u[2], self.uz_min)
         uz = np.where(np.isnan(u[2]), u[2], uz)          # max(nan, uz_min) is nan in Python
         phi, theta, u4 = virtual_to_attitude(u[0], u[1], uz, psi, self.m)
@@ -712,7 +714,7 @@ def fly_batch(params_list, seeds, controller: str = "c4", trajectory: str | Refe
     gvec = np.stack([np.zeros(N), np.zeros(N), g])
     law = BatchPositionLaw(_axes([c.position.lam for c in cfgs]), _axes([c.position.K for c in cfgs]), m, g,
                            drag_lin, _col([v.thrust_max_n for v in vehicles]), _col([c.max_tilt_rad for c in cfgs]),
-                           _col([c.uz_min for c in cfgs]))
+                           _col([c.uz_min for c in cfgs]), _col([c.position.max_error for c in cfgs]))
     pdob = DisturbanceObserver(_axes([c.pos_dob_L for c in cfgs]))
     ramp_w = _axes([c.pos_dob_omega for c in cfgs])
     ramp = ramp_w[0] > 0.0                        # the vehicles with the ramp observer instead of eq. 8

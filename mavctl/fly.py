@@ -87,6 +87,7 @@ class FlightConfig:
     link_timeout_s: float = 3.0           # wall: no heartbeat for this long = link lost
     prestream_s: float = 1.0              # vehicle time of setpoints before OFFBOARD
     climb_speed_m_s: float = 1.0
+    climb_accel_m_s2: float = 0.5         # peak acceleration of each leg of the climb
     hover_s: float = 3.0                  # at the first point before the trajectory starts
     hold_s: float = 1.0                   # in Hold before Land
     land_timeout_s: float = 60.0          # vehicle time
@@ -197,25 +198,42 @@ def load_trajectory(spec: str, yaw: float) -> Reference:
 
 
 class Climb(Reference):
-    """Minimum-jerk path from where the vehicle is to the trajectory's first
-    point, then a hover there; yaw held at the start yaw, so the trajectory
-    begins from rest with the paper's yaw step, as the in-process flight does."""
+    """From where the vehicle is to the trajectory's first point, then a hover
+    there; yaw held at the start yaw, so the trajectory begins from rest with
+    the paper's yaw step, as the in-process flight does.  Like PX4's takeoff,
+    it climbs straight up first and moves across in the air (a descent goes
+    across first): a reference that moved across while the vehicle still sat
+    on the ground left it behind at lift-off, and the catching up diverged
+    (sitl.toml over MAVLink, circle, seeds 2 and 8 of 10, in both the earlier
+    and the present tuning).  Each leg is a minimum-jerk path within the
+    speed and the acceleration given (its peaks are 1.875 and 5.77 times
+    distance / T and distance / T^2): a 1 s leg of 0.5 m asked for 2.9 m/s^2,
+    the tilt limit, and its overshoot diverged too."""
     name = "climb"
 
-    def __init__(self, start, end, yaw: float, speed: float, hover_s: float, t0: float):
+    def __init__(self, start, end, yaw: float, speed: float, hover_s: float, t0: float, accel: float = 0.5):
         super().__init__(yaw)
-        self.a, self.b = np.asarray(start, float), np.asarray(end, float)
-        dist = float(np.linalg.norm(self.b - self.a))
-        self.T = max(1.0, 1.875 * dist / speed)        # peak speed of min-jerk = 1.875 * mean
-        self.t0, self.end_t = t0, t0 + self.T + hover_s
+        a, b = np.asarray(start, float), np.asarray(end, float)
+        corner = np.array([a[0], a[1], b[2]]) if b[2] > a[2] else np.array([b[0], b[1], a[2]])
+        self.legs = []                                  # (t start, T, from, to)
+        t = t0
+        for p, q in ((a, corner), (corner, b)):
+            dist = float(np.linalg.norm(q - p))
+            if dist > 0.0 or not self.legs:
+                T = max(1.0, 1.875 * dist / speed, math.sqrt(5.7735 * dist / accel))
+                self.legs.append((t, T, p, q))
+                t += T
+        self.T = t - t0
+        self.t0, self.end_t = t0, t + hover_s
 
     def at(self, t: float) -> RefPoint:
-        s = min(max((t - self.t0) / self.T, 0.0), 1.0)
-        d = self.b - self.a
+        t_leg, T, a, b = next((leg for leg in self.legs if t < leg[0] + leg[1]), self.legs[-1])
+        s = min(max((t - t_leg) / T, 0.0), 1.0)
+        d = b - a
         p = 10 * s ** 3 - 15 * s ** 4 + 6 * s ** 5
-        dp = (30 * s ** 2 - 60 * s ** 3 + 30 * s ** 4) / self.T
-        ddp = (60 * s - 180 * s ** 2 + 120 * s ** 3) / self.T ** 2
-        return RefPoint(self.a + p * d, dp * d, ddp * d, self.yaw)
+        dp = (30 * s ** 2 - 60 * s ** 3 + 30 * s ** 4) / T
+        ddp = (60 * s - 180 * s ** 2 + 120 * s ** 3) / T ** 2
+        return RefPoint(a + p * d, dp * d, ddp * d, self.yaw)
 
 
 class Flight:
@@ -636,7 +654,7 @@ class Flight:
                         self.ctl.reset(tv, self.tel)
                         r0 = self.traj.at(0.0)
                         climb = Climb(self.tel.latest_sample.pos, r0.pos, float(self.att.euler[2]),
-                                      cfg.climb_speed_m_s, cfg.hover_s, tv)
+                                      cfg.climb_speed_m_s, cfg.hover_s, tv, cfg.climb_accel_m_s2)
                         log.info("armed; climbing to (%.2f, %.2f, %.2f) m in %.1f s", *r0.pos, climb.T)
                         self._climb = climb
                         self.guard.start(tv)
@@ -716,8 +734,9 @@ class Flight:
                     hold_ref = None
             if sp is None:
                 sp = self._neutral(tv)
-            s.send(sp.msg)
-            self._request_lead()
+            with s.batch():                           # the setpoint and its TIMESYNC: one datagram
+                s.send(sp.msg)
+                self._request_lead()
             self._last_sp = sp
             if self.pserver is not None:
                 new = self.pserver.poll(tv)

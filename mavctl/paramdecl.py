@@ -119,6 +119,9 @@ FILE_DECLS: tuple[Spec, ...] = (
     # at 100 Hz can use (eq. 8 stepped at dt needs L dt < 2), and finite.
     Spec("position.lambda", "PSMC_LAM", "1/s", "vec3", **POS, hi=100.0, desc="sliding surface slope lambda_j (eq. 39)"),
     Spec("position.K", "PSMC_K", "1/s", "vec3", **POS, hi=100.0, desc="reaching gain K_j (eq. 41)"),
+    Spec("position.max_error", "PSMC_E_MAX", "m", "float", **NONNEG, hi=1000.0, default=0.0,
+         desc="position error at which the surface saturates: S = e' + lambda sat(e), so a large error is "
+              "closed at lambda times this at most (0: eq. 39 as printed; position._eq41)"),
     Spec("position.max_tilt", "PSMC_TILT_MAX", "rad", "float", lo=0.0, hi=math.pi / 2, lo_open=True, hi_open=True,
          desc="largest tilt the position law may ask for"),
     Spec("position.uz_min", "PSMC_UZ_MIN", "m/s^2", "float", **POS, hi=100.0,

@@ -260,7 +260,7 @@ def _build(f: dict, path: str) -> Params:
     sigma_max = oldest_sample(f)
     veh = model(f)
     ctl = ControllerConfig(
-        position=PositionGains(f["position.lambda"], f["position.K"]),
+        position=PositionGains(f["position.lambda"], f["position.K"], f["position.max_error"]),
         attitude=AttitudeGains(f["attitude.lambda"], f["attitude.K"], f["attitude.eta"], p, q,
                                f["attitude.varsigma"], f["attitude.delta"]),
         pos_dob_L=f["position_dob.L"], att_dob_L=f["attitude_dob.L"],

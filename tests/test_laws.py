@@ -153,3 +153,22 @@ def test_a_command_filter_given_a_new_bandwidth_keeps_its_state():
     np.testing.assert_array_equal(f.r, [0.1, 0.2, 0.3])
     r, rd, _ = f.update(0.01, np.array([0.1, 0.2, 0.3]))
     assert np.all(np.isfinite(r)) and abs(r[0] - 0.1) < 1e-3
+
+
+def test_the_saturated_surface_closes_a_large_error_at_lambda_times_max_error():
+    # on a double integrator with d known: far away, S = e' + lambda e_max sign(e)
+    # is reached and the speed is lambda e_max; near, eq. 39-41 as printed
+    lam, K, e_max = 1.4, 2.6, 0.3
+    law = PositionLaw(PositionGains(np.full(3, lam), np.full(3, K), e_max), 2.0, 9.8, [0.0] * 3, 1e3, 1.5, 0.1)
+    free = PositionLaw(PositionGains(np.full(3, lam), np.full(3, K)), 2.0, 9.8, [0.0] * 3, 1e3, 1.5, 0.1)
+    near = law.update([0.1, 0.0, 0.0], [0.2, 0.0, 0.0], np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3), 0.0)
+    same = free.update([0.1, 0.0, 0.0], [0.2, 0.0, 0.0], np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3), 0.0)
+    np.testing.assert_allclose(near.u_raw, same.u_raw)
+    p, v, dt, speeds = -3.0, 0.0, 1e-3, []
+    for _ in range(int(20 / dt)):
+        out = law.update([p, 0.0, 0.0], [v, 0.0, 0.0], np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3), 0.0)
+        v += dt * out.u_raw[0]
+        p += dt * v
+        speeds.append(v)
+    assert max(speeds) <= lam * e_max * 1.01 and abs(p) < 1e-3
+    assert abs(np.median([s for s in speeds[5000:8000]]) - lam * e_max) < 0.01     # the cruise on S = 0

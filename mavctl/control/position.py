@@ -19,6 +19,7 @@ import numpy as np
 class PositionGains:
     lam: np.ndarray    # lambda_j > 0
     K: np.ndarray      # K_j > 0
+    max_error: float = 0.0   # m: the surface's position error saturated here (0: eq. 39 as printed)
 
 
 def virtual_to_attitude(u_xyz, psi: float, mass_kg: float):
@@ -81,7 +82,8 @@ class PositionLaw:
         g = self.g
         if self._axes_g is not g or self._axes_cg is not self.c:
             n3 = lambda v: np.broadcast_to(np.asarray(v, dtype=float), (3,)).tolist()   # noqa: E731
-            self._axes_c = tuple(zip(n3(g.lam), n3(g.K), n3(self.c), n3(self.gvec)))
+            e_max = float(g.max_error) if g.max_error > 0.0 else math.inf
+            self._axes_c = tuple((*a, e_max) for a in zip(n3(g.lam), n3(g.K), n3(self.c), n3(self.gvec)))
             self._axes_g, self._axes_cg = g, self.c
         return self._axes_c
 
@@ -106,13 +108,23 @@ class PositionLaw:
                               np.array((ed0, ed1, ed2)), np.array((S0, S1, S2)))
 
 
-def _eq41(pos_hat, vel_hat, p_d, v_d, a_d, d_hat, lam, K, c, g):
-    """Eq. 39 and eq. 41 on one axis: returns (e_hat, e_hat', S_hat, u)."""
+def _eq41(pos_hat, vel_hat, p_d, v_d, a_d, d_hat, lam, K, c, g, e_max=math.inf):
+    """Eq. 39 and eq. 41 on one axis: returns (e_hat, e_hat', S_hat, u).
+
+    Departure (e_max finite, position.max_error): the surface takes the
+    position error saturated at e_max, S = e' + lambda sat(e), and eq. 41
+    its derivative (lambda e' inside, 0 outside).  On S = 0 the vehicle then
+    closes a large error at lambda e_max at most instead of asking for
+    lambda K e: in sitl.toml's world a 1 m step diverged (the tilt limit and
+    the torque-limited attitude loop let the overshoot grow), with e_max =
+    0.3 m it settles; below e_max it is eq. 39-41 unchanged.
+    """
     e = pos_hat - p_d                             # e_hat_j
     e_dot = vel_hat - v_d                         # e_hat_j'
-    S = e_dot + lam * e                           # eq. 39 on the estimates
+    inside = not (e > e_max or e < -e_max)        # (a NaN stays a NaN)
+    S = e_dot + lam * (e if inside else math.copysign(e_max, e))   # eq. 39 on the estimates
     f = -c * vel_hat                              # f(X_hat) = -c x_hat_2j
-    u = a_d - f - lam * e_dot + g - d_hat - K * S                  # eq. 41
+    u = a_d - f - (lam * e_dot if inside else 0.0) + g - d_hat - K * S   # eq. 41
     return e, e_dot, S, u
 
 
