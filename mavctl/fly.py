@@ -880,9 +880,8 @@ class Flight:
         if ph is Phase.FLY and math.isfinite(sig):
             self._sigma_fly.append(sig)
             self._sigma_true_fly.append(ctl.sig_true)
-        if ref is not None and t >= self.settle and all(math.isfinite(v) for v in gt_pos):
-            self.true_settled_max = max(self.true_settled_max,
-                                        float(np.max(np.abs(np.asarray(gt_pos) - ref.pos))))
+        if ref is not None and t >= self.settle and all(map(math.isfinite, gt_pos)):
+            self.true_settled_max = float(max(self.true_settled_max, *(abs(g - r) for g, r in zip(gt_pos, ref.pos))))
         if self.logger is None:
             self.rows += 1
             return

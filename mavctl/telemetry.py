@@ -19,6 +19,7 @@ from .mavlink.errors import DecodeError
 from .mavlink.timesync import LeadEstimator, SampleClock, TimeBase
 
 log = logging.getLogger("mavctl.telemetry")
+_NAN3 = (math.nan,) * 3
 
 
 class VelocityTrack:
@@ -72,7 +73,7 @@ class Telemetry:
         self.att: codec.Attitude | None = None
         self.vel: np.ndarray | None = None           # newest measured velocity (paper frame)
         self.vel_track = VelocityTrack()
-        self.truth: dict = {}
+        self.truth: dict = {}                        # GT_* name -> (x, y, z) paper frame, floats
         self.sigma_true: dict = {}                   # sample time (ms) -> true delay (s)
         self.pending: list = []                      # position samples not yet given to the observer
         self.latest_sample: codec.PositionSample | None = None
@@ -111,14 +112,14 @@ class Telemetry:
             elif t == "TIMESYNC":
                 self.lead.on_reply(m.tc1, m.ts1)
             elif t in ("DEBUG_FLOAT_ARRAY", "NAMED_VALUE_FLOAT"):
-                for tr in codec.decode_truth(m):
-                    if tr.name == "GT_SIGMA":
-                        self.sigma_true[int(round(tr.t_s * 1000))] = float(tr.value[0])
+                for name, t_s, value in codec.truth_floats(m):
+                    if name == "GT_SIGMA":
+                        self.sigma_true[int(round(t_s * 1000))] = value[0]
                         if len(self.sigma_true) > 500:
                             for k in sorted(self.sigma_true)[:250]:
                                 del self.sigma_true[k]
                     else:
-                        self.truth[tr.name] = tr.value
+                        self.truth[name] = value
         except DecodeError as e:
             self.counts["bad_messages"] += 1
             if self.counts["bad_messages"] <= 5:
@@ -151,5 +152,4 @@ class Telemetry:
         return self.sigma_true.get(int(round(t_sample * 1000)), math.nan)
 
     def truth3(self, name: str) -> tuple:
-        v = self.truth.get(name)
-        return tuple(v) if v is not None else (math.nan,) * 3
+        return self.truth.get(name, _NAN3)

@@ -209,9 +209,12 @@ class Bridge:
         t = self.v.t
         for link in links:
             link.now_s = t
-            for msg in link.aux_in.pop_due(t) + link.delay_in.pop_due(t):
+            if link.next_due_s > t + 1e-9:      # nothing of its lines due (DelayLine's test): most steps
+                continue
+            for msg in link.deliver_due(t):
                 self.dispatch(link, msg)
             link.release(t)
+            link.update_next_due()
 
     def _send_due(self) -> None:
         v = self.v
@@ -303,7 +306,7 @@ class Bridge:
         if not ok and kind in TICKS:
             pass                          # a bad setpoint is dropped (still a tick)
         elif link.delayed:
-            (link.delay_in if kind in TICKS else link.aux_in).push(self.v.t, msg)   # (SimLink.aux_in)
+            link.hold(kind in TICKS, self.v.t, msg)       # (Link.aux_in)
         else:
             self.dispatch(link, msg)
         if tick:

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import math
 import os
 import socket
 import time
@@ -203,6 +204,9 @@ class Link:
         self.now_s = 0.0
         self.attitudes_out = 0          # ATTITUDE messages that have left (lockstep with latency)
         self._is_att = False
+        # at most the earliest time an item of the four lines comes out (-inf: look):
+        # most physics steps have nothing due, and the bridge skips them on it
+        self.next_due_s = -math.inf
 
     def set_latency(self, latency_s: float, jitter_s: float, seed: int) -> None:
         rng_out, rng_in = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
@@ -210,6 +214,23 @@ class Link:
         self.delay_in = DelayLine(latency_s, jitter_s, rng_in)
         self.aux_out = DelayLine(latency_s)
         self.aux_in = DelayLine(latency_s)
+        self.next_due_s = -math.inf
+
+    def hold(self, tick: bool, t: float, msg) -> None:
+        """An incoming message into its delay line (setpoints', or the others': aux_in)."""
+        out = (self.delay_in if tick else self.aux_in).push(t, msg)
+        if out < self.next_due_s:
+            self.next_due_s = out
+
+    def deliver_due(self, t: float) -> list:
+        """What the incoming lines let out by t (the answers' line first)."""
+        return self.aux_in.pop_due(t) + self.delay_in.pop_due(t)
+
+    def update_next_due(self) -> None:
+        """next_due_s exactly, after the lines were emptied of what was due."""
+        heads = [d for d in (self.aux_in.next_due(), self.delay_in.next_due(), self.aux_out.next_due(),
+                             self.delay_out.next_due()) if d is not None]
+        self.next_due_s = min(heads) if heads else math.inf
 
     @property
     def delayed(self) -> bool:
@@ -219,7 +240,9 @@ class Link:
     # bridge flushes at the end of every quantum and after every command.
     def write(self, buf: bytes) -> None:
         if self.delay_out.active and not self._now:
-            (self.aux_out if self.replying else self.delay_out).push(self.now_s, (bytes(buf), self._is_att))
+            out = (self.aux_out if self.replying else self.delay_out).push(self.now_s, (bytes(buf), self._is_att))
+            if out < self.next_due_s:
+                self.next_due_s = out
             return
         self._emit(buf, self._is_att)
 

@@ -16,6 +16,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from mavctl import frames  # noqa: E402
+from mavctl.mavlink.codec import flip3  # noqa: E402 - frames.flip on floats (every quantum)
 
 from mavctl.sim.sensors import EstimatorKind  # noqa: E402
 
@@ -183,8 +184,8 @@ _att_memo: list = [None, None, None]          # vehicle, t_us, (ned, body)
 
 def _ned_att(v):
     """The vehicle's attitude estimate -> (roll, pitch, yaw) NED/FRD and body
-    rates FRD.  Several messages of one quantum need it: computed once per
-    vehicle time."""
+    rates FRD, as tuples of floats.  Several messages of one quantum need it:
+    computed once per vehicle time."""
     if _att_memo[0] is v and _att_memo[1] == v.t_us:
         return _att_memo[2]
     angles, rates = v.attitude_estimate()
@@ -194,8 +195,8 @@ def _ned_att(v):
 
 
 def _to_ned(angles, euler_rates):
-    ned = frames.flip(angles)
-    body = frames.euler_rates_to_body(ned[0], ned[1], frames.flip(euler_rates))
+    ned = flip3(angles)
+    body = tuple(frames.euler_rates_to_body(ned[0], ned[1], flip3(euler_rates)).tolist())
     return ned, body
 
 
@@ -283,7 +284,7 @@ def odometry(v, vel_noise: float = 0.0):
     time now, position NaN; vel_noise is what the covariance reports.  In
     the px4 estimator mode the position too: the EKF's current estimate
     (Vehicle.position_estimate), as PX4 sends it."""
-    vn = frames.flip(v.velocity_estimate())
+    vn = flip3(v.velocity_estimate())
     ned, body = _ned_att(v)
     q = frames.euler_to_quat(*ned)
     nan = math.nan
@@ -306,7 +307,7 @@ def odometry(v, vel_noise: float = 0.0):
 
 
 def _pos_ned(sample, vel):
-    return frames.flip(sample.pos), frames.flip(vel)
+    return flip3(sample.pos), flip3(vel)
 
 
 def local_position_ned(sample, vel):
@@ -373,9 +374,12 @@ def ground_truth(v) -> list:
     """One DEBUG_FLOAT_ARRAY "GT": position, velocity, attitude, d1..d3, d4..d6,
     all NED/FRD (docs/link.md).  One message, not five: it is sent every quantum."""
     d = v.disturbance()
-    att = frames.flip(v.angles)                        # truth, not the estimate
-    data = [*frames.flip(v.pos), *frames.flip(v.vel), *att, *frames.flip(d[:3]), *frames.flip(d[3:])]
-    return [M.MAVLink_debug_float_array_message(v.t_us, b"GT", 0, [float(x) for x in data] + [0.0] * 43)]
+    s = v.s                                            # truth, not the estimate
+    data = [*flip3(s[6:12:2]), *flip3(s[7:12:2]), *flip3(s[0:6:2]), *flip3(d[:3]), *flip3(d[3:6])]
+    return [M.MAVLink_debug_float_array_message(v.t_us, b"GT", 0, data + _GT_PAD)]
+
+
+_GT_PAD = [0.0] * 43
 
 
 def autopilot_version(v):

@@ -177,6 +177,29 @@ def test_telemetry_decoders_give_the_paper_frame():
         codec.decode_truth(_wire(mav.MAVLink_debug_float_array_message(0, b"GT", 0, [nan] * 58), (1, 1)))
 
 
+def test_the_float_paths_give_frames_flip_to_the_bit():
+    """flip3 (telemetry, setpoints, the vehicle's streams) and the setpoint
+    encoder on floats give the numbers the numpy path gave, NaN bits too."""
+    rng = np.random.default_rng(5)
+    vecs = [rng.normal(0.0, 2.0, 3) for _ in range(200)] + [np.array([0.0, -0.0, math.nan]),
+                                                             np.array([-math.nan, math.inf, -0.0])]
+    for v in vecs:
+        ref = frames.flip(v)
+        for got in (codec.flip3(v), codec.flip3(v.tolist()), codec.flip3(tuple(v.tolist()))):
+            assert np.array(got).tobytes() == ref.tobytes()
+    for v in vecs[:200]:
+        sp = codec.attitude_target(v, 20.0, 39.2, 7, 1, 1)
+        q = frames.euler_to_quat(*frames.flip(np.asarray(v, dtype=float)))
+        assert sp.q_wxyz == tuple(q) and list(sp.msg.q) == [float(c) for c in q]
+        assert codec.attitude_target(tuple(v.tolist()), 20.0, 39.2, 7, 1, 1).q_wxyz == sp.q_wxyz
+    with pytest.raises(ValueError):
+        codec.attitude_target([0.0, 0.0], 20.0, 39.2, 7, 1, 1)
+    data = rng.normal(0.0, 1.0, 58).astype(np.float32).tolist()
+    m = _wire(mav.MAVLink_debug_float_array_message(10, b"GT", 0, data), (1, 1))
+    for (name, t, val), k in zip(codec.truth_floats(m), range(5)):
+        assert np.array(val).tobytes() == frames.flip(m.data[3 * k:3 * k + 3]).tobytes() and t == 10 * 1e-6
+
+
 def test_a_message_with_a_nan_field_names_message_and_field():
     with pytest.raises(DecodeError, match=r"ATTITUDE\.pitch is not finite"):
         codec.decode_attitude(mav.MAVLink_attitude_message(0, 0.0, float("nan"), 0.0, 0, 0, 0))

@@ -135,6 +135,46 @@ def test_each_datagram_is_parsed_on_its_own():
     assert parse_datagram(parser, bytes(unknown)) == ([], "unknown message id 200")
 
 
+def test_a_link_knows_when_nothing_of_its_delay_lines_is_due():
+    """The bridge skips a physics step's delivery on Link.next_due_s: it is
+    never later than the earliest item of the four lines, so the skipping
+    delivers and sends what the lines would at every step, in order."""
+    import numpy as np
+    from sim_bridge.link import Link
+
+    def run(skip: bool):
+        link = Link("test", ("127.0.0.1", 0), ("127.0.0.1", 9))
+        try:
+            link.set_latency(0.025, 0.005, 7)
+            rng = np.random.default_rng(3)
+            got, skipped = [], 0
+            for k in range(3000):
+                t = k * 1e-3
+                link.now_s = t
+                if rng.random() < 0.3:
+                    link.replying = bool(rng.random() < 0.3)
+                    link.send(M.MAVLink_heartbeat_message(6, 8, 0, k % 256, 0, 3))
+                    link.replying = False
+                if rng.random() < 0.2:
+                    link.hold(bool(rng.random() < 0.7), t, k)
+                heads = [d for d in (link.aux_in.next_due(), link.delay_in.next_due(), link.aux_out.next_due(),
+                                     link.delay_out.next_due()) if d is not None]
+                assert link.next_due_s <= min(heads, default=math.inf)
+                if skip and link.next_due_s > t + 1e-9:
+                    skipped += 1
+                    continue
+                got.append((k, link.deliver_due(t)))
+                link.release(t)
+                link.update_next_due()
+                got.append((k, bytes(link._out)))
+                link._out = bytearray()
+            return [g for g in got if g[1]], skipped
+        finally:
+            link.sock.close()
+    fast, skipped = run(True)
+    assert (fast, 0) == run(False) and skipped > 1000 and len(fast) > 500
+
+
 # ---------------------------------------------------------------- message intervals
 def test_message_interval_bounds_as_px4():
     st = S.StreamSet()

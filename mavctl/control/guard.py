@@ -53,31 +53,43 @@ class Guard:
         """err_est: estimated position minus reference (m, per axis), or None
         when no trajectory is flown; tilt: measured (rad); innovation: the
         delay observer's y(t - s) - x_hat(t - s) (m)."""
-        vals = [tilt_rad, *(innovation if innovation is not None else ())]
-        if err_est is not None:
-            vals += list(err_est)
-        if not all(math.isfinite(float(v)) for v in vals):
+        # on Python floats: it runs every control step, and numpy's per-call
+        # cost on 3-vectors was most of it
+        inn = None if innovation is None else _floats(innovation)
+        err = None if err_est is None else _floats(err_est)
+        tilt = float(tilt_rad)
+        if not (math.isfinite(tilt) and (inn is None or all(map(math.isfinite, inn)))
+                and (err is None or all(map(math.isfinite, err)))):
             return Breach("non-finite estimate", "NaN or inf in the estimates", t)
-        tilt = abs(float(tilt_rad))
+        tilt = abs(tilt)
         self.worst["tilt"] = max(self.worst["tilt"], tilt)
         b = self._check("tilt", t, tilt > self.max_tilt, f"{tilt:.2f} rad > {self.max_tilt:g} rad")
         if b:
             return b
-        if innovation is not None:
-            inn = np.abs(np.asarray(innovation, dtype=float))
-            k = int(np.argmax(inn))
-            self.worst["innovation"] = max(self.worst["innovation"], float(inn[k]))
-            b = self._check("innovation", t, inn[k] > self.max_innovation,
-                            f"{'xyz'[k]} {inn[k]:.2f} m > {self.max_innovation:g} m")
+        if inn is not None:
+            k, v = _abs_argmax(inn)
+            self.worst["innovation"] = max(self.worst["innovation"], v)
+            b = self._check("innovation", t, v > self.max_innovation,
+                            f"{'xyz'[k]} {v:.2f} m > {self.max_innovation:g} m")
             if b:
                 return b
-        if err_est is not None and self.t_start is not None and t - self.t_start >= self.grace:
-            e = np.abs(np.asarray(err_est, dtype=float))
-            k = int(np.argmax(e))
-            self.worst["error"] = max(self.worst["error"], float(e[k]))
-            return self._check("tracking error", t, e[k] > self.max_error,
-                               f"{'xyz'[k]} {e[k]:.2f} m > {self.max_error:g} m")
+        if err is not None and self.t_start is not None and t - self.t_start >= self.grace:
+            k, v = _abs_argmax(err)
+            self.worst["error"] = max(self.worst["error"], v)
+            return self._check("tracking error", t, v > self.max_error,
+                               f"{'xyz'[k]} {v:.2f} m > {self.max_error:g} m")
         return None
+
+
+def _floats(v) -> list:
+    return v.tolist() if type(v) is np.ndarray else [float(x) for x in v]
+
+
+def _abs_argmax(v: list) -> tuple[int, float]:
+    """(k, |v[k]|) of the largest |v[k]|, the first of equals (numpy's argmax)."""
+    a = [abs(x) for x in v]
+    m = max(a)
+    return a.index(m), m
 
 
 def tilt_of(phi: float, theta: float) -> float:

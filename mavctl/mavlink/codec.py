@@ -42,6 +42,15 @@ ATT_IGNORE_RATES = 1 | 2 | 4
 FORCE_ARM_MAGIC = 21196
 
 
+def flip3(v) -> tuple:
+    """frames.flip of a 3-vector as a tuple of floats: the same products
+    (x 1, y -1, z -1, NaN bits too), without an array.  For the paths that
+    run every step on both edges of the link, where numpy's per-call cost
+    on three numbers was most of theirs."""
+    x, y, z = v.tolist() if type(v) is np.ndarray else v
+    return float(x) * 1.0, float(y) * -1.0, float(z) * -1.0
+
+
 def _finite(name: str, values) -> np.ndarray:
     a = np.asarray(values, dtype=float)
     if not np.isfinite(a).all():
@@ -70,15 +79,22 @@ def attitude_target(attitude_paper_rad, thrust_n: float, thrust_max_n: float, ti
                     target_system: int, target_component: int) -> AttitudeSetpoint:
     """SET_ATTITUDE_TARGET for eq. 4's attitude (phi_d, theta_d, psi_d in the
     paper's frame) and thrust U4 (N), normalised by the vehicle's thrust_max_n."""
-    att = _finite("attitude setpoint", attitude_paper_rad)
-    thrust = float(_finite("thrust setpoint", [thrust_n])[0])
-    roll, pitch, yaw = frames.flip(att)                      # paper -> NED/FRD angles
-    q = frames.euler_to_quat(roll, pitch, yaw)
+    # on floats (every control step): _finite's check, frames.flip's products
+    a = attitude_paper_rad.tolist() if type(attitude_paper_rad) is np.ndarray else \
+        [float(x) for x in attitude_paper_rad]
+    if not all(map(math.isfinite, a)):
+        _finite("attitude setpoint", a)                      # raises ControllerFault
+    if len(a) != 3:
+        raise ValueError(f"an attitude setpoint has 3 angles, not {len(a)}")
+    thrust = float(thrust_n)
+    if not math.isfinite(thrust):
+        _finite("thrust setpoint", [thrust])
+    q = frames.euler_to_quat(*flip3(a))                      # paper -> NED/FRD angles
     norm = min(max(thrust / thrust_max_n, 0.0), 1.0)
     msg = mav.MAVLink_set_attitude_target_message(
         int(time_boot_ms) & 0xFFFFFFFF, target_system, target_component, ATT_IGNORE_RATES,
-        [float(c) for c in q], 0.0, 0.0, 0.0, norm)
-    return AttitudeSetpoint(msg, tuple(q), norm, norm * thrust_max_n)
+        list(q), 0.0, 0.0, 0.0, norm)
+    return AttitudeSetpoint(msg, q, norm, norm * thrust_max_n)
 
 
 @dataclass(frozen=True)
@@ -196,10 +212,10 @@ class Attitude:
 
 def decode_attitude(msg) -> Attitude:
     """ATTITUDE (NED/FRD, body rates) -> paper-frame angles and Euler-angle rates."""
-    r, p, y = (_field(msg, f) for f in ("roll", "pitch", "yaw"))
-    body = [_field(msg, f) for f in ("rollspeed", "pitchspeed", "yawspeed")]
+    r, p, y = _field(msg, "roll"), _field(msg, "pitch"), _field(msg, "yaw")
+    body = [_field(msg, "rollspeed"), _field(msg, "pitchspeed"), _field(msg, "yawspeed")]
     rates_ned = frames.body_to_euler_rates(r, p, body)
-    return Attitude(msg.time_boot_ms * 1e-3, frames.flip([r, p, y]), frames.flip(rates_ned))
+    return Attitude(msg.time_boot_ms * 1e-3, np.array(flip3((r, p, y))), np.array(flip3(rates_ned)))
 
 
 @dataclass(frozen=True)
@@ -282,8 +298,8 @@ def decode_odometry(msg) -> Velocity:
         raise DecodeError(f"ODOMETRY.child_frame_id is {msg.child_frame_id}, expected 1 (LOCAL_NED)")
     if msg.child_frame_id == mav.MAV_FRAME_BODY_FRD:
         raise DecodeError("ODOMETRY velocity in MAV_FRAME_BODY_FRD is not supported; expected LOCAL_NED")
-    vel = [_field(msg, f) for f in ("vx", "vy", "vz")]
-    return Velocity(msg.time_usec * 1e-6, frames.flip(vel))
+    vel = (_field(msg, "vx"), _field(msg, "vy"), _field(msg, "vz"))
+    return Velocity(msg.time_usec * 1e-6, np.array(flip3(vel)))
 
 
 GT_VECTORS = ("GT_POS", "GT_VEL", "GT_ATT", "GT_DATT", "GT_DPOS")
@@ -303,9 +319,9 @@ def _name(msg) -> str:
     return n.rstrip("\x00")
 
 
-def decode_truth(msg) -> list[Truth]:
-    """DEBUG_FLOAT_ARRAY "GT" (the GT_VECTORS, three floats each, in order) and
-    NAMED_VALUE_FLOAT GT_SIGMA -> paper frame; [] for other names."""
+def truth_floats(msg) -> list[tuple]:
+    """decode_truth as (name, t_s, value as a tuple of floats): what the
+    client's telemetry keeps every step, without the arrays."""
     name = _name(msg)
     if msg.get_type() == "DEBUG_FLOAT_ARRAY" and name == "GT":
         data = msg.data
@@ -313,10 +329,16 @@ def decode_truth(msg) -> list[Truth]:
             raise DecodeError("DEBUG_FLOAT_ARRAY GT: data must hold 15 finite values")
         t = msg.time_usec * 1e-6
         # every GT_* vector is NED/FRD (GT_DATT already flipped by the vehicle)
-        return [Truth(n, t, frames.flip(data[3 * k:3 * k + 3])) for k, n in enumerate(GT_VECTORS)]
+        return [(n, t, flip3(data[3 * k:3 * k + 3])) for k, n in enumerate(GT_VECTORS)]
     if msg.get_type() == "NAMED_VALUE_FLOAT" and name == "GT_SIGMA":
-        return [Truth(name, msg.time_boot_ms * 1e-3, np.array([_field(msg, "value")]))]
+        return [(name, msg.time_boot_ms * 1e-3, (_field(msg, "value"),))]
     return []
+
+
+def decode_truth(msg) -> list[Truth]:
+    """DEBUG_FLOAT_ARRAY "GT" (the GT_VECTORS, three floats each, in order) and
+    NAMED_VALUE_FLOAT GT_SIGMA -> paper frame; [] for other names."""
+    return [Truth(n, t, np.array(v)) for n, t, v in truth_floats(msg)]
 
 
 def statustext(msg) -> str:
