@@ -353,12 +353,12 @@ class InnerLoop:
             r2 = self.filter.r_floats()[2]
             sp[2] = r2 + wrap_pi(sp[2] - r2)                                 # no yaw wrap jumps
             if self.schedule is not None:
-                w = self.schedule.update(dt, sp[0], sp[1])
-                if w != self.filter.w[0]:
-                    self.filter.set_roll_pitch_omega(w)
+                w = self.schedule.omega
+                if self.schedule.update(dt, sp[0], sp[1]) != w:
+                    self.filter.set_roll_pitch_omega(self.schedule.omega)
             self._ref = self.filter.update_floats(dt, sp)
             self.t = t
-        d_hat = self.dob.d_hat.tolist() if dobs else [0.0, 0.0, 0.0]
+        d_hat = DisturbanceObserver.d_hat.floats(self.dob) if dobs else [0.0, 0.0, 0.0]
         r, rd, rdd = self._ref
         f = self.law.update_floats(_floats(angles), rates, r, rd, rdd, d_hat)    # eq. 26-31
         out = AttitudeOutput(*f)

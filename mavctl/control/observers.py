@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .util import check_dt
+from .util import LazyVector, check_dt
 
 
 class DisturbanceObserver:
@@ -29,6 +29,8 @@ class DisturbanceObserver:
     per-call overhead is most of the cost of a 3-vector); a batch
     (mavctl.batch: L and the states (3, N)) runs the same expressions on arrays.
     """
+
+    d_hat = LazyVector()         # one vehicle's update_floats keeps it as floats
 
     def __init__(self, gain_L):
         self.L = np.asarray(gain_L, dtype=float)
@@ -76,7 +78,7 @@ class DisturbanceObserver:
         if self._L_of is not self.L:
             self._Lf = np.broadcast_to(self.L, (3,)).tolist()
             self._L_of = self.L
-        L, Z, d = self._Lf, self._Z, self.d_hat.tolist()
+        L, Z, d = self._Lf, self._Z, DisturbanceObserver.d_hat.floats(self)
         # eq. 7/8: Z' = L(-f - b u) - L d_hat  (resp. L(g - f - u) - L d_hat)
         Z = [Z[i] + dt * L[i] * (-a_known_prev[i] - d[i]) for i in (0, 1, 2)]
         self._Z = Z
@@ -88,8 +90,7 @@ class DisturbanceObserver:
         if type(self._Z) is not list:
             return self.update(dt, x2, a_known_prev).tolist()
         check_dt(dt)
-        d = self._update_floats(dt, x2, a_known_prev)
-        self.d_hat = np.array(d)
+        d = self.d_hat = self._update_floats(dt, x2, a_known_prev)
         return d
 
 
@@ -119,6 +120,8 @@ class RampDisturbanceObserver:
     One vehicle keeps its states as Python floats (update_floats), a batch
     (mavctl.batch) as (3, N) arrays (update).
     """
+
+    d_hat = LazyVector()         # one vehicle's update_floats keeps it as floats
 
     def __init__(self, omega):
         self.omega = np.asarray(omega, dtype=float)
@@ -164,8 +167,8 @@ class RampDisturbanceObserver:
             v[i] += dt * (a_known_prev[i] + d[i] + l1 * e)
             d[i] += dt * (dd[i] + l2 * e)
             dd[i] += dt * l3 * e
-        self.d_hat = np.array(d)
-        return list(d)
+        d = self.d_hat = list(d)
+        return d
 
     _gains_of = None                 # the omega that _lf was made from (live tuning replaces omega)
 
