@@ -114,7 +114,7 @@ def fly(params: Params, controller: str = "c4", trajectory: str | Reference | No
             *meas, sig_now, sig_true,
             *ob.pos.tolist(), *ob.vel.tolist(),
             *d, *i.floats("d_hat"), *o.floats("d_hat"),
-            *i.law.floats("S"), *o.law.S_hat.tolist(), *U.tolist()))
+            *i.law.floats("S"), *o.law.floats("S_hat"), *U.tolist()))
         if k == n_ctrl:
             break
         world.command(U)

@@ -14,6 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .util import ArrayField, Lazy
+
 
 @dataclass(frozen=True)
 class PositionGains:
@@ -50,16 +52,24 @@ def eq3(phi: float, theta: float, psi: float, u4: float, mass_kg: float) -> tupl
             a * (cf * ct))
 
 
-@dataclass(frozen=True)
-class PositionOutput:
-    u_virtual: np.ndarray      # U_x, U_y, U_z after limits (eq. 3 of the command)
-    u_raw: np.ndarray          # eq. 41 before limits
-    phi_d: float
-    theta_d: float
-    thrust_n: float            # U4
-    e_hat: np.ndarray          # e_hat_j, m
-    e_hat_dot: np.ndarray
-    S_hat: np.ndarray
+class PositionOutput(Lazy):
+    """u_virtual: U_x, U_y, U_z after limits (eq. 3 of the command); u_raw:
+    eq. 41 before limits; phi_d, theta_d (rad); thrust_n: U4; e_hat, e_hat_dot,
+    S_hat (per axis).  The vectors may be given as floats: they are made arrays
+    when read (util.Lazy)."""
+
+    __slots__ = ("_S_hat", "_e_hat", "_e_hat_dot", "_u_raw", "_u_virtual", "phi_d", "theta_d", "thrust_n")
+    _fields = ("u_virtual", "u_raw", "phi_d", "theta_d", "thrust_n", "e_hat", "e_hat_dot", "S_hat")
+    u_virtual = ArrayField()
+    u_raw = ArrayField()
+    e_hat = ArrayField()
+    e_hat_dot = ArrayField()
+    S_hat = ArrayField()
+
+    def __init__(self, u_virtual, u_raw, phi_d: float, theta_d: float, thrust_n: float, e_hat, e_hat_dot, S_hat):
+        self._u_virtual, self._u_raw, self.phi_d, self.theta_d, self.thrust_n = \
+            u_virtual, u_raw, phi_d, theta_d, thrust_n
+        self._e_hat, self._e_hat_dot, self._S_hat = e_hat, e_hat_dot, S_hat
 
 
 class PositionLaw:
@@ -103,9 +113,8 @@ class PositionLaw:
             k = math.tan(self.max_tilt) / math.tan(tilt)
             phi, theta, u4 = virtual_to_attitude((u0 * k, u1 * k, uz), psi, self.m)
         u4 = min(u4, self.thrust_max)
-        u_lim = attitude_to_virtual(phi, theta, psi, u4, self.m)
-        return PositionOutput(u_lim, np.array((u0, u1, u2)), phi, theta, u4, np.array((e0, e1, e2)),
-                              np.array((ed0, ed1, ed2)), np.array((S0, S1, S2)))
+        return PositionOutput(eq3(phi, theta, psi, u4, self.m), (u0, u1, u2), phi, theta, u4, (e0, e1, e2),
+                              (ed0, ed1, ed2), (S0, S1, S2))
 
 
 def _eq41(pos_hat, vel_hat, p_d, v_d, a_d, d_hat, lam, K, c, g, e_max=math.inf):
