@@ -172,3 +172,10 @@ def test_the_saturated_surface_closes_a_large_error_at_lambda_times_max_error():
         speeds.append(v)
     assert max(speeds) <= lam * e_max * 1.01 and abs(p) < 1e-3
     assert abs(np.median([s for s in speeds[5000:8000]]) - lam * e_max) < 0.01     # the cruise on S = 0
+
+
+def test_the_command_filter_keeps_few_discretisations_when_every_step_differs():
+    f = CommandFilter([5.0, 5.0, 5.0])
+    for k in range(500):
+        f.update(0.01 + 1e-6 * k, np.array([0.1, 0.0, 0.0]))     # a jittery link: no two steps alike
+    assert len(f._cache) <= 64

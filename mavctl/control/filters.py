@@ -48,6 +48,8 @@ class CommandFilter:
         key = (round(dt, 9), w.tobytes())      # steps of one rate compare equal
         phi = self._cache.get(key)
         if phi is None:
+            if len(self._cache) >= 64:         # steps of a jittery link are all different: keep it small
+                self._cache.clear()
             mats = []
             for wi in w:
                 a = np.array([[0.0, 1.0, 0.0], [-wi * wi, -2.0 * self.zeta * wi, wi * wi], [0.0, 0.0, 0.0]])
