@@ -241,7 +241,8 @@ class OuterLoop:
                     (c0, g0), (c1, g1), (c2, g2) = axes
                     a_known = [-c0 * vp[0] + u_held[0] - g0, -c1 * vp[1] + u_held[1] - g1,
                                -c2 * vp[2] + u_held[2] - g2]                             # eq. 6 without d
-                    d_for_obs = self.d_lpf.update_floats(h, self.dob.update_floats(h, vel_f, a_known))   # eq. 8
+                    # eq. 8 (or its ramp-model departure)
+                    d_for_obs = self.d_lpf.update_floats(h, self.dob.update_floats(h, vel_f, a_known))
                 self._state = self.obs._update_floats(h, u_held, d_for_obs, vel_f)   # eq. 18
             self.t = t
         d_hat = self.d_lpf.y_floats() if use_dob else [0.0, 0.0, 0.0]
