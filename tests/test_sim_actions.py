@@ -235,6 +235,15 @@ def test_arm_checks_say_why(params):
 
 
 # ---------------------------------------------------------------- manual modes
+def armed_on_sticks(params, main_mode: int, **over):
+    """A vehicle with centred sticks, in PX4 main mode main_mode (1 Manual,
+    2 Altitude, 3 Position) and armed."""
+    v = make(params, **over)
+    v.offer_sticks(decode_manual_control(0, 0, 500, 0))
+    assert v.command(176, [1, main_mode, 0]) == ACCEPTED and v.command(400, [1]) == ACCEPTED
+    return v
+
+
 def sticks_every(v, x=0, y=0, z=500, r=0, period_s=0.05):
     st = decode_manual_control(x, y, z, r)
     every = int(period_s * 1e6 / v.h_us)
@@ -245,9 +254,7 @@ def test_position_mode_on_sticks(params):
     """Position: throttle up climbs, centred holds the altitude; pitch forward
     at half stick flies at half MPC_VEL_MANUAL north (yaw 0); centred it
     brakes and holds; yaw stick turns at MPC_MAN_Y_MAX x stick."""
-    v = make(params, MPC_VEL_MANUAL=4.0)
-    v.offer_sticks(decode_manual_control(0, 0, 500, 0))
-    assert v.command(176, [1, 3, 0]) == ACCEPTED and v.command(400, [1]) == ACCEPTED
+    v = armed_on_sticks(params, 3, MPC_VEL_MANUAL=4.0)
     run(v, 3.0, each=sticks_every(v, z=1000))
     assert v.pos[2] > 3.0 and v.vel[2] > 2.5                            # full up: MPC_Z_VEL_MAX_UP 3 m/s
     run(v, 3.0, each=sticks_every(v))
@@ -273,9 +280,7 @@ def test_position_mode_on_sticks(params):
 
 
 def test_altitude_and_manual_mode_on_sticks(params):
-    v = make(params)
-    v.offer_sticks(decode_manual_control(0, 0, 500, 0))
-    assert v.command(176, [1, 2, 0]) == ACCEPTED and v.command(400, [1]) == ACCEPTED
+    v = armed_on_sticks(params, 2)
     run(v, 2.0, each=sticks_every(v, z=800))
     run(v, 2.0, each=sticks_every(v))
     z0 = v.pos[2]
@@ -295,19 +300,13 @@ def test_altitude_and_manual_mode_on_sticks(params):
 
 
 def test_manual_control_loss_failsafe(params):
-    v = make(params, COM_RC_LOSS_T=0.5, NAV_RCL_ACT=3)
-    v.offer_sticks(decode_manual_control(0, 0, 500, 0))
-    v.command(176, [1, 3, 0])
-    v.command(400, [1])
+    v = armed_on_sticks(params, 3, COM_RC_LOSS_T=0.5, NAV_RCL_ACT=3)
     run(v, 3.0, each=sticks_every(v, z=900))
     run(v, 0.45)
     assert v.mode is Mode.POSCTL
     run(v, 0.1)
     assert v.mode is Mode.AUTO_LAND and v.failsafe == "manual control lost" and said(v, "manual control lost")
-    v = make(params, COM_RC_LOSS_T=0.5)                                  # NAV_RCL_ACT 2: Return
-    v.offer_sticks(decode_manual_control(0, 0, 500, 0))
-    v.command(176, [1, 2, 0])
-    v.command(400, [1])
+    v = armed_on_sticks(params, 2, COM_RC_LOSS_T=0.5)                   # NAV_RCL_ACT 2: Return
     run(v, 3.0, each=sticks_every(v, z=900))
     run(v, 1.0)
     assert v.mode is Mode.AUTO_RTL
