@@ -68,20 +68,12 @@ class Quadrotor:
         b1, b2, b3 = self._b
         c1, c2, c3 = self._cr
         c4, c5, c6 = self._cl
-        d1, d2, d3, d4, d5, d6 = self.disturbance(t)
-        U1, U2, U3, U4 = U
-        sf, cf = math.sin(s[0]), math.cos(s[0])
-        st, ct = math.sin(s[2]), math.cos(s[2])
-        sp, cp = math.sin(s[4]), math.cos(s[4])
-        a = U4 / self._m
-        return [
-            s[1], U1 * b1 - c1 * s[1] + d1,                                   # eq. 1, phi
-            s[3], U2 * b2 - c2 * s[3] + d2,                                   # eq. 1, theta
-            s[5], U3 * b3 - c3 * s[5] + d3,                                   # eq. 1, psi
-            s[7], a * (cf * st * cp + sf * sp) - c4 * s[7] + d4,              # eq. 1, x
-            s[9], a * (cf * st * sp - sf * cp) - c5 * s[9] + d5,              # eq. 1, y
-            s[11], a * (cf * ct) - self._g - c6 * s[11] + d6,                 # eq. 1, z
-        ]
+        U1, U2, U3, U4 = (float(u) for u in U)
+        s = [float(v) for v in s]
+        af, at, ap, ax, ay, az = eq1_accel(s[0], s[1], s[2], s[3], s[4], s[5], s[7], s[9], s[11],
+                                           U1 * b1, U2 * b2, U3 * b3, U4 / self._m,
+                                           c1, c2, c3, c4, c5, c6, self._g, _f6(self.disturbance(t)))
+        return [s[1], af, s[3], at, s[5], ap, s[7], ax, s[9], ay, s[11], az]
 
     def step(self, t: float, s, U, dt: float) -> list:
         """One classic RK4 step of eq. 1 with U held (rk4_step).  The disturbance at the end of a step is
@@ -117,11 +109,23 @@ def _f6(d) -> tuple:
 
 
 @jit.kernel
+def eq1_accel(F, W, T, V, P, R, X, Y, Z, A1, A2, A3, a, c1, c2, c3, c4, c5, c6, g, d):
+    """The second derivatives of eq. 1 (phi'', theta'', psi'', x'', y'', z'')
+    at angles F, T, P, rates W, V, R and velocity X, Y, Z, with the attitude
+    inputs A1..A3 = U1..U3 / I, the thrust acceleration a = U4 / m, the drag
+    gains c1..c6 and the disturbance d (6 floats)."""
+    sf, cf, st, ct, sp, cp = math.sin(F), math.cos(F), math.sin(T), math.cos(T), math.sin(P), math.cos(P)
+    return (A1 - c1 * W + d[0], A2 - c2 * V + d[1], A3 - c3 * R + d[2],      # eq. 1, phi, theta, psi
+            a * (cf * st * cp + sf * sp) - c4 * X + d[3],                    # eq. 1, x
+            a * (cf * st * sp - sf * cp) - c5 * Y + d[4],                    # eq. 1, y
+            a * (cf * ct) - g - c6 * Z + d[5])                               # eq. 1, z
+
+
+@jit.kernel
 def rk4_step(s, U1, U2, U3, U4, dt, b, cr, cl, m, g, d1, dm, d4):
     """One classic RK4 step of eq. 1 with U held, written out stage by stage
-    with the derivative inlined (the same arithmetic, operation for
-    operation, as a generic RK4 over Quadrotor.derivative(), which the tests
-    check, at about a sixth of the cost).  s: the 12 states; b, cr, cl: the
+    on eq1_accel (the same arithmetic, operation for operation, as a generic
+    RK4 over Quadrotor.derivative(), which the tests check).  s: the 12 states; b, cr, cl: the
     input gains 1/I, the rotational and the linear drag over inertia/mass;
     d1, dm, d4: the disturbance at t, t + dt/2 and t + dt.  Returns the 12
     states at t + dt.  Plain floats and tuples (s: a tuple or an array)."""
@@ -132,40 +136,20 @@ def rk4_step(s, U1, U2, U3, U4, dt, b, cr, cl, m, g, d1, dm, d4):
     A1, A2, A3 = U1 * b1, U2 * b2, U3 * b3             # eq. 1, attitude channels
     h2, h6 = dt / 2, dt / 6
     F1, W1, T1, V1, P1, R1, x, X1, y, Y1, z, Z1 = s
-    # stage 1 (eq. 1; _acc's arithmetic)
-    sf, cf, st, ct, sp, cp = (
-        math.sin(F1), math.cos(F1), math.sin(T1), math.cos(T1), math.sin(P1), math.cos(P1))
-    ax1 = a * (cf * st * cp + sf * sp) - c4 * X1 + d1[3]
-    ay1 = a * (cf * st * sp - sf * cp) - c5 * Y1 + d1[4]
-    az1 = a * (cf * ct) - g - c6 * Z1 + d1[5]
-    af1, at1, ap1 = A1 - c1 * W1 + d1[0], A2 - c2 * V1 + d1[1], A3 - c3 * R1 + d1[2]
-    # stage 2
+    af1, at1, ap1, ax1, ay1, az1 = eq1_accel(F1, W1, T1, V1, P1, R1, X1, Y1, Z1, A1, A2, A3, a,
+                                             c1, c2, c3, c4, c5, c6, g, d1)
     F2, W2, T2, V2, P2, R2 = F1 + h2 * W1, W1 + h2 * af1, T1 + h2 * V1, V1 + h2 * at1, P1 + h2 * R1, R1 + h2 * ap1
     X2, Y2, Z2 = X1 + h2 * ax1, Y1 + h2 * ay1, Z1 + h2 * az1
-    sf, cf, st, ct, sp, cp = (
-        math.sin(F2), math.cos(F2), math.sin(T2), math.cos(T2), math.sin(P2), math.cos(P2))
-    ax2 = a * (cf * st * cp + sf * sp) - c4 * X2 + dm[3]
-    ay2 = a * (cf * st * sp - sf * cp) - c5 * Y2 + dm[4]
-    az2 = a * (cf * ct) - g - c6 * Z2 + dm[5]
-    af2, at2, ap2 = A1 - c1 * W2 + dm[0], A2 - c2 * V2 + dm[1], A3 - c3 * R2 + dm[2]
-    # stage 3
+    af2, at2, ap2, ax2, ay2, az2 = eq1_accel(F2, W2, T2, V2, P2, R2, X2, Y2, Z2, A1, A2, A3, a,
+                                             c1, c2, c3, c4, c5, c6, g, dm)
     F3, W3, T3, V3, P3, R3 = F1 + h2 * W2, W1 + h2 * af2, T1 + h2 * V2, V1 + h2 * at2, P1 + h2 * R2, R1 + h2 * ap2
     X3, Y3, Z3 = X1 + h2 * ax2, Y1 + h2 * ay2, Z1 + h2 * az2
-    sf, cf, st, ct, sp, cp = (
-        math.sin(F3), math.cos(F3), math.sin(T3), math.cos(T3), math.sin(P3), math.cos(P3))
-    ax3 = a * (cf * st * cp + sf * sp) - c4 * X3 + dm[3]
-    ay3 = a * (cf * st * sp - sf * cp) - c5 * Y3 + dm[4]
-    az3 = a * (cf * ct) - g - c6 * Z3 + dm[5]
-    af3, at3, ap3 = A1 - c1 * W3 + dm[0], A2 - c2 * V3 + dm[1], A3 - c3 * R3 + dm[2]
-    # stage 4
+    af3, at3, ap3, ax3, ay3, az3 = eq1_accel(F3, W3, T3, V3, P3, R3, X3, Y3, Z3, A1, A2, A3, a,
+                                             c1, c2, c3, c4, c5, c6, g, dm)
     F4, W4, T4, V4, P4, R4 = F1 + dt * W3, W1 + dt * af3, T1 + dt * V3, V1 + dt * at3, P1 + dt * R3, R1 + dt * ap3
     X4, Y4, Z4 = X1 + dt * ax3, Y1 + dt * ay3, Z1 + dt * az3
-    sf, cf, st, ct, sp, cp = (
-        math.sin(F4), math.cos(F4), math.sin(T4), math.cos(T4), math.sin(P4), math.cos(P4))
-    ax4 = a * (cf * st * cp + sf * sp) - c4 * X4 + d4[3]
-    ay4 = a * (cf * st * sp - sf * cp) - c5 * Y4 + d4[4]
-    az4 = a * (cf * ct) - g - c6 * Z4 + d4[5]
-    af4, at4, ap4 = A1 - c1 * W4 + d4[0], A2 - c2 * V4 + d4[1], A3 - c3 * R4 + d4[2]
+    af4, at4, ap4, ax4, ay4, az4 = eq1_accel(F4, W4, T4, V4, P4, R4, X4, Y4, Z4, A1, A2, A3, a,
+                                             c1, c2, c3, c4, c5, c6, g, d4)
     return (F1 + h6 * (W1 + 2 * W2 + 2 * W3 + W4), W1 + h6 * (af1 + 2 * af2 + 2 * af3 + af4),
             T1 + h6 * (V1 + 2 * V2 + 2 * V3 + V4), V1 + h6 * (at1 + 2 * at2 + 2 * at3 + at4),
             P1 + h6 * (R1 + 2 * R2 + 2 * R3 + R4), R1 + h6 * (ap1 + 2 * ap2 + 2 * ap3 + ap4),
