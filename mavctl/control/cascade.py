@@ -21,9 +21,9 @@ from .attitude import AttitudeGains, AttitudeLaw, AttitudeOutput, Surface
 from .filters import BandwidthSchedule, CommandFilter, LowPass
 from .mixer import Mixer
 from .observers import DelayObserver, DelayObserverState, DisturbanceObserver, make_position_dob
-from .position import PositionGains, PositionLaw, PositionOutput, attitude_to_virtual, eq3
+from .position import PositionGains, PositionLaw, PositionOutput, eq3
 from .reference import RefPoint
-from .util import ArrayField, Lazy, check_dt, wrap_pi
+from .util import ArrayField, Lazy, check_dt, floats3, wrap_pi
 from .vehicle import VehicleParams
 
 
@@ -115,10 +115,6 @@ def predict(pos, vel, accel, lead_s: float):
     return pos + vel * lead_s + 0.5 * accel * lead_s ** 2, vel + accel * lead_s
 
 
-def _floats(v) -> list:
-    """A 3-vector's entries as Python floats (exactly)."""
-    return v.tolist() if type(v) is np.ndarray else [float(x) for x in v]
-
 
 def _axes3(*arrays) -> tuple:
     """Per-axis float tuples of 3-vectors (or scalars)."""
@@ -208,7 +204,7 @@ class OuterLoop:
 
     # the velocity of the last update, kept as Python floats
     v_prev = property(lambda self: np.array(self._v_prev),
-                      lambda self, v: setattr(self, "_v_prev", _floats(np.asarray(v, dtype=float))))
+                      lambda self, v: setattr(self, "_v_prev", floats3(np.asarray(v, dtype=float))))
 
     def update(self, t: float, ref: RefPoint, attitude, velocity=None, lead_s: float = 0.0) -> OuterOutput:
         """attitude: measured phi, theta, psi (rad) and velocity: current
@@ -220,8 +216,8 @@ class OuterLoop:
         # each axis on Python floats: numpy's per-call overhead is most of the cost of 3-vectors
         gap = t - self.t
         use_dob = self.kind.disturbance_observers and velocity is not None
-        att = _floats(attitude)
-        vel_f = None if velocity is None else _floats(velocity)
+        att = floats3(attitude)
+        vel_f = None if velocity is None else floats3(velocity)
         axes = self._axes()
         if gap > 1e-9:
             # eq. 3 over the interval: the thrust in force then (sent lead_s
@@ -255,7 +251,7 @@ class OuterLoop:
             # link latency: the state when this setpoint takes effect, with the
             # thrusts already sent but not yet applied
             th = self.history.mean_after(t - lead_s)
-            a3, vh = eq3(*att, th, self.m), _floats(vel_hat)
+            a3, vh = eq3(*att, th, self.m), floats3(vel_hat)
             a = np.array([a3[i] - g - c * vh[i] + d_hat[i] for i, (c, g) in enumerate(axes)])   # eq. 6
             pos_hat, vel_hat = predict(pos_hat, vel_hat, a, lead_s)
         out = self.law.update(pos_hat, vel_hat, ref.pos, ref.vel, ref.acc, d_hat, att[2])
@@ -317,28 +313,28 @@ class InnerLoop:
 
     # the torques committed and the rates of the last update, kept as Python floats
     u_prev = property(lambda self: np.array(self._u_prev),
-                      lambda self, v: setattr(self, "_u_prev", _floats(np.asarray(v, dtype=float))))
+                      lambda self, v: setattr(self, "_u_prev", floats3(np.asarray(v, dtype=float))))
     rates_prev = property(lambda self: np.array(self._rates_prev),
-                          lambda self, v: setattr(self, "_rates_prev", _floats(np.asarray(v, dtype=float))))
+                          lambda self, v: setattr(self, "_rates_prev", floats3(np.asarray(v, dtype=float))))
 
     def reset(self, t: float, angles, rates=None) -> None:
         rates = np.zeros(3) if rates is None else np.asarray(rates, dtype=float)
         self.t = float(t)
         self.filter.reset(angles)
         if self.schedule is not None:
-            a = _floats(np.asarray(angles, dtype=float))
+            a = floats3(np.asarray(angles, dtype=float))
             self.filter.set_roll_pitch_omega(self.schedule.reset(a[0], a[1]))
         self.dob.reset(rates)
         self.u_prev = np.zeros(3)
         self.rates_prev = rates
-        self._ref = (_floats(np.asarray(angles, dtype=float)), [0.0] * 3, [0.0] * 3)
+        self._ref = (floats3(np.asarray(angles, dtype=float)), [0.0] * 3, [0.0] * 3)
 
     def update(self, t: float, angles, rates, attitude_sp) -> InnerOutput:
         if self.t is None:
             raise RuntimeError("InnerLoop.update before reset")
         # each axis on Python floats (numpy's per-call overhead is most of a 3-vector's cost)
         dt = min(t - self.t, self.cfg.max_dt_s)
-        rates = _floats(rates)
+        rates = floats3(rates)
         dobs = self.kind.disturbance_observers
         if dt > 1e-9:
             if dobs:
@@ -361,7 +357,7 @@ class InnerLoop:
             self.t = t
         d_hat = DisturbanceObserver.d_hat.floats(self.dob) if dobs else [0.0, 0.0, 0.0]
         r, rd, rdd = self._ref
-        f = self.law.update_floats(_floats(angles), rates, r, rd, rdd, d_hat)    # eq. 26-31
+        f = self.law.update_floats(floats3(angles), rates, r, rd, rdd, d_hat)    # eq. 26-31
         out = AttitudeOutput(*f)
         self._u_prev = list(f[0])                                 # commit(): the law's output within the box
         self._rates_prev = rates

@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numpy as np
+from .util import floats3
 
 
 @dataclass(frozen=True)
@@ -55,8 +55,8 @@ class Guard:
         delay observer's y(t - s) - x_hat(t - s) (m)."""
         # on Python floats: it runs every control step, and numpy's per-call
         # cost on 3-vectors was most of it
-        inn = None if innovation is None else _floats(innovation)
-        err = None if err_est is None else _floats(err_est)
+        inn = None if innovation is None else floats3(innovation)
+        err = None if err_est is None else floats3(err_est)
         tilt = float(tilt_rad)
         if not (math.isfinite(tilt) and (inn is None or all(map(math.isfinite, inn)))
                 and (err is None or all(map(math.isfinite, err)))):
@@ -80,9 +80,6 @@ class Guard:
                                f"{'xyz'[k]} {v:.2f} m > {self.max_error:g} m")
         return None
 
-
-def _floats(v) -> list:
-    return v.tolist() if type(v) is np.ndarray else [float(x) for x in v]
 
 
 def _abs_argmax(v: list) -> tuple[int, float]:

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .util import LazyVector, check_dt
+from .util import LazyVector, check_dt, floats3
 
 
 class DisturbanceObserver:
@@ -69,7 +69,7 @@ class DisturbanceObserver:
                 self.d_hat = self._Z + self.L * np.asarray(x2, dtype=float)
                 return self.d_hat
             self._Z = self._Z.tolist()
-        self.d_hat = np.array(self._update_floats(dt, _floats(x2), _floats(a_known_prev)))
+        self.d_hat = np.array(self._update_floats(dt, floats3(x2), floats3(a_known_prev)))
         return self.d_hat
 
     def _update_floats(self, dt: float, x2, a_known_prev) -> list:
@@ -146,7 +146,7 @@ class RampDisturbanceObserver:
         """Advance over dt with the modelled acceleration that held over it;
         returns d_hat (arrays of one vehicle or of a batch)."""
         if type(self._v) is list:
-            return np.array(self.update_floats(dt, _floats(x2), _floats(a_known_prev)))
+            return np.array(self.update_floats(dt, floats3(x2), floats3(a_known_prev)))
         check_dt(dt)
         l1, l2, l3 = self._gains()
         e = np.asarray(x2, dtype=float) - self._v
@@ -178,10 +178,6 @@ def make_position_dob(L, omega):
     where omega > 0 (a departure; RampDisturbanceObserver)."""
     return RampDisturbanceObserver(omega) if np.any(np.asarray(omega) > 0.0) else DisturbanceObserver(L)
 
-
-def _floats(v) -> list:
-    """A 3-vector's entries as Python floats (exactly)."""
-    return v.tolist() if type(v) is np.ndarray else [float(x) for x in v]
 
 
 def delay_margin_s(k1: float, k2: float, kv: float = 0.0) -> float:
@@ -300,13 +296,13 @@ class DelayObserver:
         self.innovation = np.zeros(3)
 
     pos = property(lambda self: np.array(self._pos),
-                   lambda self, v: setattr(self, "_pos", _floats(np.asarray(v, dtype=float))),
+                   lambda self, v: setattr(self, "_pos", floats3(np.asarray(v, dtype=float))),
                    doc="x_hat_{2j-1}, m")
     vel = property(lambda self: np.array(self._vel),
-                   lambda self, v: setattr(self, "_vel", _floats(np.asarray(v, dtype=float))),
+                   lambda self, v: setattr(self, "_vel", floats3(np.asarray(v, dtype=float))),
                    doc="x_hat_{2j}, m/s")
     bias = property(lambda self: np.array(self._bias),
-                    lambda self, v: setattr(self, "_bias", _floats(np.asarray(v, dtype=float))),
+                    lambda self, v: setattr(self, "_bias", floats3(np.asarray(v, dtype=float))),
                     doc="estimate of the measured velocity's bias, m/s")
 
     def _axes(self):
@@ -392,7 +388,7 @@ class DelayObserver:
         if t_sample < self.t - self.history_s or t_sample > self.t + 1e-6:
             self.rejected_old += 1
             return False
-        self._y = (float(t_sample), _floats(np.asarray(pos, dtype=float)))
+        self._y = (float(t_sample), floats3(np.asarray(pos, dtype=float)))
         return True
 
     def update(self, dt: float, u_prev, d_hat, v_meas=None) -> DelayObserverState:
@@ -401,8 +397,8 @@ class DelayObserver:
         estimate d_hat (zeros when there is no disturbance observer) and the
         measured current velocity (None: not used)."""
         check_dt(dt)
-        return self._update_floats(dt, _floats(u_prev), _floats(d_hat),
-                                   None if v_meas is None else _floats(v_meas))
+        return self._update_floats(dt, floats3(u_prev), floats3(d_hat),
+                                   None if v_meas is None else floats3(v_meas))
 
     def _update_floats(self, dt: float, u_prev, d_hat, v_meas) -> DelayObserverState:
         """update() on 3 floats each (dt already checked); each axis on floats."""

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .util import ArrayField, Lazy
+from .util import ArrayField, Lazy, floats3
 
 
 @dataclass(frozen=True)
@@ -100,8 +100,8 @@ class PositionLaw:
     def update(self, pos_hat, vel_hat, p_d, v_d, a_d, d_hat, psi: float) -> PositionOutput:
         # each axis on floats: numpy's per-call overhead is most of the cost of 3-vectors
         x, y, z = self._axes()
-        p, v, pd, vd, ad, dh = _floats(pos_hat), _floats(vel_hat), _floats(p_d), _floats(v_d), _floats(a_d), \
-            _floats(d_hat)
+        p, v, pd, vd, ad, dh = floats3(pos_hat), floats3(vel_hat), floats3(p_d), floats3(v_d), floats3(a_d), \
+            floats3(d_hat)
         e0, ed0, S0, u0 = _eq41(p[0], v[0], pd[0], vd[0], ad[0], dh[0], *x)
         e1, ed1, S1, u1 = _eq41(p[1], v[1], pd[1], vd[1], ad[1], dh[1], *y)
         e2, ed2, S2, u2 = _eq41(p[2], v[2], pd[2], vd[2], ad[2], dh[2], *z)
@@ -137,6 +137,3 @@ def _eq41(pos_hat, vel_hat, p_d, v_d, a_d, d_hat, lam, K, c, g, e_max=math.inf):
     return e, e_dot, S, u
 
 
-def _floats(v) -> list:
-    """A 3-vector's entries as Python floats (exactly)."""
-    return v.tolist() if type(v) is np.ndarray else [float(x) for x in v]
