@@ -15,7 +15,7 @@ import math
 import numpy as np
 
 from .control.cascade import Cascade, make_outer
-from .control.observers import make_position_dob
+from .control.observers import RampDisturbanceObserver, make_position_dob
 from .control.reference import RefPoint
 from .mavlink import codec
 from .mavlink.errors import ControllerFault
@@ -122,8 +122,10 @@ class ControlStep:
             if type(dob) is not type(o.dob):          # eq. 8 <-> the ramp observer: start from the estimate
                 dob.reset(o.v_prev, o.dob.d_hat)
                 o.dob = dob
-            o.dob.L = np.asarray(cfg.pos_dob_L, dtype=float)
-            o.dob.omega = np.asarray(cfg.pos_dob_omega, dtype=float)
+            elif isinstance(dob, RampDisturbanceObserver):   # the same observer: its new gain, its state kept
+                o.dob.omega = dob.omega
+            else:
+                o.dob.L = dob.L
             o.d_lpf.w = float(cfg.pos_dob_lpf)
         obs = o.obs
         obs.k1, obs.k2 = np.asarray(cfg.delay_k1, dtype=float), np.asarray(cfg.delay_k2, dtype=float)
