@@ -719,6 +719,7 @@ def fly_batch(params_list, seeds, controller: str = "c4", trajectory: str | Refe
     ramp_w = _axes([c.pos_dob_omega for c in cfgs])
     ramp = ramp_w[0] > 0.0                        # the vehicles with the ramp observer instead of eq. 8
     rdob = RampDisturbanceObserver(ramp_w) if np.any(ramp) else None
+    all_ramp = bool(np.all(ramp))                 # then eq. 8 is not stepped at all
     lpf_w = _col([c.pos_dob_lpf for c in cfgs])
     obs = BatchDelayObserver(_axes([c.delay_k1 for c in cfgs]), _axes([c.delay_k2 for c in cfgs]), c_lin, gvec,
                              _col([c.delay_history_s for c in cfgs]), _axes([c.delay_kv for c in cfgs]),
@@ -808,9 +809,12 @@ def fly_batch(params_list, seeds, controller: str = "c4", trajectory: str | Refe
                 for _ in range(n):
                     if dobs:
                         a_known = -c_lin * v_prev + u_held - gvec                  # eq. 6 without d
-                        d8 = pdob.update(gap / n, vel, a_known)                    # eq. 8
-                        if rdob is not None:
-                            d8 = np.where(ramp, rdob.update(gap / n, vel, a_known), d8)
+                        if rdob is None:
+                            d8 = pdob.update(gap / n, vel, a_known)                # eq. 8
+                        elif all_ramp:                                             # its departure
+                            d8 = rdob.update(gap / n, vel, a_known)
+                        else:
+                            d8 = np.where(ramp, rdob.update(gap / n, vel, a_known), pdob.update(gap / n, vel, a_known))
                         lpf_y = np.where(lpf_w > 0.0, lpf_y + (1.0 - np.exp(-lpf_w * (gap / n))) * (d8 - lpf_y),
                                          d8)
                     obs.update(gap / n, u_held, lpf_y if dobs else zeros3, vel)   # eq. 18
