@@ -25,10 +25,12 @@ class OverMavlinkError(RuntimeError):
 
 def fly_one(params_path: str, controller: str, trajectory: str, duration: float, seed: int, out: Path,
             setpoint: SetpointKind = SetpointKind.TORQUE, rate_hz: float = 100.0, settle: float | None = None,
-            delay_observer: bool = True):
-    """One lockstep flight against a fresh simulator; returns (Flight, FlightResult)."""
+            delay_observer: bool = True, sim_args=()):
+    """One lockstep flight against a fresh simulator (started with sim_args
+    besides); returns (Flight, FlightResult)."""
     out.mkdir(parents=True, exist_ok=True)
-    with simulator.start(params_path, seed=seed, lockstep=True, log_path=out / "sim_bridge.log") as sim:
+    with simulator.start(params_path, seed=seed, lockstep=True, extra=sim_args,
+                         log_path=out / "sim_bridge.log") as sim:
         cfg = FlightConfig(connect=sim.connect, params_path=params_path, trajectory=trajectory,
                            controller=controller, duration_s=duration, rate_hz=rate_hz, setpoint=setpoint,
                            delay_observer=delay_observer, out=str(out), seed=seed, settle_s=settle, report=False,

@@ -133,7 +133,7 @@ def position_target(msg, v):
 
 class Bridge:
     def __init__(self, params, links: list, clock: Clock, seed: int = 1,
-                 table: ParamTable | None = None, duration_s: float | None = None):
+                 table: ParamTable | None = None, duration_s: float | None = None, lookahead: bool = True):
         self.table = table or ParamTable()
         self.v = Vehicle(params, self.table, seed)
         self.seed = seed
@@ -143,6 +143,9 @@ class Bridge:
         self.stop = False
         self.duration_us = None if duration_s is None else int(round(duration_s * 1e6))
         self.ticks = 0
+        self.lookahead = lookahead
+        self._ahead = None                   # (t_us, t_s, attitudes_out of each link) while running ahead
+        self.steps_ahead = 0                 # physics steps run ahead of their tick
         self._next_due = 0
         self._warned: dict[str, int] = {}
         self._mission_link = None            # the link of the mission transfer under way
@@ -203,6 +206,44 @@ class Bridge:
     def flush(self) -> None:
         for link in self.links:
             link.flush()
+
+    def _look_ahead(self) -> None:
+        """Lockstep with latency: run the next tick's steps before it comes.
+        What arrives now takes effect no sooner than Link.lookahead_s later,
+        so the steps that end before then, up to the next ATTITUDE of any
+        link, are steps the next tick would run whatever it carries.  They
+        run while the client computes (without this the two sides take
+        turns, each waiting for the other), and what they send is held
+        until the tick comes (Link.holding).  What arrives meanwhile goes
+        into its delay line at the time it arrived (handle: _ahead), so a
+        flight is the one without look-ahead, bit for bit
+        (tests/test_lookahead.py).  Judged on arrival against the state
+        run ahead, by at most one quantum: a setpoint without thrust (it
+        keeps the thrust in force) and the rate limit of the STATUSTEXT
+        that announces bad input.  Conservative parallel simulation with
+        the link's latency as the look-ahead."""
+        v, clock, links = self.v, self.clock, self.links
+        if not (self.lookahead and clock.lockstep and not clock.realtime() and self.ticks and self._ahead is None
+                and not self.stop and len(self._delayed) == len(links)):
+            return
+        end = v.t_us + int(min(lk.lookahead_s() for lk in links) * 1e6)
+        if self.duration_us is not None:
+            end = min(end, self.duration_us)             # the last step is the tick's: it ends the run
+        attitudes = [lk.attitudes_out for lk in links]
+        self._ahead = (v.t_us, v.t, attitudes)
+        for lk in links:
+            lk.holding = True
+        n0, delayed = sum(attitudes), self._delayed
+        while v.t_us + v.h_us < end and sum(lk.attitudes_out for lk in links) == n0 \
+                and delayed is self._delayed and not self.stop:      # (a new latency: stop here)
+            self._step(delayed)
+            self.steps_ahead += 1
+
+    def _end_ahead(self) -> None:
+        """The tick came (or the clock fell back to real time): what was held goes out."""
+        self._ahead = None
+        for lk in self.links:
+            lk.unhold()
 
     def _deliver(self, links) -> None:
         """Links with latency: what they carry arrives when its time comes."""
@@ -303,15 +344,19 @@ class Bridge:
         target = for_me(getattr(msg, "target_system", 0), getattr(msg, "target_component", 0))
         tick = self.clock.lockstep and kind in TICKS and target
         ok = self._judge(link, msg, kind) if target else True
+        ahead = self._ahead
         if not ok and kind in TICKS:
             pass                          # a bad setpoint is dropped (still a tick)
         elif link.delayed:
-            link.hold(kind in TICKS, self.v.t, msg)       # (Link.aux_in)
+            # (Link.aux_in) at the time it arrived, whether or not the vehicle ran ahead since
+            link.hold(kind in TICKS, self.v.t if ahead is None else ahead[1], msg)
         else:
             self.dispatch(link, msg)
         if tick:
             self.ticks += 1
             self.clock.tick(wall)
+            if ahead is not None:
+                self._end_ahead()
             if link.delayed:
                 # with latency a tick runs until the next ATTITUDE comes out of
                 # the delay line (not to the ATTITUDE grid), so that the client
@@ -319,8 +364,10 @@ class Bridge:
                 # one datagram per tick (what the steps release is sent together at
                 # the end): the client reads up to the ATTITUDE either way
                 v = self.v
-                n0 = link.attitudes_out
-                limit = v.t_us + 1_000_000
+                if ahead is None:
+                    n0, limit = link.attitudes_out, v.t_us + 1_000_000
+                else:                     # the steps run ahead were this tick's first
+                    n0, limit = ahead[2][self.links.index(link)], ahead[0] + 1_000_000
                 while link.attitudes_out == n0 and v.t_us < limit and not self.stop:
                     self._step_one()
                 self.flush()
@@ -608,6 +655,8 @@ class Bridge:
                 if clock.check_timeout(wall, v.t_us):
                     log.warning("lockstep: no tick for %.2f s, running in real time", clock.timeout_s)
                 if clock.realtime():
+                    if self._ahead is not None:
+                        self._end_ahead()
                     target = clock.target_us(wall, v.t_us)
                     self.run_until(target - target % v.h_us)
                     timeout = max(0.0, min(0.002, clock.wall_until(v.t_us + v.h_us) - time.monotonic()))
@@ -616,6 +665,7 @@ class Bridge:
                 if self.stop:
                     break
                 self._mission_poll()
+                self._look_ahead()
                 # a blocking wait (lockstep too: a spinning vehicle takes the
                 # client's CPU on a machine with few cores)
                 for key, _ in sel.select(timeout):
@@ -652,5 +702,5 @@ class Bridge:
         signing = ("signing: ignored " + ", ".join(f"{k} {n}" for k, n in self.sig_rejects.items())
                    if self.signing else "signing off")
         return (f"sim-bridge: stopped at t = {v.t:.3f} s simulated after {wall:.1f} s wall ({clk}, "
-                f"{self.ticks} ticks); {n_in} messages in, {n_out} out; "
+                f"{self.ticks} ticks, {self.steps_ahead} steps run ahead); {n_in} messages in, {n_out} out; "
                 f"{'armed' if v.armed else 'disarmed'}, {v.mode.label}; {signing}; bad input: {bad}")

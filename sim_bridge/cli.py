@@ -129,6 +129,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="advance one ATTITUDE interval per setpoint received (docs/link.md)")
     ap.add_argument("--lockstep-timeout", type=_positive_upto(3600.0, "s"), default=0.5, metavar="S",
                     help="lockstep: run in real time after S wall seconds without a setpoint (default 0.5)")
+    ap.add_argument("--no-lookahead", dest="lookahead", action="store_false",
+                    help="lockstep with latency: wait for each setpoint before stepping (the same flight, "
+                         "slower; docs/link.md)")
     ap.add_argument("--speed", type=_positive_upto(1000.0), default=1.0, metavar="N", help="real time x N (default 1)")
     ap.add_argument("--duration", type=_positive_upto(86400.0, "s"), default=None, metavar="S",
                     help="stop after S seconds of simulated time, at most 24 h (default: run until stopped)")
@@ -216,7 +219,8 @@ def main(argv=None) -> int:
         print(f"sim-bridge: error: {e}", file=sys.stderr)
         return 1
     try:
-        bridge = Bridge(params, links, clock, seed=args.seed, table=table, duration_s=args.duration)
+        bridge = Bridge(params, links, clock, seed=args.seed, table=table, duration_s=args.duration,
+                        lookahead=args.lookahead)
     except ValueError as e:
         print(f"sim-bridge: error: {e}", file=sys.stderr)
         return 2

@@ -204,6 +204,11 @@ class Link:
         self.now_s = 0.0
         self.attitudes_out = 0          # ATTITUDE messages that have left (lockstep with latency)
         self._is_att = False
+        # lockstep look-ahead (Bridge._look_ahead): what the steps run ahead of
+        # a tick emit waits here, cut into datagrams as it would have been, and
+        # goes on the wire when the tick comes (Link.unhold)
+        self.holding = False
+        self._held: list[bytes] = []
         # at most the earliest time an item of the four lines comes out (-inf: look):
         # most physics steps have nothing due, and the bridge skips them on it
         self.next_due_s = -math.inf
@@ -235,6 +240,10 @@ class Link:
     @property
     def delayed(self) -> bool:
         return self.delay_out.active
+
+    def lookahead_s(self) -> float:
+        """The least time from a message's arrival to its taking effect (both incoming lines)."""
+        return min(max(0.0, ln.latency - ln.jitter) for ln in (self.delay_in, self.aux_in))
     # file-like for pymavlink: MAVLink.send() writes the packed bytes here.
     # Messages are queued and sent several to a datagram, as PX4 does; the
     # bridge flushes at the end of every quantum and after every command.
@@ -248,7 +257,11 @@ class Link:
 
     def _emit(self, buf: bytes, is_att: bool) -> None:
         if len(self._out) + len(buf) > DATAGRAM_MAX:
-            self.flush()
+            if self.holding:
+                self._held.append(bytes(self._out))
+                self._out = bytearray()
+            else:
+                self.flush()
         self._out += buf
         self.sent += 1
         self.attitudes_out += is_att
@@ -274,13 +287,25 @@ class Link:
                 return
 
     def flush(self) -> None:
-        if not self._out:
+        """Send what is queued (while holding: keep it, the datagram is not full yet)."""
+        if not self._out or self.holding:
             return
+        self._sendto(self._out)
+        self._out = bytearray()
+
+    def unhold(self) -> None:
+        """The tick came: the full datagrams held since it are sent; what is
+        queued stays queued (the tick's steps go on filling it)."""
+        self.holding = False
+        for data in self._held:
+            self._sendto(data)
+        self._held.clear()
+
+    def _sendto(self, data) -> None:
         try:
-            self.sock.sendto(self._out, self.peer)
+            self.sock.sendto(data, self.peer)
         except OSError as e:          # nobody listening yet (ICMP refused) or no route
             log.debug("%s: send to %s failed: %s", self.name, self.peer, e)
-        self._out = bytearray()
 
     def send(self, msg) -> None:
         """A message by the link's delay lines (the answers' line while the
@@ -355,5 +380,6 @@ class Link:
         self.talked = True
 
     def close(self) -> None:
+        self.unhold()
         self.flush()
         self.sock.close()

@@ -9,6 +9,7 @@ quotes; here one seed each, with bounds that catch a regression."""
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -103,7 +104,9 @@ def test_a_lockstep_flight_over_a_link_with_latency_repeats_exactly(tmp_path):
     each way: the client's wall-clock HEARTBEAT and TIMESYNC go by the link's
     answer line (no jitter draw, no reordering of the setpoints), and a tick
     ends with its ATTITUDE (sim_bridge.link.Link.release).  Before, two runs
-    of this flight parted within 2 s, and at 50 ms one in three diverged."""
+    of this flight parted within 2 s, and at 50 ms one in three diverged.
+    The second run has the vehicle step ahead of its ticks (Bridge._look_ahead),
+    the first waits for each (--no-lookahead): the same flight."""
     import csv
     from mavctl.control_step import SetpointKind
     from mavctl.mavlink_compare import fly_one
@@ -111,8 +114,11 @@ def test_a_lockstep_flight_over_a_link_with_latency_repeats_exactly(tmp_path):
     wall = {"compute_s", "late_s"}                  # the client's own wall-clock figures
     runs = []
     for k in range(2):
-        _, res = fly_one(v, "c4", "infinity", 4.0, 1, tmp_path / f"f{k}", setpoint=SetpointKind.ATTITUDE)
+        _, res = fly_one(v, "c4", "infinity", 4.0, 1, tmp_path / f"f{k}", setpoint=SetpointKind.ATTITUDE,
+                         sim_args=() if k else ("--no-lookahead",))
         assert res.ending.ok, res.ending
+        ahead = int(re.search(r"(\d+) steps run ahead", (res.out / "sim_bridge.log").read_text()).group(1))
+        assert (ahead > 3000) if k else (ahead == 0), ahead
         rows = list(csv.reader(open(res.out / "flight.csv")))
         keep = [j for j, c in enumerate(rows[0]) if c not in wall]
         runs.append([[r[j] for j in keep] for r in rows])
