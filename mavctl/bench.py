@@ -218,7 +218,7 @@ def run(params: str = "params/sitl.toml", short: bool = False, only=NAMES, repea
     """Every benchmark in `only`, each in its own process, `repeats` times
     (the median run is kept, with the spread of the others)."""
     params = str(Path(params).resolve())
-    reps = repeats or (1 if short else {"steps": 1, "inprocess": 3, "lockstep": 1, "sweep": 1})
+    reps = repeats or (1 if short else {"steps": 1, "inprocess": 3, "lockstep": 3, "sweep": 1})
     doc: dict = {}
     for name in only:
         n = reps if isinstance(reps, int) else reps[name]

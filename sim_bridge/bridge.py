@@ -343,8 +343,12 @@ class Bridge:
             return                        # not signed with our key: as if it never came
         target = for_me(getattr(msg, "target_system", 0), getattr(msg, "target_component", 0))
         tick = self.clock.lockstep and kind in TICKS and target
-        ok = self._judge(link, msg, kind) if target else True
         ahead = self._ahead
+        if tick and ahead is not None and link.attitudes_out != ahead[2][self.links.index(link)]:
+            # run ahead to its end: the tick's output goes out first (the client waits for it)
+            self._end_ahead()
+            self.flush()
+        ok = self._judge(link, msg, kind) if target else True
         if not ok and kind in TICKS:
             pass                          # a bad setpoint is dropped (still a tick)
         elif link.delayed:
@@ -355,7 +359,7 @@ class Bridge:
         if tick:
             self.ticks += 1
             self.clock.tick(wall)
-            if ahead is not None:
+            if self._ahead is not None:
                 self._end_ahead()
             if link.delayed:
                 # with latency a tick runs until the next ATTITUDE comes out of
