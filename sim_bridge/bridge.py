@@ -144,7 +144,7 @@ class Bridge:
         self.duration_us = None if duration_s is None else int(round(duration_s * 1e6))
         self.ticks = 0
         self.lookahead = lookahead
-        self._ahead = None                   # (t_us, t_s, attitudes_out of each link) while running ahead
+        self._ahead = None                   # (t_us, t_s, {link: attitudes_out}) while running ahead
         self.steps_ahead = 0                 # physics steps run ahead of their tick
         self._next_due = 0
         self._warned: dict[str, int] = {}
@@ -217,7 +217,7 @@ class Bridge:
         until the tick comes (Link.holding).  What arrives meanwhile goes
         into its delay line at the time it arrived (handle: _ahead), so a
         flight is the one without look-ahead, bit for bit
-        (tests/test_lookahead.py).  Judged on arrival against the state
+        (tests/test_realistic.py).  Judged on arrival against the state
         run ahead, by at most one quantum: a setpoint without thrust (it
         keeps the thrust in force) and the rate limit of the STATUSTEXT
         that announces bad input.  Conservative parallel simulation with
@@ -229,11 +229,11 @@ class Bridge:
         end = v.t_us + int(min(lk.lookahead_s() for lk in links) * 1e6)
         if self.duration_us is not None:
             end = min(end, self.duration_us)             # the last step is the tick's: it ends the run
-        attitudes = [lk.attitudes_out for lk in links]
+        attitudes = {lk: lk.attitudes_out for lk in links}
         self._ahead = (v.t_us, v.t, attitudes)
         for lk in links:
             lk.holding = True
-        n0, delayed = sum(attitudes), self._delayed
+        n0, delayed = sum(attitudes.values()), self._delayed
         while v.t_us + v.h_us < end and sum(lk.attitudes_out for lk in links) == n0 \
                 and delayed is self._delayed and not self.stop:      # (a new latency: stop here)
             self._step(delayed)
@@ -344,7 +344,7 @@ class Bridge:
         target = for_me(getattr(msg, "target_system", 0), getattr(msg, "target_component", 0))
         tick = self.clock.lockstep and kind in TICKS and target
         ahead = self._ahead
-        if tick and ahead is not None and link.attitudes_out != ahead[2][self.links.index(link)]:
+        if tick and ahead is not None and link.attitudes_out != ahead[2][link]:
             # run ahead to its end: the tick's output goes out first (the client waits for it)
             self._end_ahead()
             self.flush()
@@ -371,7 +371,7 @@ class Bridge:
                 if ahead is None:
                     n0, limit = link.attitudes_out, v.t_us + 1_000_000
                 else:                     # the steps run ahead were this tick's first
-                    n0, limit = ahead[2][self.links.index(link)], ahead[0] + 1_000_000
+                    n0, limit = ahead[2][link], ahead[0] + 1_000_000
                 while link.attitudes_out == n0 and v.t_us < limit and not self.stop:
                     self._step_one()
                 self.flush()
