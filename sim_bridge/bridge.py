@@ -344,10 +344,10 @@ class Bridge:
         target = for_me(getattr(msg, "target_system", 0), getattr(msg, "target_component", 0))
         tick = self.clock.lockstep and kind in TICKS and target
         ahead = self._ahead
-        if tick and ahead is not None and link.attitudes_out != ahead[2][link]:
-            # run ahead to its end: the tick's output goes out first (the client waits for it)
-            self._end_ahead()
-            self.flush()
+        if tick and ahead is not None:
+            self._end_ahead()             # the steps run ahead were this tick's
+            if link.attitudes_out != ahead[2][link]:
+                self.flush()              # ... all of them: its output goes out first (the client waits)
         ok = self._judge(link, msg, kind) if target else True
         if not ok and kind in TICKS:
             pass                          # a bad setpoint is dropped (still a tick)
@@ -359,8 +359,6 @@ class Bridge:
         if tick:
             self.ticks += 1
             self.clock.tick(wall)
-            if self._ahead is not None:
-                self._end_ahead()
             if link.delayed:
                 # with latency a tick runs until the next ATTITUDE comes out of
                 # the delay line (not to the ATTITUDE grid), so that the client
