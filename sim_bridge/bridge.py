@@ -133,7 +133,8 @@ def position_target(msg, v):
 
 class Bridge:
     def __init__(self, params, links: list, clock: Clock, seed: int = 1,
-                 table: ParamTable | None = None, duration_s: float | None = None, lookahead: bool = True):
+                 table: ParamTable | None = None, duration_s: float | None = None, lookahead: bool = True,
+                 spin_s: float = 0.0):
         self.table = table or ParamTable()
         self.v = Vehicle(params, self.table, seed)
         self.seed = seed
@@ -146,6 +147,7 @@ class Bridge:
         self.lookahead = lookahead
         self._ahead = None                   # (t_us, t_s, {link: attitudes_out}) while running ahead
         self.steps_ahead = 0                 # physics steps run ahead of their tick
+        self.spin_s = spin_s                 # run ahead: look for the tick this long before sleeping
         self._next_due = 0
         self._warned: dict[str, int] = {}
         self._mission_link = None            # the link of the mission transfer under way
@@ -668,7 +670,15 @@ class Bridge:
                     break
                 self._mission_poll()
                 self._look_ahead()
-                # a blocking wait (lockstep too: a spinning vehicle takes the
+                if self._ahead is not None and self.spin_s > 0.0:
+                    # run ahead, the vehicle waits for the client, which computes on
+                    # the other core: look for its tick a little before sleeping, so
+                    # that neither side pays for the other's wake-up (60 s lockstep
+                    # flight: 16.5-23.7x without, 21.6-27.4x with 0.5-2 ms)
+                    t_end = time.perf_counter() + self.spin_s
+                    while not sel.select(0) and time.perf_counter() < t_end:
+                        pass
+                # then a blocking wait (a vehicle that spun on would take the
                 # client's CPU on a machine with few cores)
                 for key, _ in sel.select(timeout):
                     link = key.data

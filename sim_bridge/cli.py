@@ -93,6 +93,13 @@ def _nonneg(text: str) -> float:
     return v
 
 
+def _spin_ms(text: str) -> float:
+    v = _nonneg(text)
+    if v > 10.0:
+        raise argparse.ArgumentTypeError(f"must be at most 10 ms: {text!r}")
+    return v
+
+
 def _seed(text: str) -> int:
     try:
         v = int(text)
@@ -129,6 +136,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="advance one ATTITUDE interval per setpoint received (docs/link.md)")
     ap.add_argument("--lockstep-timeout", type=_positive_upto(3600.0, "s"), default=0.5, metavar="S",
                     help="lockstep: run in real time after S wall seconds without a setpoint (default 0.5)")
+    ap.add_argument("--lockstep-spin", type=_spin_ms, default=0.5, metavar="MS",
+                    help="lockstep: once the next tick's steps are run ahead, look for the tick for up to MS "
+                         "before sleeping (default 0.5; 0: sleep at once; docs/link.md)")
     ap.add_argument("--no-lookahead", dest="lookahead", action="store_false",
                     help="lockstep with latency: wait for each setpoint before stepping (the same flight, "
                          "slower; docs/link.md)")
@@ -220,7 +230,7 @@ def main(argv=None) -> int:
         return 1
     try:
         bridge = Bridge(params, links, clock, seed=args.seed, table=table, duration_s=args.duration,
-                        lookahead=args.lookahead)
+                        lookahead=args.lookahead, spin_s=args.lockstep_spin * 1e-3)
     except ValueError as e:
         print(f"sim-bridge: error: {e}", file=sys.stderr)
         return 2

@@ -130,6 +130,8 @@ CASES = [
     ((*SIM, "--speed", "0"), 2, "--speed"),
     ((*SIM, "--speed", "1e9"), 2, "--speed"),
     ((*SIM, "--lockstep-timeout", "nan"), 2, "--lockstep-timeout"),
+    ((*SIM, "--lockstep-spin", "11"), 2, "at most 10 ms"),
+    ((*SIM, "--lockstep-spin", "-0.5"), 2, "--lockstep-spin"),
     ((*SIM, "--gps-noise", "-1"), 2, "--gps-noise"),
     ((*SIM, "--seed", "-1"), 2, "--seed"),
     ((*SIM, "--param", "SIM_GPS_NOISE=nan"), 2, "SIM_GPS_NOISE"),
