@@ -43,5 +43,32 @@ def kernel(fn):
     return _nb.njit(cache=True, nogil=True)(fn)
 
 
+def consts(values):
+    """Constants for a kernel, indexed k[i]: a float array when kernels are
+    compiled (numba types an array at once, a tuple element by element), a
+    tuple of Python floats when they run as Python (an array's items would be
+    numpy scalars, slower than floats)."""
+    vals = tuple(float(v) for v in values)
+    if _nb is None:
+        return vals
+    import numpy as np
+    return np.array(vals)
+
+
+_warmed = set()
+
+
+def warm(key: str, fn) -> None:
+    """Run fn() once per process when kernels are compiled.  fn calls the
+    kernels of one module with the argument types a flight uses, so that
+    they are loaded (or compiled, once per machine: numba caches them on
+    disk, about 3 s for the control laws) when a law is built, not in the
+    first step of a flight that has to keep a setpoint rate."""
+    if _nb is None or key in _warmed:
+        return
+    _warmed.add(key)
+    fn()
+
+
 def status() -> str:
     return f"numba {_nb.__version__}" if _nb is not None else "off (plain Python)"

@@ -88,3 +88,85 @@ def test_the_world_kernel_flies_as_the_generic_python_step_for_3000_steps(delay)
         assert wk.contact == wg.contact and wk.t_us == wg.t_us
     assert rk == rg and len(rk) > 20
     assert wg.contact                                   # it came back down
+
+
+# ---- the control laws' kernels (one vehicle's step on floats) against their source
+def _same(a, b):
+    """Equal to 1e-12, NaN where NaN, nested tuples of floats."""
+    if isinstance(a, tuple):
+        assert isinstance(b, tuple) and len(a) == len(b)
+        for x, y in zip(a, b):
+            _same(x, y)
+    else:
+        np.testing.assert_allclose(float(a), float(b), rtol=1e-12, atol=1e-12)
+
+
+def _pairs(kernel, make_args, n=400, seed=21):
+    rng = np.random.default_rng(seed)
+    for _ in range(n):
+        k, args = make_args(rng)
+        _same(kernel(np.array(k), *args), kernel.py_func(tuple(k), *args))
+
+
+@compiled
+@pytest.mark.parametrize("code", [0, 1, 2])
+def test_compiled_attitude_law_matches_its_source(code):
+    from mavctl.control.attitude import _law3
+
+    def args(rng):
+        axes = [list(rng.uniform(0.01, 0.05, 1)) + list(rng.uniform(0.0, 1.0, 1)) + list(rng.uniform(1.0, 10.0, 3))
+                + [0.2] for _ in range(3)]
+        k = [x for a in axes for x in a] + [5 / 7, 0.01, float(rng.uniform(0.01, 1.0))]
+        # errors across the terminal surface's zones (|e| < varsigma, inside (varsigma, 1), > 1), yaw wraps
+        v = rng.uniform(-1.0, 1.0, 18) * np.repeat([rng.choice([0.005, 0.5, 2.0]), 3.0, 1.0, 1.0, 5.0, 0.5], 3)
+        v[2] = rng.uniform(-7.0, 7.0)
+        return k, tuple(float(x) for x in v)
+    rng = np.random.default_rng(30 + code)
+    for _ in range(400):
+        k, a = args(rng)
+        _same(_law3(code, np.array(k), *a), _law3.py_func(code, tuple(k), *a))
+
+
+@compiled
+def test_compiled_position_law_matches_its_source_with_its_limits():
+    from mavctl.control.position import _law
+
+    def args(rng):
+        axes = [list(rng.uniform(0.5, 3.0, 2)) + [float(rng.uniform(0.0, 0.5)), g, float(rng.choice([0.3, math.inf]))]
+                for g in (0.0, 0.0, 9.81)]
+        k = [x for a in axes for x in a] + [float(rng.uniform(1.0, 3.0)), float(rng.choice([0.5, -1.0])),
+                                            float(rng.uniform(0.3, 0.8)), float(rng.uniform(20.0, 60.0))]
+        v = rng.uniform(-1.0, 1.0, 19) * np.append(np.repeat([2.0, 1.0, 2.0, 1.0, 3.0, 1.0], 3), 0.0)
+        v[18] = rng.uniform(-math.pi, math.pi)
+        if rng.random() < 0.2:
+            v[14] = -30.0                         # U_z below its floor (or not > 0 with a negative floor)
+        return k, tuple(float(x) for x in v)
+    _pairs(_law, args)
+
+
+@compiled
+def test_compiled_allocation_matches_its_source_in_every_branch():
+    from mavctl.control.mixer import Mixer, _allocate, _forward
+    from mavctl.params import load
+    m = Mixer(load("params/paper.toml").vehicle)
+    k = list(m._consts())
+    rng = np.random.default_rng(23)
+    hover = m.forward(np.full(4, 0.5 * m.w2_max))
+    for scale in (0.05, 0.5, 3.0, 30.0):          # feasible, yaw given up, roll/pitch too, clipped
+        for _ in range(200):
+            U = tuple(float(x) for x in hover * (1.0 + scale * rng.uniform(-1.0, 1.0, 4)))
+            _same(_allocate(np.array(k), *U), _allocate.py_func(tuple(k), *U))
+            _same(_forward(np.array(k), *U), _forward.py_func(tuple(k), *U))
+
+
+@compiled
+def test_compiled_filter_and_observers_match_their_source():
+    from mavctl.control.filters import _zoh3
+    from mavctl.control.observers import _dob3, _eq18, _ramp3
+    _pairs(_zoh3, lambda r: (list(r.uniform(-1, 1, 18)), tuple(float(x) for x in r.uniform(-1, 1, 9)) + (0.01,)))
+    _pairs(_dob3, lambda r: (list(r.uniform(0, 20, 3)), (0.01,) + tuple(float(x) for x in r.uniform(-1, 1, 12))))
+    _pairs(_ramp3, lambda r: (list(r.uniform(0, 100, 9)), (0.01,) + tuple(float(x) for x in r.uniform(-1, 1, 15))))
+    for comp in (False, True):
+        for has_v in (False, True):
+            _pairs(_eq18, lambda r: (list(r.uniform(0, 5, 18)), (0.01, comp, has_v)
+                                     + tuple(float(x) for x in r.uniform(-1, 1, 34))), n=100)

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .. import jit
 from .util import ArrayField, Lazy, floats3, sig
 
 
@@ -64,20 +65,51 @@ def surface(kind: Surface, e, e_dot, g: AttitudeGains):
     return e_dot + lam * e * pw, lam * gam * pw           # eq. 28 and the e-part of eq. 29
 
 
-_SMC, _FTSMC = Surface.SMC, Surface.FTSMC      # (an enum member's lookup costs more than the arithmetic)
+SURFACE_CODE = {Surface.SMC: 0, Surface.FTSMC: 1, Surface.NFTSMC: 2}    # the kernels' surface codes
 
 
-def _surface_axis(kind: Surface, e: float, e_dot: float, lam: float, r: float, varsigma: float):
-    """surface() on one axis's Python floats (one vehicle); r = p/q."""
-    if kind is _SMC:
+@jit.kernel
+def _surface_axis(code: int, e: float, e_dot: float, lam: float, r: float, varsigma: float):
+    """surface() on one axis's Python floats (one vehicle); code: SURFACE_CODE; r = p/q."""
+    if code == 0:
         return e_dot + lam * e, lam
     a = abs(e)
-    if kind is _FTSMC:
-        a_r = max(a, varsigma) ** (r - 1.0)                 # |e| floored at varsigma: finite
-        return e_dot + lam * sig(e, r), lam * r * a_r
+    if code == 1:
+        fl = varsigma if varsigma > a else a
+        a_r = fl ** (r - 1.0)                               # |e| floored at varsigma: finite
+        sg = 1.0 if e > 0.0 else (-1.0 if e < 0.0 else 0.0)
+        return e_dot + lam * (sg * a ** r), lam * r * a_r    # sig(e, r)
     gam = 1.0 + (r - 1.0) if varsigma < a < 1.0 else 1.0   # eq. 30: p/q inside (varsigma, 1), else 1
     pw = a ** (gam - 1.0)                                   # finite: a > varsigma wherever gam < 1
     return e_dot + lam * e * pw, lam * gam * pw             # eq. 28 and the e-part of eq. 29
+
+
+@jit.kernel
+def _law_axis(code: int, k, j: int, e: float, rate: float, rf_d: float, rf_dd: float, d: float):
+    """Eq. 27-31 on axis j; k: AttitudeLaw._consts.  Returns (u within the
+    box, u, e, e', S, eta tanh(S/Delta))."""
+    b = 6 * j
+    I, c, lam, K, eta, tmax = k[b], k[b + 1], k[b + 2], k[b + 3], k[b + 4], k[b + 5]
+    e_dot = rate - rf_d                                          # eq. 27
+    S, dS_de = _surface_axis(code, e, e_dot, lam, k[18], k[19])  # eq. 28 (or its kin)
+    sw = eta * math.tanh(S / k[20])
+    # eq. 31 with b_i^-1 = I_i and f(X) = -c x2
+    u = I * (rf_dd + c * rate - dS_de * e_dot - d - K * S - sw)
+    lo = -tmax if -tmax > u else u                               # max(u, -tmax), min(.., tmax) as Python's
+    return (tmax if tmax < lo else lo), u, e, e_dot, S, sw
+
+
+@jit.kernel
+def _law3(code: int, k, a0, a1, a2, w0, w1, w2, r0, r1, r2, rd0, rd1, rd2, rdd0, rdd1, rdd2, d0, d1, d2):
+    """AttitudeLaw.update_floats on the angles a, rates w, the filtered
+    reference r, r', r'' and d_hat: the fields of AttitudeOutput, 3 floats each."""
+    e_yaw = a2 - r2
+    x = _law_axis(code, k, 0, a0 - r0, w0, rd0, rdd0, d0)                      # eq. 26
+    y = _law_axis(code, k, 1, a1 - r1, w1, rd1, rdd1, d1)
+    z = _law_axis(code, k, 2, (e_yaw + math.pi) % (2.0 * math.pi) - math.pi,    # yaw error wrapped to [-pi, pi)
+                  w2, rd2, rdd2, d2)
+    return ((x[0], y[0], z[0]), (x[1], y[1], z[1]), (x[2], y[2], z[2]), (x[3], y[3], z[3]),
+            (x[4], y[4], z[4]), (x[5], y[5], z[5]))
 
 
 class AttitudeOutput(Lazy):
@@ -99,11 +131,18 @@ class AttitudeOutput(Lazy):
         self._e_dot, self._S, self._switching = e_dot, S, switching
 
 
+def _warm() -> None:
+    k = jit.consts([1.0] * 21)
+    for code in (0, 1, 2):
+        _law3(code, k, *[0.1] * 18)
+
+
 class AttitudeLaw:
     """Eq. 31 for the three axes; stateless apart from its gains."""
 
     def __init__(self, kind: Surface, gains: AttitudeGains, inertia, drag_rot, arm_m: float,
                  torque_max):
+        jit.warm(__name__, _warm)
         self.kind = kind
         self.g = gains
         self.I = np.asarray(inertia, dtype=float)
@@ -111,24 +150,23 @@ class AttitudeLaw:
         self.torque_max = np.asarray(torque_max, dtype=float)
         self._axes_of = None
 
-    def _axes(self):
-        """One vehicle: per-axis floats (I, c, lam, K, eta, torque_max) and
-        (p/q, varsigma, Delta), rebuilt when the gains (live tuning) or the
-        constants are replaced.  None for a batch ((3, N) arrays)."""
+    def _consts(self):
+        """One vehicle: the kernels' constants (I, c, lam, K, eta, torque_max
+        of each axis, then p/q, varsigma, Delta), rebuilt when the gains (live
+        tuning) or the constants are replaced.  None for a batch ((3, N) arrays)."""
         g, of = self.g, self._axes_of
         if of is None or of[0] is not g or of[1] is not self.I or of[2] is not self.c or of[3] is not self.torque_max:
             if self.I.ndim != 1 or np.ndim(g.lam) > 1 or np.ndim(g.p) > 0 or np.ndim(g.varsigma) > 0:
-                self._axes_c = None
+                self._consts_c = None
             else:
                 n3 = lambda v: np.broadcast_to(np.asarray(v, dtype=float), (3,)).tolist()
-                self._axes_c = (tuple(zip(n3(self.I), n3(self.c), n3(g.lam), n3(g.K), n3(g.eta),
-                                          n3(self.torque_max))),
-                                (g.p / g.q, float(g.varsigma), float(g.delta)))
+                axes = zip(n3(self.I), n3(self.c), n3(g.lam), n3(g.K), n3(g.eta), n3(self.torque_max))
+                self._consts_c = jit.consts([x for a in axes for x in a] + [g.p / g.q, g.varsigma, g.delta])
             self._axes_of = (g, self.I, self.c, self.torque_max)
-        return self._axes_c
+        return self._consts_c
 
     def update(self, angles, rates, ref, ref_dot, ref_ddot, d_hat) -> AttitudeOutput:
-        if self._axes() is not None:          # one vehicle: each axis on Python floats
+        if self._consts() is not None:        # one vehicle: each axis on Python floats
             return AttitudeOutput(*self.update_floats(floats3(angles), floats3(rates), floats3(ref),
                                                       floats3(ref_dot), floats3(ref_ddot), floats3(d_hat)))
         e = angles - ref                                          # eq. 26
@@ -143,18 +181,5 @@ class AttitudeLaw:
 
     def update_floats(self, angles, rates, ref, ref_dot, ref_ddot, d_hat) -> tuple:
         """update() for one vehicle on 3 Python floats each; returns the
-        fields of AttitudeOutput as tuples of 3 floats."""
-        axes, (r, varsigma, delta) = self._axes()
-        kind = self.kind
-        e_yaw = angles[2] - ref[2]
-        e_all = (angles[0] - ref[0], angles[1] - ref[1],                 # eq. 26
-                 (e_yaw + math.pi) % (2.0 * math.pi) - math.pi)          # yaw error wrapped to [-pi, pi)
-        out = []
-        for (I, c, lam, K, eta, tmax), e, rate, rf_d, rf_dd, d in zip(axes, e_all, rates, ref_dot, ref_ddot, d_hat):
-            e_dot = rate - rf_d                                          # eq. 27
-            S, dS_de = _surface_axis(kind, e, e_dot, lam, r, varsigma)   # eq. 28 (or its kin)
-            sw = eta * math.tanh(S / delta)
-            # eq. 31 with b_i^-1 = I_i and f(X) = -c x2
-            u = I * (rf_dd + c * rate - dS_de * e_dot - d - K * S - sw)
-            out.append((min(max(u, -tmax), tmax), u, e, e_dot, S, sw))
-        return tuple(zip(*out))
+        fields of AttitudeOutput as tuples of 3 floats (eq. 26-31: _law3)."""
+        return _law3(SURFACE_CODE[self.kind], self._consts(), *angles, *rates, *ref, *ref_dot, *ref_ddot, *d_hat)

@@ -115,6 +115,12 @@ def predict(pos, vel, accel, lead_s: float):
     return pos + vel * lead_s + 0.5 * accel * lead_s ** 2, vel + accel * lead_s
 
 
+def _predict_floats(pos, vel, accel, lead_s: float):
+    """predict() on 3 Python floats each (the same operations per entry)."""
+    l2 = lead_s ** 2
+    return ([pos[i] + vel[i] * lead_s + 0.5 * accel[i] * l2 for i in (0, 1, 2)],
+            [vel[i] + accel[i] * lead_s for i in (0, 1, 2)])
+
 
 def _axes3(*arrays) -> tuple:
     """Per-axis float tuples of 3-vectors (or scalars)."""
@@ -242,20 +248,22 @@ class OuterLoop:
                 self._state = self.obs._update_floats(h, u_held, d_for_obs, vel_f)   # eq. 18
             self.t = t
         d_hat = self.d_lpf.y_floats() if use_dob else [0.0, 0.0, 0.0]
+        st = self._state
         if self.kind.delay_observer:
-            pos_hat, vel_hat = self._state.pos, self._state.vel
+            pos_hat, vel_hat = st.floats("pos"), st.floats("vel")
         else:
-            pos_hat = self.raw_pos
-            vel_hat = np.asarray(velocity) if velocity is not None else self._state.vel
+            pos_hat = self.raw_pos.tolist()
+            vel_hat = vel_f if vel_f is not None else st.floats("vel")
         if lead_s > 0.0:
             # link latency: the state when this setpoint takes effect, with the
             # thrusts already sent but not yet applied
             th = self.history.mean_after(t - lead_s)
-            a3, vh = eq3(*att, th, self.m), floats3(vel_hat)
-            a = np.array([a3[i] - g - c * vh[i] + d_hat[i] for i, (c, g) in enumerate(axes)])   # eq. 6
-            pos_hat, vel_hat = predict(pos_hat, vel_hat, a, lead_s)
-        out = self.law.update(pos_hat, vel_hat, ref.pos, ref.vel, ref.acc, d_hat, att[2])
-        self._v_prev = vel_f if vel_f is not None else self._state.vel.tolist()
+            a3 = eq3(*att, th, self.m)
+            a = [a3[i] - g - c * vel_hat[i] + d_hat[i] for i, (c, g) in enumerate(axes)]   # eq. 6
+            pos_hat, vel_hat = _predict_floats(pos_hat, vel_hat, a, lead_s)
+        out = self.law.update_floats(pos_hat, vel_hat, floats3(ref.pos), floats3(ref.vel), floats3(ref.acc),
+                                     d_hat, att[2])
+        self._v_prev = vel_f if vel_f is not None else st.floats("vel")
         self._att = att
         self.commit(out.thrust_n)
         return OuterOutput((out.phi_d, out.theta_d, float(ref.yaw)), out.thrust_n, out, self._state, d_hat)

@@ -14,11 +14,17 @@ import math
 import numpy as np
 from scipy.linalg import expm
 
+from .. import jit
 from .util import LazyVector, check_dt
+
+
+def _warm() -> None:
+    _zoh3(jit.consts([0.5] * 18), *[0.1] * 10)
 
 
 class CommandFilter:
     def __init__(self, omega_rad_s, zeta: float = 1.0):
+        jit.warm(__name__, _warm)
         self.w = np.asarray(omega_rad_s, dtype=float) * np.ones(3)
         self.zeta = float(zeta)
         self.r = np.zeros(3)
@@ -41,11 +47,11 @@ class CommandFilter:
         self.w = np.array([w, w, self.w[2]])
 
     def _matrices(self, dt: float):
-        w = self.w
-        if dt == self._dt_in and w is self._w_of and self._phi is not None:   # the step of last time
+        w, dt9 = self.w, round(dt, 9)          # steps of one rate compare equal
+        if dt9 == self._dt_in and w is self._w_of and self._phi is not None:   # the step of last time
             return self._phi
-        self._dt_in, self._w_of = dt, w
-        key = (round(dt, 9), w.tobytes())      # steps of one rate compare equal
+        self._dt_in, self._w_of = dt9, w
+        key = (dt9, w.tobytes())
         phi = self._cache.get(key)
         if phi is None:
             if len(self._cache) >= 64:         # steps of a jittery link are all different: keep it small
@@ -68,7 +74,7 @@ class CommandFilter:
         """Advance by dt toward the held input u; returns (r, r', r'')."""
         if type(self._r) is np.ndarray and self._r.ndim != 1:       # a batch: (3, N) (mavctl.batch)
             check_dt(dt)
-            r, rd, rdd = _zoh_step(*self._matrices(dt), self.r, self.rd, u, dt)
+            r, rd, rdd = _zoh_step.py_func(*self._matrices(dt), self.r, self.rd, u, dt)   # arrays: not the kernel
             self.r, self.rd = r, rd
             return r, rd, rdd
         rdd = self.update_floats(dt, u.tolist() if type(u) is np.ndarray else [float(x) for x in u])[2]
@@ -81,16 +87,22 @@ class CommandFilter:
         check_dt(dt)
         phi = self._matrices(dt)
         if self._axes_of is not phi:
-            self._axes = tuple(zip(*(np.broadcast_to(a, (3,)).tolist() for a in phi)))
+            self._consts = jit.consts([c for i in range(3) for c in (np.broadcast_to(a, (3,))[i] for a in phi)])
             self._axes_of = phi
         r0, rd0 = CommandFilter.r.floats(self), CommandFilter.rd.floats(self)
-        a0, a1, a2 = self._axes
-        x0, v0, c0 = _zoh_step(*a0, r0[0], rd0[0], u[0], dt)
-        x1, v1, c1 = _zoh_step(*a1, r0[1], rd0[1], u[1], dt)
-        x2, v2, c2 = _zoh_step(*a2, r0[2], rd0[2], u[2], dt)
-        r, rd = [x0, x1, x2], [v0, v1, v2]
+        r, rd, rdd = _zoh3(self._consts, *r0, *rd0, *u, dt)
         self.r, self.rd = r, rd
-        return r, rd, [c0, c1, c2]
+        return r, rd, rdd
+
+
+@jit.kernel
+def _zoh3(k, r0, r1, r2, rd0, rd1, rd2, u0, u1, u2, dt):
+    """_zoh_step on each axis (k: the six coefficients of each axis in
+    turn): (r, r', r'') as 3 floats each."""
+    x0, v0, c0 = _zoh_step(k[0], k[1], k[2], k[3], k[4], k[5], r0, rd0, u0, dt)
+    x1, v1, c1 = _zoh_step(k[6], k[7], k[8], k[9], k[10], k[11], r1, rd1, u1, dt)
+    x2, v2, c2 = _zoh_step(k[12], k[13], k[14], k[15], k[16], k[17], r2, rd2, u2, dt)
+    return (x0, x1, x2), (v0, v1, v2), (c0, c1, c2)
 
 
 class BandwidthSchedule:
@@ -152,6 +164,7 @@ class BandwidthSchedule:
         return self.omega
 
 
+@jit.kernel
 def _zoh_step(a00, a01, a02, a10, a11, a12, r, rd, u, dt):
     """The filter's exact step for a held input (one axis's floats or arrays)."""
     r1 = a00 * r + a01 * rd + a02 * u
@@ -197,7 +210,7 @@ class LowPass:
     def update_floats(self, dt: float, u) -> list:
         """update() for one vehicle (y of 3 entries) on 3 Python floats; returns y as floats."""
         if self.w <= 0.0:
-            y = [float(x) for x in u]
+            y = list(map(float, u))
         else:
             k, y0 = self._gain(dt), self.y_floats()
             y = [y0[i] + k * (u[i] - y0[i]) for i in (0, 1, 2)]

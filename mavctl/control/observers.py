@@ -10,11 +10,11 @@ from __future__ import annotations
 
 import math
 from bisect import bisect_left
-from dataclasses import dataclass
 
 import numpy as np
 
-from .util import LazyVector, check_dt, floats3
+from .. import jit
+from .util import ArrayField, Lazy, LazyVector, check_dt, floats3
 
 
 class DisturbanceObserver:
@@ -33,6 +33,7 @@ class DisturbanceObserver:
     d_hat = LazyVector()         # one vehicle's update_floats keeps it as floats
 
     def __init__(self, gain_L):
+        jit.warm(__name__, _warm)
         self.L = np.asarray(gain_L, dtype=float)
         self._Z = np.zeros(3)
         self.d_hat = np.zeros(3)
@@ -40,7 +41,7 @@ class DisturbanceObserver:
 
     @property
     def Z(self) -> np.ndarray:
-        return np.array(self._Z) if type(self._Z) is list else self._Z
+        return self._Z if type(self._Z) is np.ndarray else np.array(self._Z)
 
     @Z.setter
     def Z(self, value) -> None:
@@ -62,7 +63,7 @@ class DisturbanceObserver:
         over it (f(X) + b u for eq. 7, f(X) + u - g for eq. 8), then read d_hat
         at the new measured rates x2."""
         check_dt(dt)
-        if type(self._Z) is not list:          # a batch (or Z assigned as an array)
+        if type(self._Z) is np.ndarray:        # a batch (or Z assigned as an array)
             if not self._single():
                 # eq. 7/8: Z' = L(-f - b u) - L d_hat  (resp. L(g - f - u) - L d_hat)
                 self._Z = self._Z + dt * self.L * (-np.asarray(a_known_prev) - self.d_hat)
@@ -76,18 +77,15 @@ class DisturbanceObserver:
         """update() on one vehicle's floats (x2, a_known_prev: 3 floats each;
         dt already checked); returns d_hat as 3 floats."""
         if self._L_of is not self.L:
-            self._Lf = np.broadcast_to(self.L, (3,)).tolist()
+            self._Lf = jit.consts(np.broadcast_to(self.L, (3,)).tolist())
             self._L_of = self.L
-        L, Z, d = self._Lf, self._Z, DisturbanceObserver.d_hat.floats(self)
-        # eq. 7/8: Z' = L(-f - b u) - L d_hat  (resp. L(g - f - u) - L d_hat)
-        Z = [Z[i] + dt * L[i] * (-a_known_prev[i] - d[i]) for i in (0, 1, 2)]
-        self._Z = Z
-        return [Z[i] + L[i] * x2[i] for i in (0, 1, 2)]
+        self._Z, d = _dob3(self._Lf, dt, *x2, *a_known_prev, *self._Z, *DisturbanceObserver.d_hat.floats(self))
+        return list(d)
 
 
     def update_floats(self, dt: float, x2: list, a_known_prev: list) -> list:
         """update() for one vehicle on 3 Python floats each; returns d_hat as floats."""
-        if type(self._Z) is not list:
+        if type(self._Z) is np.ndarray:
             return self.update(dt, x2, a_known_prev).tolist()
         check_dt(dt)
         d = self.d_hat = self._update_floats(dt, x2, a_known_prev)
@@ -124,6 +122,7 @@ class RampDisturbanceObserver:
     d_hat = LazyVector()         # one vehicle's update_floats keeps it as floats
 
     def __init__(self, omega):
+        jit.warm(__name__, _warm)
         self.omega = np.asarray(omega, dtype=float)
         self.d_hat = np.zeros(3)
         self._v = self._dd = None
@@ -145,7 +144,7 @@ class RampDisturbanceObserver:
     def update(self, dt: float, x2, a_known_prev) -> np.ndarray:
         """Advance over dt with the modelled acceleration that held over it;
         returns d_hat (arrays of one vehicle or of a batch)."""
-        if type(self._v) is list:
+        if type(self._v) is not np.ndarray:
             return np.array(self.update_floats(dt, floats3(x2), floats3(a_known_prev)))
         check_dt(dt)
         l1, l2, l3 = self._gains()
@@ -159,18 +158,83 @@ class RampDisturbanceObserver:
         """update() for one vehicle on 3 Python floats each; returns d_hat as floats."""
         check_dt(dt)
         if self._gains_of is not self.omega:
-            self._lf = tuple(zip(*(np.broadcast_to(g, (3,)).tolist() for g in self._gains())))
+            g = [np.broadcast_to(x, (3,)).tolist() for x in self._gains()]
+            self._lf = jit.consts([g[j][i] for i in range(3) for j in range(3)])
             self._gains_of = self.omega
-        v, d, dd = self._v, self._d, self._dd
-        for i, (l1, l2, l3) in enumerate(self._lf):
-            e = x2[i] - v[i]
-            v[i] += dt * (a_known_prev[i] + d[i] + l1 * e)
-            d[i] += dt * (dd[i] + l2 * e)
-            dd[i] += dt * l3 * e
-        d = self.d_hat = list(d)
+        self._v, self._d, self._dd = _ramp3(self._lf, dt, *x2, *a_known_prev, *self._v, *self._d, *self._dd)
+        d = self.d_hat = list(self._d)
         return d
 
     _gains_of = None                 # the omega that _lf was made from (live tuning replaces omega)
+
+
+@jit.kernel
+def _dob3(L, dt, x0, x1, x2, a0, a1, a2, Z0, Z1, Z2, d0, d1, d2):
+    """DisturbanceObserver's step on floats (eq. 7/8): the new Z and d_hat."""
+    # eq. 7/8: Z' = L(-f - b u) - L d_hat  (resp. L(g - f - u) - L d_hat)
+    Z0 = Z0 + dt * L[0] * (-a0 - d0)
+    Z1 = Z1 + dt * L[1] * (-a1 - d1)
+    Z2 = Z2 + dt * L[2] * (-a2 - d2)
+    return (Z0, Z1, Z2), (Z0 + L[0] * x0, Z1 + L[1] * x1, Z2 + L[2] * x2)
+
+
+@jit.kernel
+def _ramp3(k, dt, x0, x1, x2, a0, a1, a2, v0, v1, v2, d0, d1, d2, dd0, dd1, dd2):
+    """RampDisturbanceObserver's step on floats; k: (l1, l2, l3) of each
+    axis.  Returns the new (v_hat, d_hat, dd_hat)."""
+    x = _ramp_axis(k[0], k[1], k[2], dt, x0, a0, v0, d0, dd0)
+    y = _ramp_axis(k[3], k[4], k[5], dt, x1, a1, v1, d1, dd1)
+    z = _ramp_axis(k[6], k[7], k[8], dt, x2, a2, v2, d2, dd2)
+    return (x[0], y[0], z[0]), (x[1], y[1], z[1]), (x[2], y[2], z[2])
+
+
+@jit.kernel
+def _ramp_axis(l1, l2, l3, dt, x, a, v, d, dd):
+    e = x - v
+    return v + dt * (a + d + l1 * e), d + dt * (dd + l2 * e), dd + dt * l3 * e
+
+
+_NO_RECORD = (0.0,) * 9
+
+
+def _warm() -> None:
+    for comp in (False, True):
+        for has_v in (False, True):
+            _eq18(jit.consts([1.0] * 18), 0.01, comp, has_v, *[0.1] * 10, *[0.1] * 24)
+    _dob3(jit.consts([1.0] * 3), 0.01, *[0.1] * 12)
+    _ramp3(jit.consts([1.0] * 9), 0.01, *[0.1] * 15)
+
+
+@jit.kernel
+def _eq18(k, dt, comp, has_v, i0, i1, i2, tC0, tC1, tC2, tB0, tB1, tB2, sigma, C0, C1, C2, B0, B1, B2,
+          b0, b1, b2, p0, p1, p2, v0, v1, v2, u0, u1, u2, d0, d1, d2, m0, m1, m2):
+    """DelayObserver's step on floats: eq. 18 on each axis from the
+    innovation i, the history's C and B at the sample's time (tC, tB) when
+    comp (carried to the present), the state (C, B, b_hat, p_hat, v_hat),
+    u, d_hat and, when has_v, the measured velocity m; k: _consts.  Returns
+    the new (p_hat, v_hat, b_hat, C, B), 3 floats each."""
+    if comp:
+        # departure: the innovation carried to the present (DelayObserver's docstring)
+        i0 = i0 - (C0 - tC0) + (B0 - tB0) - b0 * sigma
+        i1 = i1 - (C1 - tC1) + (B1 - tB1) - b1 * sigma
+        i2 = i2 - (C2 - tC2) + (B2 - tB2) - b2 * sigma
+    x = _eq18_axis(k, 0, dt, has_v, i0, C0, B0, b0, p0, v0, u0, d0, m0)
+    y = _eq18_axis(k, 6, dt, has_v, i1, C1, B1, b1, p1, v1, u1, d1, m1)
+    z = _eq18_axis(k, 12, dt, has_v, i2, C2, B2, b2, p2, v2, u2, d2, m2)
+    return ((x[0], y[0], z[0]), (x[1], y[1], z[1]), (x[2], y[2], z[2]), (x[3], y[3], z[3]),
+            (x[4], y[4], z[4]))
+
+
+@jit.kernel
+def _eq18_axis(k, j, dt, has_v, ci, Ci, Bi, bi, pi, vi, ui, di, mi):
+    k1, k2, kv, kb, c, g = k[j], k[j + 1], k[j + 2], k[j + 3], k[j + 4], k[j + 5]
+    chi = ui - g - c * vi                               # eq. 6 model
+    pos_dot = vi + k1 * ci                              # eq. 18, first row
+    vel_dot = chi + k2 * ci + di                        # eq. 18, second row
+    if has_v:
+        vel_dot = vel_dot + kv * (mi - bi - vi)         # departure: current velocity
+        bi = bi - dt * kb * ci
+    return pi + dt * pos_dot, vi + dt * vel_dot, bi, Ci + dt * k1 * ci, Bi + dt * bi
 
 
 def make_position_dob(L, omega):
@@ -209,12 +273,20 @@ def delay_margin_s(k1: float, k2: float, kv: float = 0.0) -> float:
     return pm / w
 
 
-@dataclass(frozen=True)
-class DelayObserverState:
-    pos: np.ndarray          # x_hat_{2j-1}, m
-    vel: np.ndarray          # x_hat_{2j}, m/s
-    innovation: np.ndarray   # y(t - sigma) - x_hat(t - sigma), m
-    sigma_s: float           # age of the sample in use, s (nan before the first)
+class DelayObserverState(Lazy):
+    """pos: x_hat_{2j-1} (m); vel: x_hat_{2j} (m/s); innovation:
+    y(t - sigma) - x_hat(t - sigma) (m); sigma_s: the age of the sample in
+    use (s, nan before the first).  The vectors may be given as floats: they
+    are made arrays when read (util.Lazy)."""
+
+    __slots__ = ("_innovation", "_pos", "_vel", "sigma_s")
+    _fields = ("pos", "vel", "innovation", "sigma_s")
+    pos = ArrayField()
+    vel = ArrayField()
+    innovation = ArrayField()
+
+    def __init__(self, pos, vel, innovation, sigma_s: float):
+        self._pos, self._vel, self._innovation, self.sigma_s = pos, vel, innovation, sigma_s
 
 
 class DelayObserver:
@@ -263,8 +335,11 @@ class DelayObserver:
     "The realistic world").
     """
 
+    innovation = LazyVector()    # the last step's y(t - s) - p_hat(t - s), m (floats until read)
+
     def __init__(self, k1, k2, drag_over_mass, gravity_vec, history_s: float,
                  max_rate_hz: float = 1000.0, kv=0.0, kb=0.0, compensate: bool = False):
+        jit.warm(__name__, _warm)
         self.compensate = bool(compensate)
         self.kv = np.asarray(kv, dtype=float) * np.ones(3)
         self.kb = np.asarray(kb, dtype=float) * np.ones(3)
@@ -305,15 +380,17 @@ class DelayObserver:
                     lambda self, v: setattr(self, "_bias", floats3(np.asarray(v, dtype=float))),
                     doc="estimate of the measured velocity's bias, m/s")
 
-    def _axes(self):
-        """Per-axis floats (k1, k2, kv, kb, c, g) of each axis."""
+    def _consts(self):
+        """The kernel's constants (k1, k2, kv, kb, c, g of each axis), rebuilt
+        when a gain array is replaced (live tuning)."""
         of = self._gains_of
         if (of is None or of[0] is not self.k1 or of[1] is not self.k2 or of[2] is not self.kv
                 or of[3] is not self.kb or of[4] is not self.c or of[5] is not self.g):
             arrs = (self.k1, self.k2, self.kv, self.kb, self.c, self.g)
-            self._axes_c = tuple(zip(*(np.broadcast_to(a, (3,)).tolist() for a in arrs)))
+            axes = zip(*(np.broadcast_to(a, (3,)).tolist() for a in arrs))
+            self._consts_c = jit.consts([x for a in axes for x in a])
             self._gains_of = arrs
-        return self._axes_c
+        return self._consts_c
 
     def reset(self, t: float, pos, vel=None) -> None:
         self.t = float(t)
@@ -411,28 +488,13 @@ class DelayObserver:
             if then is not None:
                 innov = (y[0] - then[0], y[1] - then[1], y[2] - then[2])   # y(t - s) - x_hat(t - s)
                 sigma = self.t - ts
-        corr = innov
-        C, B, b = self._corr, self._bias_int, self._bias
-        if self.compensate and then is not None:
-            # departure: the innovation carried to the present (class docstring)
-            corr = [innov[i] - (C[i] - then[3 + i]) + (B[i] - then[6 + i]) - b[i] * sigma for i in (0, 1, 2)]
-        pos, vel = self._pos, self._vel
-        new_pos, new_vel, new_b, new_C, new_B = [], [], [], [], []
-        for i, (k1, k2, kv, kb, c, g) in enumerate(self._axes()):
-            ci, vi, bi = corr[i], vel[i], b[i]
-            chi = u_prev[i] - g - c * vi                        # eq. 6 model
-            pos_dot = vi + k1 * ci                              # eq. 18, first row
-            vel_dot = chi + k2 * ci + d_hat[i]                  # eq. 18, second row
-            if v_meas is not None:
-                vel_dot = vel_dot + kv * (v_meas[i] - bi - vi)  # departure: current velocity
-                bi = bi - dt * kb * ci
-            new_C.append(C[i] + dt * k1 * ci)
-            new_B.append(B[i] + dt * bi)
-            new_b.append(bi)
-            new_pos.append(pos[i] + dt * pos_dot)
-            new_vel.append(vi + dt * vel_dot)
-        self._pos, self._vel, self._bias, self._corr, self._bias_int = new_pos, new_vel, new_b, new_C, new_B
+        comp = self.compensate and then is not None
+        if then is None:
+            then = _NO_RECORD
+        self._pos, self._vel, self._bias, self._corr, self._bias_int = _eq18(
+            self._consts(), dt, comp, v_meas is not None, *innov, *then[3:], sigma, *self._corr, *self._bias_int,
+            *self._bias, *self._pos, *self._vel, *u_prev, *d_hat, *(v_meas or _NO_RECORD[:3]))
         self.t += dt
-        self.innovation = innov = np.array(innov)
+        self.innovation = innov
         self._record()
-        return DelayObserverState(np.array(new_pos), np.array(new_vel), innov, sigma)
+        return DelayObserverState(self._pos, self._vel, innov, sigma)

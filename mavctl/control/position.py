@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .. import jit
 from .util import ArrayField, Lazy, floats3
 
 
@@ -41,6 +42,7 @@ def attitude_to_virtual(phi: float, theta: float, psi: float, u4: float, mass_kg
     return np.array(eq3(phi, theta, psi, u4, mass_kg))
 
 
+@jit.kernel
 def eq3(phi: float, theta: float, psi: float, u4: float, mass_kg: float) -> tuple:
     """attitude_to_virtual as a tuple of floats."""
     cf, sf = math.cos(phi), math.sin(phi)
@@ -72,11 +74,17 @@ class PositionOutput(Lazy):
         self._e_hat, self._e_hat_dot, self._S_hat = e_hat, e_hat_dot, S_hat
 
 
+def _warm() -> None:
+    _law(jit.consts([1.0] * 19), *[0.1] * 19)
+    eq3(0.1, 0.1, 0.1, 1.0, 1.0)
+
+
 class PositionLaw:
     """Eq. 41 with output limits: U_z >= uz_min, tilt <= max_tilt, U4 <= thrust_max."""
 
     def __init__(self, gains: PositionGains, mass_kg: float, gravity: float, drag_lin,
                  thrust_max_n: float, max_tilt_rad: float, uz_min: float):
+        jit.warm(__name__, _warm)
         self.g = gains
         self.m = mass_kg
         self.gvec = np.array([0.0, 0.0, gravity])
@@ -84,40 +92,71 @@ class PositionLaw:
         self.thrust_max = thrust_max_n
         self.max_tilt = max_tilt_rad
         self.uz_min = uz_min
-        self._axes_g = self._axes_cg = None
+        self._axes_g = self._axes_cg = self._key = None
 
-    def _axes(self):
-        """Per-axis floats (lam, K, c, g) of each axis, rebuilt when the gains
-        are replaced (live tuning assigns a new PositionGains)."""
+    def _consts(self):
+        """The kernel's constants (lam, K, c, g, e_max of each axis, then m,
+        uz_min, max_tilt, thrust_max), rebuilt when the gains are replaced
+        (live tuning assigns a new PositionGains) or the limits change."""
         g = self.g
-        if self._axes_g is not g or self._axes_cg is not self.c:
+        key = (self.m, self.uz_min, self.max_tilt, self.thrust_max)
+        if self._axes_g is not g or self._axes_cg is not self.c or self._key != key:
             n3 = lambda v: np.broadcast_to(np.asarray(v, dtype=float), (3,)).tolist()   # noqa: E731
             e_max = float(g.max_error) if g.max_error > 0.0 else math.inf
-            self._axes_c = tuple((*a, e_max) for a in zip(n3(g.lam), n3(g.K), n3(self.c), n3(self.gvec)))
-            self._axes_g, self._axes_cg = g, self.c
-        return self._axes_c
+            axes = zip(n3(g.lam), n3(g.K), n3(self.c), n3(self.gvec))
+            self._consts_c = jit.consts([x for a in axes for x in (*a, e_max)] + list(key))
+            self._axes_g, self._axes_cg, self._key = g, self.c, key
+        return self._consts_c
 
     def update(self, pos_hat, vel_hat, p_d, v_d, a_d, d_hat, psi: float) -> PositionOutput:
         # each axis on floats: numpy's per-call overhead is most of the cost of 3-vectors
-        x, y, z = self._axes()
-        p, v, pd, vd, ad, dh = floats3(pos_hat), floats3(vel_hat), floats3(p_d), floats3(v_d), floats3(a_d), \
-            floats3(d_hat)
-        e0, ed0, S0, u0 = _eq41(p[0], v[0], pd[0], vd[0], ad[0], dh[0], *x)
-        e1, ed1, S1, u1 = _eq41(p[1], v[1], pd[1], vd[1], ad[1], dh[1], *y)
-        e2, ed2, S2, u2 = _eq41(p[2], v[2], pd[2], vd[2], ad[2], dh[2], *z)
-        uz = max(u2, self.uz_min)
-        phi, theta, u4 = virtual_to_attitude((u0, u1, uz), psi, self.m)
-        # tilt limit on the thrust axis, then the thrust limit
-        tilt = math.acos(min(1.0, math.cos(phi) * math.cos(theta)))
-        if tilt > self.max_tilt:
-            k = math.tan(self.max_tilt) / math.tan(tilt)
-            phi, theta, u4 = virtual_to_attitude((u0 * k, u1 * k, uz), psi, self.m)
-        u4 = min(u4, self.thrust_max)
-        return PositionOutput(eq3(phi, theta, psi, u4, self.m), (u0, u1, u2), phi, theta, u4, (e0, e1, e2),
-                              (ed0, ed1, ed2), (S0, S1, S2))
+        return self.update_floats(floats3(pos_hat), floats3(vel_hat), floats3(p_d), floats3(v_d), floats3(a_d),
+                                  floats3(d_hat), psi)
+
+    def update_floats(self, p, v, pd, vd, ad, dh, psi: float) -> PositionOutput:
+        """update() on 3 Python floats each (lists or tuples)."""
+        f = _law(self._consts(), *p, *v, *pd, *vd, *ad, *dh, psi)
+        if not f[1] > 0.0:
+            raise ValueError(f"eq. 4 needs U_z > 0, got {f[1]}")
+        return PositionOutput(*f[2:])
 
 
-def _eq41(pos_hat, vel_hat, p_d, v_d, a_d, d_hat, lam, K, c, g, e_max=math.inf):
+@jit.kernel
+def _eq4(ux, uy, uz, psi, m):
+    """virtual_to_attitude on floats, U_z > 0 (eq. 4)."""
+    c, s = math.cos(psi), math.sin(psi)
+    theta = math.atan((ux * c + uy * s) / uz)                       # eq. 4, theta_d
+    phi = math.atan(math.cos(theta) * (ux * s - uy * c) / uz)       # eq. 4, phi_d
+    return phi, theta, uz * m / (math.cos(theta) * math.cos(phi))   # eq. 4, U4
+
+
+@jit.kernel
+def _law(k, p0, p1, p2, v0, v1, v2, pd0, pd1, pd2, vd0, vd1, vd2, ad0, ad1, ad2, dh0, dh1, dh2, psi):
+    """PositionLaw.update on floats; k: PositionLaw._consts.  Returns (ok,
+    U_z, then the fields of PositionOutput); ok is 0 if eq. 4 cannot be
+    applied (U_z not > 0), the fields are then NaN."""
+    e0, ed0, S0, u0 = _eq41(p0, v0, pd0, vd0, ad0, dh0, k[0], k[1], k[2], k[3], k[4])
+    e1, ed1, S1, u1 = _eq41(p1, v1, pd1, vd1, ad1, dh1, k[5], k[6], k[7], k[8], k[9])
+    e2, ed2, S2, u2 = _eq41(p2, v2, pd2, vd2, ad2, dh2, k[10], k[11], k[12], k[13], k[14])
+    m, uz_min, max_tilt, thrust_max = k[15], k[16], k[17], k[18]
+    uz = uz_min if uz_min > u2 else u2                  # max(u2, uz_min)
+    nan = math.nan
+    if not uz > 0.0:
+        return (0.0, uz, (nan, nan, nan), (u0, u1, u2), nan, nan, nan, (e0, e1, e2), (ed0, ed1, ed2), (S0, S1, S2))
+    phi, theta, u4 = _eq4(u0, u1, uz, psi, m)
+    # tilt limit on the thrust axis, then the thrust limit
+    ct = math.cos(phi) * math.cos(theta)
+    tilt = math.acos(ct if ct < 1.0 else 1.0)          # min(1, ct)
+    if tilt > max_tilt:
+        r = math.tan(max_tilt) / math.tan(tilt)
+        phi, theta, u4 = _eq4(u0 * r, u1 * r, uz, psi, m)
+    u4 = thrust_max if thrust_max < u4 else u4          # min(u4, thrust_max)
+    return (1.0, uz, eq3(phi, theta, psi, u4, m), (u0, u1, u2), phi, theta, u4, (e0, e1, e2), (ed0, ed1, ed2),
+            (S0, S1, S2))
+
+
+@jit.kernel
+def _eq41(pos_hat, vel_hat, p_d, v_d, a_d, d_hat, lam, K, c, g, e_max):
     """Eq. 39 and eq. 41 on one axis: returns (e_hat, e_hat', S_hat, u).
 
     Departure (e_max finite, position.max_error): the surface takes the
