@@ -86,6 +86,15 @@ def test_attitude_noise_is_white_with_its_std():
     assert np.allclose(a[:, 3:].std(axis=0), 0.01, rtol=0.05)
 
 
+def test_normals_drawn_in_blocks_are_the_generators_draws_call_by_call():
+    from mavctl.sim.sensors import Normals
+    blocks, calls, scaled = Normals(np.random.default_rng(5)), np.random.default_rng(5), np.random.default_rng(5)
+    got = [blocks.take3() for _ in range(Normals.BLOCK)]           # across several blocks
+    assert got == [tuple(calls.normal(0.0, 1.0, 3).tolist()) for _ in range(Normals.BLOCK)]
+    # and as the sensors scale them: 0 + s z is numpy's normal(0, s), bit for bit
+    assert [0.0 + 0.05 * z for g in got for z in g] == scaled.normal(0.0, 0.05, 3 * Normals.BLOCK).tolist()
+
+
 def test_motor_lag_is_first_order_with_its_time_constant():
     r = Rotors(PAPER.vehicle, tau_s=0.03)
     w2 = PAPER.vehicle.omega2_max / 2

@@ -316,7 +316,9 @@ class Rotors:
     def clip(self, w2_cmd) -> list:
         """Each command within [0, w2_max]."""
         hi = self.w2_max
-        return [min(max(float(c), 0.0), hi) for c in w2_cmd]
+        c0, c1, c2, c3 = w2_cmd
+        return [min(max(float(c0), 0.0), hi), min(max(float(c1), 0.0), hi), min(max(float(c2), 0.0), hi),
+                min(max(float(c3), 0.0), hi)]
 
     def step(self, w2_cmd, h: float) -> tuple:
         """Advance by h toward the commanded speeds squared; returns U1..U4 (eq. 2)."""

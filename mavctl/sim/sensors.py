@@ -212,6 +212,29 @@ class DelayedGps:
         return out
 
 
+class Normals:
+    """A generator's standard normals, drawn in blocks and handed out in
+    order.  They are the numbers that drawing them call by call would give
+    (numpy's normal(loc, scale) is loc + scale * standard_normal, one value
+    after the other), for a fraction of numpy's per-call cost; the generator
+    must have no other user."""
+
+    BLOCK = 600
+
+    def __init__(self, rng: np.random.Generator):
+        self.rng = rng
+        self._z: list = []
+        self._i = 0
+
+    def take3(self) -> tuple:
+        i, z = self._i, self._z
+        if i + 3 > len(z):
+            z = self._z = z[i:] + self.rng.standard_normal(self.BLOCK).tolist()
+            i = 0
+        self._i = i + 3
+        return z[i], z[i + 1], z[i + 2]
+
+
 class VelocitySensor:
     """v_meas = v + b + n: n white (std `noise`), b a first-order Gauss-Markov
     bias with stationary std `bias` and correlation time `bias_tau_s`."""
@@ -219,23 +242,31 @@ class VelocitySensor:
     def __init__(self, rng: np.random.Generator, noise: float = 0.0, bias: float = 0.0,
                  bias_tau_s: float = 30.0):
         self.rng, self.noise, self.bias_std, self.tau = rng, noise, bias, bias_tau_s
-        self.b = rng.normal(0.0, bias, 3) if bias > 0.0 else np.zeros(3)
+        self._b = rng.normal(0.0, bias, 3).tolist() if bias > 0.0 else [0.0] * 3
+        self._z = Normals(rng)                 # every later draw
         self.t: float | None = None
         self._last = None
+
+    b = property(lambda self: np.array(self._b), doc="the bias now (m/s)")
 
     def measure(self, t: float, vel) -> np.ndarray:
         """One reading per time: consumers of one instant see the same one."""
         if self.t == t and self._last is not None:
             return self._last
-        v = np.asarray(vel, dtype=float)
+        v0, v1, v2 = vel.tolist() if type(vel) is np.ndarray else (float(x) for x in vel)
+        b = self._b
         if self.bias_std > 0.0 and self.t is not None and t > self.t:
             a = math.exp(-(t - self.t) / self.tau)
-            self.b = a * self.b + math.sqrt(1.0 - a * a) * self.bias_std * self.rng.normal(0.0, 1.0, 3)
+            q = math.sqrt(1.0 - a * a) * self.bias_std
+            z0, z1, z2 = self._z.take3()
+            b = self._b = [a * b[0] + q * z0, a * b[1] + q * z1, a * b[2] + q * z2]
         self.t = t
         if self.noise > 0.0:
-            v = v + self.b + self.rng.normal(0.0, self.noise, 3)
+            n = self.noise
+            z0, z1, z2 = self._z.take3()
+            v = np.array([v0 + b[0] + (0.0 + n * z0), v1 + b[1] + (0.0 + n * z1), v2 + b[2] + (0.0 + n * z2)])
         else:
-            v = v + self.b
+            v = np.array([v0 + b[0], v1 + b[1], v2 + b[2]])
         self._last = v
         return v
 
@@ -246,17 +277,24 @@ class AttitudeSensor:
 
     def __init__(self, rng: np.random.Generator, angle_noise: float = 0.0, rate_noise: float = 0.0):
         self.rng, self.angle_noise, self.rate_noise = rng, angle_noise, rate_noise
+        self._z = Normals(rng)
         self._memo = (None, None, None)
 
     def measure(self, t: float, angles, rates) -> tuple[np.ndarray, np.ndarray]:
         if self._memo[0] == t:
             return self._memo[1], self._memo[2]
-        a = np.asarray(angles, dtype=float)
-        r = np.asarray(rates, dtype=float)
         if self.angle_noise > 0.0:
-            a = a + self.rng.normal(0.0, self.angle_noise, 3)
+            n, (z0, z1, z2) = self.angle_noise, self._z.take3()
+            a0, a1, a2 = angles.tolist() if type(angles) is np.ndarray else (float(x) for x in angles)
+            a = np.array([a0 + (0.0 + n * z0), a1 + (0.0 + n * z1), a2 + (0.0 + n * z2)])
+        else:
+            a = np.array(angles, dtype=float)
         if self.rate_noise > 0.0:
-            r = r + self.rng.normal(0.0, self.rate_noise, 3)
+            n, (z0, z1, z2) = self.rate_noise, self._z.take3()
+            r0, r1, r2 = rates.tolist() if type(rates) is np.ndarray else (float(x) for x in rates)
+            r = np.array([r0 + (0.0 + n * z0), r1 + (0.0 + n * z1), r2 + (0.0 + n * z2)])
+        else:
+            r = np.array(rates, dtype=float)
         self._memo = (t, a, r)
         return a, r
 

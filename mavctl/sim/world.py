@@ -273,9 +273,10 @@ class World:
 
     def attitude_estimate(self) -> tuple[np.ndarray, np.ndarray]:
         """What the estimator says of the attitude now: (angles, Euler rates)."""
-        return self.att_sensor.measure(self.t, self.angles, self.euler_rates)
+        b = self._buf
+        return self.att_sensor.measure(self.t, b[0:6:2], b[1:6:2])     # (the sensor copies)
 
     def velocity_estimate(self) -> np.ndarray:
         """What the estimator says of the velocity now (paper frame)."""
-        return self.vel_sensor.measure(self.t, self.vel)
+        return self.vel_sensor.measure(self.t, self._buf[7:12:2])        # (the sensor copies)
 
