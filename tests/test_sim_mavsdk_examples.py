@@ -92,9 +92,15 @@ class Api:
     async def get(self, name: str):
         """The next value of a telemetry stream (classic: an async generator;
         native: subscribe_<name>)."""
+        return await self.first(name, lambda v: True)
+
+    async def first(self, name: str, pred):
+        """The first value of a telemetry stream for which pred holds (the
+        examples wait so for health: global position and home OK)."""
         gen = getattr(self.telemetry, name if self.kind == "grpc" else f"subscribe_{name}")()
         async for v in gen:
-            return v
+            if pred(v):
+                return v
 
     async def mission_progress(self):
         gen = self.mission.mission_progress() if self.kind == "grpc" else self.mission.subscribe_mission_progress()
@@ -142,8 +148,10 @@ async def flows(kind: str, port: int, truth: Truth) -> dict:
     try:
         await until(lambda: truth.gt is not None, 10, "ground truth")
         # ---- telemetry (examples/telemetry.py and friends)
-        for name in ("health", "position", "attitude_euler", "battery", "flight_mode", "in_air", "landed_state",
-                     "home"):
+        # as the examples do before they arm: wait for the global position estimate and home
+        seen["health"] = await asyncio.wait_for(
+            api.first("health", lambda h: h.is_global_position_ok and h.is_home_position_ok), 10)
+        for name in ("position", "attitude_euler", "battery", "flight_mode", "in_air", "landed_state", "home"):
             seen[name] = await asyncio.wait_for(api.get(name), 10)
         # ---- takeoff and land (examples/takeoff_and_land.py), the landing at the end
         await api.action.arm()
