@@ -122,6 +122,9 @@ FILE_DECLS: tuple[Spec, ...] = (
     Spec("position.max_error", "PSMC_E_MAX", "m", "float", **NONNEG, hi=1000.0, default=0.0,
          desc="position error at which the surface saturates: S = e' + lambda sat(e), so a large error is "
               "closed at lambda times this at most (0: eq. 39 as printed; position._eq41)"),
+    Spec("position.lead_dob", "PSMC_LEAD_DOB", "", "vec3", lo=0.0, hi=1.0, default=1.0,
+         desc="share of the disturbance estimate in the prediction over the link's lead, per axis "
+              "(1: all of it; cascade.OuterLoop)"),
     Spec("position.max_tilt", "PSMC_TILT_MAX", "rad", "float", lo=0.0, hi=math.pi / 2, lo_open=True, hi_open=True,
          desc="largest tilt the position law may ask for"),
     Spec("position.uz_min", "PSMC_UZ_MIN", "m/s^2", "float", **POS, hi=100.0,

@@ -271,7 +271,7 @@ def _build(f: dict, path: str) -> Params:
         pos_dob_lpf=f["position_dob.filter"], delay_kv=f["delay_observer.kv"],
         delay_kb=f["delay_observer.kb"], delay_compensate=f["delay_observer.compensate"],
         pos_dob_omega=f["position_dob.omega"], filter_budget=f["command_filter.noise_budget"],
-        filter_omega_min=f["command_filter.omega_min"])
+        filter_omega_min=f["command_filter.omega_min"], lead_dob=f["position.lead_dob"])
     scn = Scenario(**{k.split(".")[1]: v for k, v in f.items() if k.startswith("scenario.")})
     sensors = SensorConfig(
         gps_rate=f["sensors.gps_rate"], gps_noise=f["sensors.gps_noise"], gps_dropout=f["sensors.gps_dropout"],

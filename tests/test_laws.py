@@ -179,3 +179,37 @@ def test_the_command_filter_keeps_few_discretisations_when_every_step_differs():
     for k in range(500):
         f.update(0.01 + 1e-6 * k, np.array([0.1, 0.0, 0.0]))     # a jittery link: no two steps alike
     assert len(f._cache) <= 64
+
+
+def test_the_lead_prediction_takes_the_share_of_d_hat_that_lead_dob_gives_each_axis():
+    # the same flight inputs to two outer loops, one with d_hat in the prediction over the
+    # link's lead on every axis, one on z only: the predicted velocity the law acts on
+    # (e_hat' = v_pred - v_d) differs by d_hat * lead on x and y, and not at all on z
+    from dataclasses import replace
+
+    from mavctl import params as P
+    from mavctl.control.cascade import OuterLoop, kind
+    from mavctl.control.reference import make
+    p = P.load("params/sitl.toml")
+    ref = make("infinity", p.scenario.yaw)
+    loops = [OuterLoop(replace(p.controller, lead_dob=np.array(w)), p.vehicle, kind("c4"))
+             for w in ([1.0, 1.0, 1.0], [0.0, 0.0, 1.0])]
+    rng = np.random.default_rng(4)
+    for lp in loops:
+        lp.reset(0.0, ref.at(0.0).pos, np.zeros(3), (0.0, 0.0, 0.5))
+    lead = 0.06
+    for k in range(1, 200):
+        t = 0.01 * k
+        att, vel = (0.02 * rng.standard_normal(3) + [0.0, 0.0, 0.5]), 0.1 * rng.standard_normal(3)
+        if k % 10 == 0:
+            y = ref.at(t - 0.3).pos + 0.01 * rng.standard_normal(3)
+            for lp in loops:
+                lp.add_position_sample(t - 0.3, y)
+        full, z_only = (lp.update(t, ref.at(t + lead), att, vel, lead) for lp in loops)
+        d = full.floats("d_hat")
+        assert d == z_only.floats("d_hat")              # the observers are not touched
+        for lp in loops:                                # the same thrust sent by both, so they stay together
+            lp.commit(full.thrust_n)
+        dv = np.array(full.law.floats("e_hat_dot")) - np.array(z_only.law.floats("e_hat_dot"))
+        np.testing.assert_allclose(dv, [d[0] * lead, d[1] * lead, 0.0], rtol=1e-9, atol=1e-12)
+    assert abs(d[0]) > 1e-3 and abs(d[1]) > 1e-3     # the disturbance estimate is not trivially zero

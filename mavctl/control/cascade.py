@@ -48,6 +48,7 @@ class ControllerConfig:
     pos_dob_omega: np.ndarray | float = 0.0  # rad/s, poles of the ramp-model observer instead of eq. 8 (0: eq. 8)
     filter_budget: float = 0.0           # rad^2/s^5, the command filter's noise budget (0: fixed omega)
     filter_omega_min: float = 2.0        # rad/s, the lowest roll/pitch bandwidth the budget may choose
+    lead_dob: np.ndarray | float = 1.0   # share of d_hat in the prediction over the link's lead, per axis
 
 
 @dataclass(frozen=True)
@@ -179,7 +180,7 @@ class OuterLoop:
         self.t = None
         self.raw_pos = None
         self.samples = 0
-        self._axes_of = None
+        self._axes_of = self._lead_of = None
 
     def reset(self, t: float, pos, vel=None, attitude=(0.0, 0.0, 0.0)) -> None:
         vel = np.zeros(3) if vel is None else np.asarray(vel, dtype=float)
@@ -256,10 +257,12 @@ class OuterLoop:
             vel_hat = vel_f if vel_f is not None else st.floats("vel")
         if lead_s > 0.0:
             # link latency: the state when this setpoint takes effect, with the
-            # thrusts already sent but not yet applied
+            # thrusts already sent but not yet applied, and the share w of
+            # d_hat that position.lead_dob gives each axis (departure: sitl.toml
+            # takes none on x and y; README, "The realistic world")
             th = self.history.mean_after(t - lead_s)
-            a3 = eq3(*att, th, self.m)
-            a = [a3[i] - g - c * vel_hat[i] + d_hat[i] for i, (c, g) in enumerate(axes)]   # eq. 6
+            a3, w = eq3(*att, th, self.m), self._lead_w()
+            a = [a3[i] - g - c * vel_hat[i] + w[i] * d_hat[i] for i, (c, g) in enumerate(axes)]   # eq. 6
             pos_hat, vel_hat = _predict_floats(pos_hat, vel_hat, a, lead_s)
         out = self.law.update_floats(pos_hat, vel_hat, floats3(ref.pos), floats3(ref.vel), floats3(ref.acc),
                                      d_hat, att[2])
@@ -267,6 +270,14 @@ class OuterLoop:
         self._att = att
         self.commit(out.thrust_n)
         return OuterOutput((out.phi_d, out.theta_d, float(ref.yaw)), out.thrust_n, out, self._state, d_hat)
+
+    def _lead_w(self) -> list:
+        """position.lead_dob per axis as floats, rebuilt when the gains are replaced (live tuning)."""
+        w = self.cfg.lead_dob
+        if self._lead_of is not w:
+            self._lead_wf = np.broadcast_to(np.asarray(w, dtype=float), (3,)).tolist()
+            self._lead_of = w
+        return self._lead_wf
 
     def _axes(self):
         """Per-axis floats (c, g) of eq. 6, rebuilt if c or gvec is replaced."""
