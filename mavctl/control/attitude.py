@@ -132,9 +132,7 @@ class AttitudeOutput(Lazy):
 
 
 def _warm() -> None:
-    k = jit.consts([1.0] * 21)
-    for code in (0, 1, 2):
-        _law3(code, k, *[0.1] * 18)
+    _law3(2, jit.consts([1.0] * 21), *[0.1] * 18)
 
 
 class AttitudeLaw:

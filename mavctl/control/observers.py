@@ -190,6 +190,7 @@ def _ramp3(k, dt, x0, x1, x2, a0, a1, a2, v0, v1, v2, d0, d1, d2, dd0, dd1, dd2)
 
 @jit.kernel
 def _ramp_axis(l1, l2, l3, dt, x, a, v, d, dd):
+    """The ramp observer's three rows on one axis, stepped by Euler (RampDisturbanceObserver)."""
     e = x - v
     return v + dt * (a + d + l1 * e), d + dt * (dd + l2 * e), dd + dt * l3 * e
 
@@ -198,9 +199,7 @@ _NO_RECORD = (0.0,) * 9
 
 
 def _warm() -> None:
-    for comp in (False, True):
-        for has_v in (False, True):
-            _eq18(jit.consts([1.0] * 18), 0.01, comp, has_v, *[0.1] * 10, *[0.1] * 24)
+    _eq18(jit.consts([1.0] * 18), 0.01, True, True, *[0.1] * 34)
     _dob3(jit.consts([1.0] * 3), 0.01, *[0.1] * 12)
     _ramp3(jit.consts([1.0] * 9), 0.01, *[0.1] * 15)
 

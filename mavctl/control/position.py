@@ -30,11 +30,7 @@ def virtual_to_attitude(u_xyz, psi: float, mass_kg: float):
     ux, uy, uz = map(float, u_xyz)
     if not uz > 0.0:
         raise ValueError(f"eq. 4 needs U_z > 0, got {uz}")
-    c, s = math.cos(psi), math.sin(psi)
-    theta = math.atan((ux * c + uy * s) / uz)                       # eq. 4, theta_d
-    phi = math.atan(math.cos(theta) * (ux * s - uy * c) / uz)       # eq. 4, phi_d
-    u4 = uz * mass_kg / (math.cos(theta) * math.cos(phi))           # eq. 4, U4
-    return phi, theta, u4
+    return _eq4(ux, uy, uz, float(psi), float(mass_kg))
 
 
 def attitude_to_virtual(phi: float, theta: float, psi: float, u4: float, mass_kg: float):
@@ -77,6 +73,7 @@ class PositionOutput(Lazy):
 def _warm() -> None:
     _law(jit.consts([1.0] * 19), *[0.1] * 19)
     eq3(0.1, 0.1, 0.1, 1.0, 1.0)
+    _eq4(0.1, 0.1, 1.0, 0.1, 1.0)
 
 
 class PositionLaw:
@@ -116,9 +113,9 @@ class PositionLaw:
     def update_floats(self, p, v, pd, vd, ad, dh, psi: float) -> PositionOutput:
         """update() on 3 Python floats each (lists or tuples)."""
         f = _law(self._consts(), *p, *v, *pd, *vd, *ad, *dh, psi)
-        if not f[1] > 0.0:
-            raise ValueError(f"eq. 4 needs U_z > 0, got {f[1]}")
-        return PositionOutput(*f[2:])
+        if not f[0] > 0.0:
+            raise ValueError(f"eq. 4 needs U_z > 0, got {f[0]}")
+        return PositionOutput(*f[1:])
 
 
 @jit.kernel
@@ -132,9 +129,9 @@ def _eq4(ux, uy, uz, psi, m):
 
 @jit.kernel
 def _law(k, p0, p1, p2, v0, v1, v2, pd0, pd1, pd2, vd0, vd1, vd2, ad0, ad1, ad2, dh0, dh1, dh2, psi):
-    """PositionLaw.update on floats; k: PositionLaw._consts.  Returns (ok,
-    U_z, then the fields of PositionOutput); ok is 0 if eq. 4 cannot be
-    applied (U_z not > 0), the fields are then NaN."""
+    """PositionLaw.update on floats; k: PositionLaw._consts.  Returns U_z,
+    then the fields of PositionOutput (NaN where eq. 4 cannot be applied:
+    U_z not > 0)."""
     e0, ed0, S0, u0 = _eq41(p0, v0, pd0, vd0, ad0, dh0, k[0], k[1], k[2], k[3], k[4])
     e1, ed1, S1, u1 = _eq41(p1, v1, pd1, vd1, ad1, dh1, k[5], k[6], k[7], k[8], k[9])
     e2, ed2, S2, u2 = _eq41(p2, v2, pd2, vd2, ad2, dh2, k[10], k[11], k[12], k[13], k[14])
@@ -142,7 +139,7 @@ def _law(k, p0, p1, p2, v0, v1, v2, pd0, pd1, pd2, vd0, vd1, vd2, ad0, ad1, ad2,
     uz = uz_min if uz_min > u2 else u2                  # max(u2, uz_min)
     nan = math.nan
     if not uz > 0.0:
-        return (0.0, uz, (nan, nan, nan), (u0, u1, u2), nan, nan, nan, (e0, e1, e2), (ed0, ed1, ed2), (S0, S1, S2))
+        return (uz, (nan, nan, nan), (u0, u1, u2), nan, nan, nan, (e0, e1, e2), (ed0, ed1, ed2), (S0, S1, S2))
     phi, theta, u4 = _eq4(u0, u1, uz, psi, m)
     # tilt limit on the thrust axis, then the thrust limit
     ct = math.cos(phi) * math.cos(theta)
@@ -151,7 +148,7 @@ def _law(k, p0, p1, p2, v0, v1, v2, pd0, pd1, pd2, vd0, vd1, vd2, ad0, ad1, ad2,
         r = math.tan(max_tilt) / math.tan(tilt)
         phi, theta, u4 = _eq4(u0 * r, u1 * r, uz, psi, m)
     u4 = thrust_max if thrust_max < u4 else u4          # min(u4, thrust_max)
-    return (1.0, uz, eq3(phi, theta, psi, u4, m), (u0, u1, u2), phi, theta, u4, (e0, e1, e2), (ed0, ed1, ed2),
+    return (uz, eq3(phi, theta, psi, u4, m), (u0, u1, u2), phi, theta, u4, (e0, e1, e2), (ed0, ed1, ed2),
             (S0, S1, S2))
 
 
