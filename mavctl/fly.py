@@ -98,6 +98,8 @@ class FlightConfig:
     failsafe_wait_s: float = 60.0         # wall: how long the client keeps commanding Land after a failure
     silent_wait_s: float = 10.0           # wall: ... and how long it does so while the vehicle says nothing
     kick_s: float = 0.25                  # wall: resend the last setpoint when nothing came back (lockstep)
+    spin_s: float = 0.0                   # wall: poll for the vehicle's answer this long before sleeping
+                                          # (a lockstep simulator the client started itself; Session.recv)
     telemetry_gap_s: float = 0.5          # vehicle time between two ATTITUDEs beyond which the flight ends
     settle_s: float | None = None         # default: the params file's scenario.settle
     seed: int | None = None               # the simulator's seed, recorded only
@@ -351,7 +353,8 @@ class Flight:
     # ------------------------------------------------------------ flight
     def run(self) -> FlightResult:
         wall0 = time.monotonic()
-        self.session = Session(self.endpoint, self.cfg.target, None, signing_key=self._signing_key)
+        self.session = Session(self.endpoint, self.cfg.target, None, signing_key=self._signing_key,
+                               spin_s=self.cfg.spin_s)
         fly_wall = [math.nan, math.nan]
         try:
             self.session.open()

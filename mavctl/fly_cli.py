@@ -195,7 +195,7 @@ def _flight_args(p: argparse.ArgumentParser, demo: bool = False) -> None:
     p.add_argument("-v", "--verbose", action="store_true")
 
 
-def _config(args, connect: str, seed=None):
+def _config(args, connect: str, seed=None, spin_s: float = 0.0):
     from .fly import FlightConfig, SetpointKind
     return FlightConfig(
         connect=connect, params_path=args.params, trajectory=args.trajectory, controller=args.controller,
@@ -206,7 +206,7 @@ def _config(args, connect: str, seed=None):
         silent_wait_s=args.silent_wait, force=args.force, kick_s=args.kick,
         param_link=args.param_link, save_params=args.save_params,
         seed=seed, report=not args.no_report, signing_key=args.signing_key,
-        position_source=args.position_source)
+        position_source=args.position_source, spin_s=spin_s)
 
 
 def _logging(args) -> None:
@@ -307,7 +307,8 @@ def _demo(args) -> int:
     extra = ["--signing-key", str(Path(args.signing_key).resolve())] if args.signing_key else []
     with simulator.start(args.params, port=args.port, seed=args.seed, lockstep=not args.real_time,
                          extra=extra, log_path=out / "sim_bridge.log") as sim:
-        code = run_flight(_config(args, sim.connect, seed=args.seed))
+        spin = 0.0 if args.real_time else simulator.LOCKSTEP_CLIENT_SPIN_S
+        code = run_flight(_config(args, sim.connect, seed=args.seed, spin_s=spin))
     print(f"demo done: {out.resolve()} (report.md, metrics.json, figures, flight.tlog, flight.csv)")
     return code
 

@@ -293,6 +293,40 @@ def test_no_heartbeat_within_the_timeout_is_a_typed_error():
         s.close()
 
 
+@pytest.mark.network
+@pytest.mark.parametrize("spin_s", [0.0, 0.002])
+def test_recv_with_or_without_a_spin_takes_what_is_there_and_waits_for_what_comes(spin_s):
+    # the client's poll for a lockstep simulator's answer (Session.spin_s): what has
+    # arrived is read at once, a message later than the spin is still waited for
+    # (the blocking wait follows the poll), and a zero timeout never waits
+    import socket
+    import threading
+    import time
+    port = free_port()
+    s = Session(connstr.parse(f"udpin:127.0.0.1:{port}"), spin_s=spin_s)
+    s.open()
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    link = mav.MAVLink(None, srcSystem=1, srcComponent=1)
+
+    def beat():
+        return mav.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3).pack(link)
+    try:
+        t0 = time.monotonic()
+        assert s.recv(0.0) == [] and time.monotonic() - t0 < 0.05
+        tx.sendto(beat(), ("127.0.0.1", port))
+        time.sleep(0.05)
+        assert [m.get_type() for m in s.recv(1.0)] == ["HEARTBEAT"]
+        later = threading.Timer(0.05, lambda: tx.sendto(beat(), ("127.0.0.1", port)))
+        later.start()
+        t0 = time.monotonic()
+        got = s.recv(2.0)
+        assert [m.get_type() for m in got] == ["HEARTBEAT"] and time.monotonic() - t0 >= 0.04
+        later.join()
+    finally:
+        tx.close()
+        s.close()
+
+
 def test_velocity_is_taken_at_the_step_time():
     from mavctl.fly import VelocityTrack
     vt = VelocityTrack()

@@ -128,8 +128,9 @@ class Session:
     def __init__(self, endpoint: Endpoint, target: tuple[int, int] | None = None,
                  tlog: TlogWriter | None = None, wall=time.monotonic,
                  heartbeat_period_s: float = 1.0, timesync_period_s: float = 0.5,
-                 signing_key: bytes | None = None):
+                 signing_key: bytes | None = None, spin_s: float = 0.0):
         self.signing_key = signing_key          # MAVLink 2 signing (set up in open())
+        self.spin_s = float(spin_s)             # wall s recv() polls a UDP link before it sleeps
         self.endpoint = endpoint
         self.want_target = target
         self.target: tuple[int, int] | None = None
@@ -229,9 +230,17 @@ class Session:
         out = []
         conn = self.conn
         udp = isinstance(conn, mavutil.mavudp)
-        # what is there already, else a blocking wait (no polling: on a
-        # machine with few cores a spinning client takes the vehicle's CPU)
+        # what is there already, else a blocking wait.  No polling, unless
+        # spin_s asks for it (a lockstep simulator the client started itself:
+        # its answer comes within a fraction of a millisecond, and a sleep and
+        # wake-up cost more than that on a VM; against a vehicle it would only
+        # burn the companion computer's CPU, and on a machine with few cores
+        # take the vehicle's)
         data = self._read(udp) if udp else b""
+        if not data and udp and timeout_s > 0.0 and self.spin_s > 0.0:
+            t_end = time.perf_counter() + min(self.spin_s, timeout_s)
+            while not data and time.perf_counter() < t_end:
+                data = self._read(udp)
         if not data:
             if (udp and timeout_s <= 0.0) or not conn.select(max(timeout_s, 0.0)):
                 return out             # (UDP: the read above was the look at what is there)

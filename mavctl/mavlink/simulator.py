@@ -19,6 +19,13 @@ from pathlib import Path
 
 log = logging.getLogger("mavctl.simulator")
 
+# How long the client polls for a lockstep simulator's answer before it
+# sleeps (FlightConfig.spin_s): the answer to a tick comes within a fraction
+# of a millisecond, and a sleep and wake-up cost more than that on this VM
+# (60 s lockstep flight 2.4-2.6 s without, 1.9-2.1 s with, side by side).
+# The simulator polls the same way for the tick (sim-bridge --lockstep-spin).
+LOCKSTEP_CLIENT_SPIN_S = 0.0005
+
 
 class SimulatorError(RuntimeError):
     """The simulator could not be started; str() says why."""
