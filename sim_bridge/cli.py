@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import logging
 import math
+import os
 import signal
 import sys
 
@@ -93,6 +94,13 @@ def _nonneg(text: str) -> float:
     return v
 
 
+# a tick is usually 0.1-0.3 ms away, but one in ten waits beyond 0.5 ms (the
+# GPS samples' steps) and one in fifty beyond 2 ms; in the VM's slow phases
+# a 0.5 ms look let both sides fall asleep (60 s lockstep flight, 4 pairs:
+# 3.1-3.8 s with 0.5 ms here and in the client, 2.1-3.3 s with 2 ms)
+DEFAULT_SPIN_MS = 2.0 if (os.cpu_count() or 1) >= 2 else 0.0
+
+
 def _spin_ms(text: str) -> float:
     v = _nonneg(text)
     if v > 10.0:
@@ -136,9 +144,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="advance one ATTITUDE interval per setpoint received (docs/link.md)")
     ap.add_argument("--lockstep-timeout", type=_positive_upto(3600.0, "s"), default=0.5, metavar="S",
                     help="lockstep: run in real time after S wall seconds without a setpoint (default 0.5)")
-    ap.add_argument("--lockstep-spin", type=_spin_ms, default=0.5, metavar="MS",
+    ap.add_argument("--lockstep-spin", type=_spin_ms, default=DEFAULT_SPIN_MS, metavar="MS",
                     help="lockstep: once the next tick's steps are run ahead, look for the tick for up to MS "
-                         "before sleeping (default 0.5; 0: sleep at once; docs/link.md)")
+                         f"before sleeping (default {DEFAULT_SPIN_MS:g} on this machine: 2 with two cores or "
+                         "more, 0 on one, where it would take the client's CPU; 0: sleep at once; docs/link.md)")
     ap.add_argument("--no-lookahead", dest="lookahead", action="store_false",
                     help="lockstep with latency: wait for each setpoint before stepping (the same flight, "
                          "slower; docs/link.md)")

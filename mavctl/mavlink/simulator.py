@@ -10,6 +10,7 @@ streaming to it would double the simulator's work in lockstep).
 from __future__ import annotations
 
 import logging
+import os
 import socket
 import subprocess
 import sys
@@ -20,11 +21,14 @@ from pathlib import Path
 log = logging.getLogger("mavctl.simulator")
 
 # How long the client polls for a lockstep simulator's answer before it
-# sleeps (FlightConfig.spin_s): the answer to a tick comes within a fraction
-# of a millisecond, and a sleep and wake-up cost more than that on this VM
-# (60 s lockstep flight 2.4-2.6 s without, 1.9-2.1 s with, side by side).
-# The simulator polls the same way for the tick (sim-bridge --lockstep-spin).
-LOCKSTEP_CLIENT_SPIN_S = 0.0005
+# sleeps (FlightConfig.spin_s).  The answer to a tick comes after 0.12 ms
+# (median), after 0.5 ms one time in ten, after 2 ms one in fifty; a sleep
+# and wake-up cost more than that on this VM, and in its slow phases they
+# feed each other.  60 s lockstep flight, side by side: no poll 2.4-2.6 s,
+# 0.5 ms 1.9-2.1 s; in a slow phase 0.5 ms 2.7-3.5 s, 2 ms 2.5-3.3 s, and
+# 2 ms here and in the simulator (sim-bridge --lockstep-spin) 2.1-3.3 s.
+# None on a single core, where the poll would take the simulator's CPU.
+LOCKSTEP_CLIENT_SPIN_S = 0.002 if (os.cpu_count() or 1) >= 2 else 0.0
 
 
 class SimulatorError(RuntimeError):
