@@ -230,12 +230,10 @@ class Session:
         out = []
         conn = self.conn
         udp = isinstance(conn, mavutil.mavudp)
-        # what is there already, else a blocking wait.  No polling, unless
-        # spin_s asks for it (a lockstep simulator the client started itself:
-        # its answer comes within a fraction of a millisecond, and a sleep and
-        # wake-up cost more than that on a VM; against a vehicle it would only
-        # burn the companion computer's CPU, and on a machine with few cores
-        # take the vehicle's)
+        # what is there already; then a poll of at most spin_s (set only for a
+        # lockstep simulator the client started itself: simulator.py says why;
+        # against a vehicle it would only burn the companion computer's CPU);
+        # then a blocking wait
         data = self._read(udp) if udp else b""
         if not data and udp and timeout_s > 0.0 and self.spin_s > 0.0:
             t_end = time.perf_counter() + min(self.spin_s, timeout_s)
