@@ -307,7 +307,7 @@ def _demo(args) -> int:
     extra = ["--signing-key", str(Path(args.signing_key).resolve())] if args.signing_key else []
     with simulator.start(args.params, port=args.port, seed=args.seed, lockstep=not args.real_time,
                          extra=extra, log_path=out / "sim_bridge.log") as sim:
-        spin = 0.0 if args.real_time else simulator.LOCKSTEP_CLIENT_SPIN_S
+        spin = 0.0 if args.real_time else simulator.LOCKSTEP_SPIN_S
         code = run_flight(_config(args, sim.connect, seed=args.seed, spin_s=spin))
     print(f"demo done: {out.resolve()} (report.md, metrics.json, figures, flight.tlog, flight.csv)")
     return code

@@ -34,7 +34,7 @@ def fly_one(params_path: str, controller: str, trajectory: str, duration: float,
         cfg = FlightConfig(connect=sim.connect, params_path=params_path, trajectory=trajectory,
                            controller=controller, duration_s=duration, rate_hz=rate_hz, setpoint=setpoint,
                            delay_observer=delay_observer, out=str(out), seed=seed, settle_s=settle, report=False,
-                           force=True, spin_s=simulator.LOCKSTEP_CLIENT_SPIN_S)
+                           force=True, spin_s=simulator.LOCKSTEP_SPIN_S)
         flight = Flight(cfg)
         res = flight.run()
     return flight, res

@@ -11,12 +11,12 @@ from __future__ import annotations
 import argparse
 import logging
 import math
-import os
 import signal
 import sys
 
 from mavctl import params as mparams
 from mavctl.mavlink.keyfile import SigningKeyError, read_signing_key
+from mavctl.mavlink.simulator import LOCKSTEP_SPIN_S
 from mavctl.sim.sensors import DelayKind, EstimatorKind
 
 from .bridge import Bridge
@@ -94,11 +94,7 @@ def _nonneg(text: str) -> float:
     return v
 
 
-# a tick is usually 0.1-0.3 ms away, but one in ten waits beyond 0.5 ms (the
-# GPS samples' steps) and one in fifty beyond 2 ms; in the VM's slow phases
-# a 0.5 ms look let both sides fall asleep (60 s lockstep flight, 4 pairs:
-# 3.1-3.8 s with 0.5 ms here and in the client, 2.1-3.3 s with 2 ms)
-DEFAULT_SPIN_MS = 2.0 if (os.cpu_count() or 1) >= 2 else 0.0
+DEFAULT_SPIN_MS = LOCKSTEP_SPIN_S * 1e3       # the client's poll too (mavctl.mavlink.simulator says why)
 
 
 def _spin_ms(text: str) -> float:

@@ -110,14 +110,8 @@ class ThrustHistory:
 
 
 def predict(pos, vel, accel, lead_s: float):
-    """Constant-acceleration prediction over the lead."""
-    if lead_s <= 0.0:
-        return pos, vel
-    return pos + vel * lead_s + 0.5 * accel * lead_s ** 2, vel + accel * lead_s
-
-
-def _predict_floats(pos, vel, accel, lead_s: float):
-    """predict() on 3 Python floats each (the same operations per entry)."""
+    """Constant-acceleration prediction over the lead, on 3 floats each
+    (lists or tuples); returns (pos, vel) as lists."""
     l2 = lead_s ** 2
     return ([pos[i] + vel[i] * lead_s + 0.5 * accel[i] * l2 for i in (0, 1, 2)],
             [vel[i] + accel[i] * lead_s for i in (0, 1, 2)])
@@ -263,7 +257,7 @@ class OuterLoop:
             th = self.history.mean_after(t - lead_s)
             a3, w = eq3(*att, th, self.m), self._lead_w()
             a = [a3[i] - g - c * vel_hat[i] + w[i] * d_hat[i] for i, (c, g) in enumerate(axes)]   # eq. 6
-            pos_hat, vel_hat = _predict_floats(pos_hat, vel_hat, a, lead_s)
+            pos_hat, vel_hat = predict(pos_hat, vel_hat, a, lead_s)
         out = self.law.update_floats(pos_hat, vel_hat, floats3(ref.pos), floats3(ref.vel), floats3(ref.acc),
                                      d_hat, att[2])
         self._v_prev = vel_f if vel_f is not None else st.floats("vel")

@@ -42,6 +42,7 @@ from .cascade import ControllerConfig, ControllerKind, OuterOutput, ThrustHistor
 from .observers import DelayObserver, DelayObserverState
 from .position import PositionOutput, attitude_to_virtual, virtual_to_attitude
 from .reference import RefPoint
+from .util import floats3
 from .vehicle import VehicleParams
 
 
@@ -312,7 +313,7 @@ class Px4PositionLoop:
         vel = vel_meas if vel_meas is not None else self._state.vel
         if lead_s > 0.0:                      # link latency, as OuterLoop
             a = attitude_to_virtual(*att, self.history.mean_after(t - lead_s), self.m) - self.gvec
-            pos, vel = predict(pos, vel, a, lead_s)
+            pos, vel = (np.array(x) for x in predict(floats3(pos), floats3(vel), floats3(a), lead_s))
         if dt > 0.0:                          # velocity derivative, first-order low-pass
             self.vel_dot = lowpass_derivative(self.vel_dot, vel, self.v_prev, gap, dt, self.gains.veld_lp_hz)
         self.v_prev = vel.copy()

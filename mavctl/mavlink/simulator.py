@@ -20,16 +20,16 @@ from pathlib import Path
 
 log = logging.getLogger("mavctl.simulator")
 
-# How long the client polls for a lockstep simulator's answer before it
-# sleeps (FlightConfig.spin_s).  The answer to a tick comes after 0.12 ms
-# (median), after 0.5 ms one time in ten, after 2 ms one in fifty; a sleep
-# and wake-up cost more than that on this VM, and in its slow phases they
-# feed each other.  60 s lockstep flight, side by side: no poll 2.4-2.6 s,
-# 0.5 ms 1.9-2.1 s; in a slow phase 0.5 ms 2.7-3.5 s, 2 ms 2.5-3.3 s, and
-# 2 ms here and in the simulator (sim-bridge --lockstep-spin) 2.1-3.3 s.
-# None on a single core, where the poll would take the simulator's CPU.
-LOCKSTEP_CLIENT_SPIN_S = 0.002 if (os.cpu_count() or 1) >= 2 else 0.0
-
+# How long each side of a lockstep flight polls for the other's answer
+# before it sleeps: the client (FlightConfig.spin_s, where it started the
+# simulator itself) and the simulator (sim-bridge --lockstep-spin's default).
+# The answer to a tick comes after 0.12 ms (median), after 0.5 ms one time
+# in ten, after 2 ms one in fifty; a sleep and wake-up cost more than that on
+# this VM, and in its slow phases they feed each other.  60 s lockstep
+# flight, side by side: no poll 2.4-2.6 s, 0.5 ms 1.9-2.1 s; in a slow phase
+# 0.5 ms on both sides 3.1-3.8 s, 2 ms 2.1-3.3 s.  None on a single core,
+# where one side's poll would take the other's CPU.
+LOCKSTEP_SPIN_S = 0.002 if (os.cpu_count() or 1) >= 2 else 0.0
 
 class SimulatorError(RuntimeError):
     """The simulator could not be started; str() says why."""
