@@ -235,9 +235,11 @@ class Bridge:
         self._ahead = (v.t_us, v.t, attitudes)
         for lk in links:
             lk.holding = True
-        n0, delayed = sum(attitudes.values()), self._delayed
-        while v.t_us + v.h_us < end and sum(lk.attitudes_out for lk in links) == n0 \
-                and delayed is self._delayed and not self.stop:      # (a new latency: stop here)
+        n0, delayed, w = sum(attitudes.values()), self._delayed, v.world
+        last = end - v.h_us                  # the last step that starts before it ends before end
+        out = (lambda: links[0].attitudes_out) if len(links) == 1 else \
+            (lambda: sum(lk.attitudes_out for lk in links))
+        while w.t_us < last and out() == n0 and delayed is self._delayed and not self.stop:   # (a new latency: stop here)
             self._step(delayed)
             self.steps_ahead += 1
 

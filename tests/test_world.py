@@ -141,6 +141,17 @@ def test_delay_line_delays_with_jitter_and_never_reorders():
     assert not DelayLine().active and DelayLine(0.01).active
 
 
+def test_delay_line_block_draws_are_one_draw_per_item():
+    """The jitter drawn JITTER_BLOCK at a time is, item for item, what one
+    draw per item gives (a lockstep flight does not depend on the block)."""
+    d, rng = DelayLine(0.025, 0.005, np.random.default_rng(4)), np.random.default_rng(4)
+    last, want = -1.0, []
+    for k in range(600):                     # more than two blocks
+        last = max(k * 0.001 + max(0.0, 0.025 + float(rng.uniform(-0.005, 0.005))), last)
+        want.append(last)
+    assert [d.push(k * 0.001, k) for k in range(600)] == want
+
+
 def test_extends_takes_the_base_and_overrides_keys(tmp_path):
     f = tmp_path / "mine.toml"
     f.write_text(f'extends = "{(P.Path("params/paper.toml")).resolve()}"\n[sensors]\nvel_noise = 0.01\n')

@@ -11,6 +11,9 @@ from dataclasses import dataclass
 import numpy as np
 
 
+JITTER_BLOCK = 256               # jitter draws per call of the generator (numpy's per-call cost)
+
+
 class DelayLine:
     def __init__(self, latency_s: float = 0.0, jitter_s: float = 0.0, rng: np.random.Generator | None = None):
         if latency_s < 0.0 or jitter_s < 0.0:
@@ -19,6 +22,7 @@ class DelayLine:
         self.rng = rng if rng is not None else np.random.default_rng(0)
         self._q: deque = deque()
         self._last = -1.0
+        self._jit: list = []          # jitter drawn ahead, in blocks (the same numbers as one draw each)
 
     @property
     def active(self) -> bool:
@@ -31,7 +35,9 @@ class DelayLine:
         """Put item in at time t; returns when it comes out."""
         d = self.latency
         if self.jitter > 0.0:
-            d = max(0.0, d + float(self.rng.uniform(-self.jitter, self.jitter)))
+            if not self._jit:        # a block of the generator's next draws, last one first
+                self._jit = self.rng.uniform(-self.jitter, self.jitter, JITTER_BLOCK).tolist()[::-1]
+            d = max(0.0, d + self._jit.pop())
         out = max(t + d, self._last)
         self._last = out
         self._q.append((out, item))
