@@ -170,3 +170,22 @@ def test_compiled_filter_and_observers_match_their_source():
         for has_v in (False, True):
             _pairs(_eq18, lambda r: (list(r.uniform(0, 5, 18)), (0.01, comp, has_v)
                                      + tuple(float(x) for x in r.uniform(-1, 1, 34))), n=100)
+
+
+@compiled
+@pytest.mark.parametrize("dobs", [False, True])
+def test_compiled_inner_loop_step_matches_its_source(dobs):
+    """cascade._inner3 (eq. 7, the command filter and eq. 26-31 in one call),
+    with yaw setpoints a turn or more away from the filter's yaw."""
+    from mavctl.control.cascade import _inner3
+    rng = np.random.default_rng(40 + dobs)
+    for _ in range(300):
+        axes = [[float(rng.uniform(0.01, 0.05)), float(rng.uniform(0.0, 1.0)), *rng.uniform(1.0, 10.0, 3), 0.2]
+                for _ in range(3)]
+        kl = [x for a in axes for x in a] + [7 / 9, 0.01, float(rng.uniform(0.01, 1.0))]
+        kf, kd = list(rng.uniform(-1, 1, 18)), list(rng.uniform(0, 20, 3))
+        v = rng.uniform(-1.0, 1.0, 24) * np.repeat([0.5, 3.0, 0.5, 0.5, 1.0, 1.0, 1.0, 0.5], 3)
+        v[8] = rng.uniform(-8.0, 8.0)                 # the yaw setpoint, unwrapped next to r2
+        args = (0.004, *(float(x) for x in v))
+        _same(_inner3(2, np.array(kl), np.array(kf), np.array(kd), dobs, *args),
+              _inner3.py_func(2, tuple(kl), tuple(kf), tuple(kd), dobs, *args))

@@ -17,13 +17,27 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .attitude import AttitudeGains, AttitudeLaw, AttitudeOutput, Surface
-from .filters import BandwidthSchedule, CommandFilter, LowPass
+from .. import jit
+from .attitude import (
+    SURFACE_CODE,
+    AttitudeGains,
+    AttitudeLaw,
+    AttitudeOutput,
+    Surface,
+    _law3,
+)
+from .filters import BandwidthSchedule, CommandFilter, LowPass, _zoh3
 from .mixer import Mixer
-from .observers import DelayObserver, DelayObserverState, DisturbanceObserver, make_position_dob
+from .observers import (
+    DelayObserver,
+    DelayObserverState,
+    DisturbanceObserver,
+    _dob3,
+    make_position_dob,
+)
 from .position import PositionGains, PositionLaw, PositionOutput, eq3
 from .reference import RefPoint
-from .util import ArrayField, Lazy, check_dt, floats3, wrap_pi
+from .util import ArrayField, Lazy, check_dt, floats3
 from .vehicle import VehicleParams
 
 
@@ -301,6 +315,30 @@ class InnerOutput(Lazy):
         return self.law.torque_nm
 
 
+@jit.kernel
+def _inner3(code, kl, kf, kd, dobs, dt, a0, a1, a2, w0, w1, w2, s0, s1, s2, r0, r1, r2, rd0, rd1, rd2,
+            ak0, ak1, ak2, Z0, Z1, Z2, d0, d1, d2):
+    """One step of InnerLoop on floats, the three kernels in one call: eq. 7
+    (observers._dob3, when dobs; ak: its f(X) + b u, Z and d: its state), the
+    command filter (filters._zoh3; kf: its step's constants, r and r' its
+    state) toward the setpoint s with the yaw unwrapped next to r2, and
+    eq. 26-31 (attitude._law3; kl: its constants) on the angles a and rates w.
+    Returns (Z, d_hat, r, r', r'', the law's fields)."""
+    if dobs:
+        Z, d = _dob3(kd, dt, w0, w1, w2, ak0, ak1, ak2, Z0, Z1, Z2, d0, d1, d2)        # eq. 7
+    else:
+        Z, d = (Z0, Z1, Z2), (0.0, 0.0, 0.0)
+    s2 = r2 + ((s2 - r2 + math.pi) % (2.0 * math.pi) - math.pi)        # no yaw wrap jumps (util.wrap_pi)
+    r, rd, rdd = _zoh3(kf, r0, r1, r2, rd0, rd1, rd2, s0, s1, s2, dt)
+    f = _law3(code, kl, a0, a1, a2, w0, w1, w2, r[0], r[1], r[2], rd[0], rd[1], rd[2], rdd[0], rdd[1], rdd[2],
+              d[0], d[1], d[2])                                          # eq. 26-31
+    return Z, d, r, rd, rdd, f
+
+
+def _warm() -> None:
+    _inner3(2, jit.consts([1.0] * 21), jit.consts([0.5] * 18), jit.consts([1.0] * 3), True, *[0.1] * 25)
+
+
 class InnerLoop:
     """Command filter on the desired angles + attitude disturbance observer
     (eq. 7) + the sliding attitude law (eq. 28-31)."""
@@ -318,6 +356,7 @@ class InnerLoop:
                                           float(np.max((np.asarray(cfg.filter_omega) * np.ones(3))[:2]))) \
             if cfg.filter_budget > 0.0 else None
         self.dob = DisturbanceObserver(cfg.att_dob_L)
+        jit.warm(__name__, _warm)
         self.t = None
         self._axes_of = None
         self.u_prev = np.zeros(3)
@@ -349,32 +388,42 @@ class InnerLoop:
         dt = min(t - self.t, self.cfg.max_dt_s)
         rates = floats3(rates)
         dobs = self.kind.disturbance_observers
+        a = floats3(angles)
         if dt > 1e-9:
+            sp = attitude_sp.tolist() if type(attitude_sp) is np.ndarray else \
+                [float(attitude_sp[0]), float(attitude_sp[1]), float(attitude_sp[2])]
+            if self.schedule is not None:
+                w = self.schedule.omega
+                if self.schedule.update(dt, sp[0], sp[1]) != w:
+                    self.filter.set_roll_pitch_omega(self.schedule.omega)
+            dob, flt = self.dob, self.filter
             if dobs:
                 of = self._axes_of
                 if of is None or of[0] is not self.c or of[1] is not self.b:
                     self._axes_c, self._axes_of = _axes3(self.c, self.b), (self.c, self.b)
                 rp, up = self._rates_prev, self._u_prev
                 (c0, b0), (c1, b1), (c2, b2) = self._axes_c
-                a_known = [-c0 * rp[0] + b0 * up[0], -c1 * rp[1] + b1 * up[1], -c2 * rp[2] + b2 * up[2]]   # f(X) + b u
-                self.dob.update_floats(dt, rates, a_known)                     # eq. 7
-            sp = attitude_sp.tolist() if type(attitude_sp) is np.ndarray else \
-                [float(attitude_sp[0]), float(attitude_sp[1]), float(attitude_sp[2])]
-            r2 = self.filter.r_floats()[2]
-            sp[2] = r2 + wrap_pi(sp[2] - r2)                                 # no yaw wrap jumps
-            if self.schedule is not None:
-                w = self.schedule.omega
-                if self.schedule.update(dt, sp[0], sp[1]) != w:
-                    self.filter.set_roll_pitch_omega(self.schedule.omega)
-            self._ref = self.filter.update_floats(dt, sp)
+                ak = (-c0 * rp[0] + b0 * up[0], -c1 * rp[1] + b1 * up[1], -c2 * rp[2] + b2 * up[2])   # f(X) + b u
+            else:
+                ak = (0.0, 0.0, 0.0)
+            # eq. 7, the command filter and eq. 26-31 in one kernel (_inner3)
+            Z, d, r, rd, rdd, f = _inner3(
+                SURFACE_CODE[self.law.kind], self.law._consts(), flt.step_consts(dt), dob.kernel_consts(), dobs, dt,
+                *a, *rates, *sp, *flt.r_floats(), *CommandFilter.rd.floats(flt), *ak, *dob._Z,
+                *DisturbanceObserver.d_hat.floats(dob))
+            if dobs:
+                dob._Z, dob.d_hat = Z, list(d)
+            flt.r, flt.rd = r, rd
+            self._ref = (r, rd, rdd)
             self.t = t
-        d_hat = DisturbanceObserver.d_hat.floats(self.dob) if dobs else [0.0, 0.0, 0.0]
-        r, rd, rdd = self._ref
-        f = self.law.update_floats(floats3(angles), rates, r, rd, rdd, d_hat)    # eq. 26-31
+        else:
+            d = DisturbanceObserver.d_hat.floats(self.dob) if dobs else [0.0, 0.0, 0.0]
+            r, rd, rdd = self._ref
+            f = self.law.update_floats(a, rates, r, rd, rdd, d)    # eq. 26-31
         out = AttitudeOutput(*f)
         self._u_prev = list(f[0])                                 # commit(): the law's output within the box
         self._rates_prev = rates
-        return InnerOutput(out, r, rd, d_hat)
+        return InnerOutput(out, r, rd, d)
 
     def commit(self, torque_nm) -> None:
         """Record the torques U1..U3 really applied until the next update

@@ -84,15 +84,19 @@ class CommandFilter:
         """update() for one vehicle on 3 Python floats: (r, r', r'') as lists
         of floats (each axis on floats: numpy's overhead is most of a
         3-vector's cost)."""
+        r0, rd0 = CommandFilter.r.floats(self), CommandFilter.rd.floats(self)
+        r, rd, rdd = _zoh3(self.step_consts(dt), *r0, *rd0, *u, dt)
+        self.r, self.rd = r, rd
+        return r, rd, rdd
+
+    def step_consts(self, dt: float):
+        """_zoh3's constants for a step of dt (one vehicle)."""
         check_dt(dt)
         phi = self._matrices(dt)
         if self._axes_of is not phi:
             self._consts = jit.consts([c for i in range(3) for c in (np.broadcast_to(a, (3,))[i] for a in phi)])
             self._axes_of = phi
-        r0, rd0 = CommandFilter.r.floats(self), CommandFilter.rd.floats(self)
-        r, rd, rdd = _zoh3(self._consts, *r0, *rd0, *u, dt)
-        self.r, self.rd = r, rd
-        return r, rd, rdd
+        return self._consts
 
 
 @jit.kernel

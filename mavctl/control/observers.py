@@ -76,11 +76,16 @@ class DisturbanceObserver:
     def _update_floats(self, dt: float, x2, a_known_prev) -> list:
         """update() on one vehicle's floats (x2, a_known_prev: 3 floats each;
         dt already checked); returns d_hat as 3 floats."""
+        self._Z, d = _dob3(self.kernel_consts(), dt, *x2, *a_known_prev, *self._Z,
+                           *DisturbanceObserver.d_hat.floats(self))
+        return list(d)
+
+    def kernel_consts(self):
+        """_dob3's L (one vehicle), rebuilt when L is replaced (live tuning)."""
         if self._L_of is not self.L:
             self._Lf = jit.consts(np.broadcast_to(self.L, (3,)).tolist())
             self._L_of = self.L
-        self._Z, d = _dob3(self._Lf, dt, *x2, *a_known_prev, *self._Z, *DisturbanceObserver.d_hat.floats(self))
-        return list(d)
+        return self._Lf
 
 
     def update_floats(self, dt: float, x2: list, a_known_prev: list) -> list:
