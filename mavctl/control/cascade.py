@@ -18,23 +18,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import jit
-from .attitude import (
-    SURFACE_CODE,
-    AttitudeGains,
-    AttitudeLaw,
-    AttitudeOutput,
-    Surface,
-    _law3,
-)
+from .attitude import SURFACE_CODE, AttitudeGains, AttitudeLaw, AttitudeOutput, Surface, _law3
 from .filters import BandwidthSchedule, CommandFilter, LowPass, _zoh3
 from .mixer import Mixer
-from .observers import (
-    DelayObserver,
-    DelayObserverState,
-    DisturbanceObserver,
-    _dob3,
-    make_position_dob,
-)
+from .observers import DelayObserver, DelayObserverState, DisturbanceObserver, _dob3, make_position_dob
 from .position import PositionGains, PositionLaw, PositionOutput, eq3
 from .reference import RefPoint
 from .util import ArrayField, Lazy, check_dt, floats3
