@@ -665,7 +665,7 @@ def fly_batch(params_list, seeds, controller: str = "c4", trajectory: str | Refe
     plans = []
     for p_s, r in zip(sens, rngs):
         gps = DelayedGps(p_s.gps_rate, DelayModel(p_s.delay_kind, p_s.delay_min, p_s.delay_max), r["gps"],
-                         p_s.gps_noise, p_s.gps_dropout)
+                         p_s.gps_noise, p_s.gps_dropout, p_s.gps_vel_noise, r["gps_vel"])
         gps.reset(0.0)
         plans.append(plan_gps(gps, h_us, n_phys, n_sub))
     vel_sensor = BatchVelocitySensor([r["velocity"] for r in rngs], [s.vel_noise for s in sens],

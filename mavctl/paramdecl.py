@@ -204,6 +204,9 @@ FILE_DECLS: tuple[Spec, ...] = (
          desc="position noise std per axis", vehicle="SIM_GPS_NOISE"),
     Spec("sensors.gps_dropout", "SNS_GPS_DROP", "", "float", lo=0.0, hi=0.9, default=0.0,
          desc="probability that a position sample is lost", vehicle="SIM_GPS_DROP"),
+    Spec("sensors.gps_vel_noise", "SNS_GPS_VNOISE", "m/s", "float", lo=0.0, hi=5.0, default=0.0,
+         desc="velocity noise std per axis of a position sample (the velocity fields of LOCAL_POSITION_NED, "
+              "GPS_RAW_INT and GLOBAL_POSITION_INT)", vehicle="SIM_GPS_VNOISE"),
     Spec("sensors.vel_noise", "SNS_VEL_NOISE", "m/s", "float", lo=0.0, hi=5.0, default=0.0,
          desc="white noise std of the published velocity", vehicle="SIM_VEL_NOISE"),
     Spec("sensors.vel_bias", "SNS_VEL_BIAS", "m/s", "float", lo=0.0, hi=5.0, default=0.0,

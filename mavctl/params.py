@@ -275,6 +275,7 @@ def _build(f: dict, path: str) -> Params:
     scn = Scenario(**{k.split(".")[1]: v for k, v in f.items() if k.startswith("scenario.")})
     sensors = SensorConfig(
         gps_rate=f["sensors.gps_rate"], gps_noise=f["sensors.gps_noise"], gps_dropout=f["sensors.gps_dropout"],
+        gps_vel_noise=f["sensors.gps_vel_noise"],
         delay_kind=DelayKind.from_label(scn.delay_model), delay_min=scn.delay_min, delay_max=scn.delay_max,
         vel_noise=f["sensors.vel_noise"], vel_bias=f["sensors.vel_bias"], vel_bias_tau=f["sensors.vel_bias_tau"],
         att_noise=f["sensors.att_noise"], rate_noise=f["sensors.rate_noise"])

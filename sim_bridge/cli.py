@@ -157,6 +157,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--gps-noise", type=_nonneg, default=None, metavar="M", help="position noise std (m)")
     ap.add_argument("--gps-dropout", type=_nonneg, default=None, metavar="P",
                     help="probability that a position sample is lost")
+    ap.add_argument("--gps-vel-noise", type=_nonneg, default=None, metavar="M/S",
+                    help="velocity noise std of a position sample (m/s)")
     ap.add_argument("--vel-noise", type=_nonneg, default=None, metavar="M/S", help="velocity white noise std (m/s)")
     ap.add_argument("--vel-bias", type=_nonneg, default=None, metavar="M/S",
                     help="std of the velocity's wandering bias (m/s)")
@@ -201,7 +203,8 @@ def main(argv=None) -> int:
     flag_params = {"SIM_GPS_DLY_MODE": None if args.gps_delay is None else int(DelayKind.from_label(args.gps_delay)),
                    "SIM_GPS_DLY_MAX": args.gps_delay_max, "SIM_GPS_DLY_MIN": args.gps_delay_min,
                    "SIM_GPS_NOISE": args.gps_noise, "SIM_VEL_NOISE": args.vel_noise,
-                   "SIM_GPS_DROP": args.gps_dropout, "SIM_VEL_BIAS": args.vel_bias,
+                   "SIM_GPS_DROP": args.gps_dropout, "SIM_GPS_VNOISE": args.gps_vel_noise,
+                   "SIM_VEL_BIAS": args.vel_bias,
                    "SIM_ATT_NOISE": args.att_noise, "SIM_RATE_NOISE": args.rate_noise,
                    "SIM_LINK_LAT": args.latency, "SIM_LINK_JIT": args.jitter,
                    "SIM_DIST_ATT": args.dist_att, "SIM_DIST_POS": args.dist_pos,

@@ -497,8 +497,8 @@ class Vehicle:
 
     # ------------------------------------------------------------ parameters
     def _apply_all_params(self) -> None:
-        for name in ("SIM_GPS_DLY_MODE", "SIM_DIST_ATT", "SIM_GPS_NOISE", "SIM_INNER_DIV", "SIM_GPS_DROP",
-                     "SIM_VEL_NOISE", "SIM_VEL_BIAS", "SIM_VEL_BIAS_T", "SIM_ATT_NOISE", "SIM_RATE_NOISE",
+        for name in ("SIM_GPS_DLY_MODE", "SIM_DIST_ATT", "SIM_GPS_NOISE", "SIM_GPS_VNOISE", "SIM_INNER_DIV",
+                     "SIM_GPS_DROP", "SIM_VEL_NOISE", "SIM_VEL_BIAS", "SIM_VEL_BIAS_T", "SIM_ATT_NOISE", "SIM_RATE_NOISE",
                      "SIM_EST_P_NOISE", "SIM_EST_P_WANDER", "SIM_EST_WANDER_T", "SIM_EST_LAG"):
             self._param_changed(name, self.p[name])
 
@@ -525,6 +525,8 @@ class Vehicle:
             self.gps.noise = value
         elif name == "SIM_GPS_DROP":
             self.gps.dropout = value
+        elif name == "SIM_GPS_VNOISE":
+            self.gps.vel_noise = value
         elif name == "SIM_VEL_NOISE":
             w.vel_sensor.noise = value
         elif name == "SIM_VEL_BIAS":

@@ -68,6 +68,25 @@ def test_gps_noise_and_dropouts_have_their_statistics():
     assert np.allclose(e.std(axis=0), 0.02, rtol=0.05) and np.all(np.abs(e.mean(axis=0)) < 0.001)
 
 
+def test_a_fixs_velocity_has_its_noise_and_leaves_the_positions_as_they_were():
+    def fixes(vel_noise):
+        gps = DelayedGps(10.0, DelayModel(DelayKind.PAPER, 0.0, 1.0), np.random.default_rng(5), noise_std_m=0.02,
+                         dropout=0.1, vel_noise=vel_noise, vel_rng=np.random.default_rng(6))
+        gps.reset(0.0)
+        out = []
+        for k in range(50000):                              # 1 kHz, 50 s
+            t = k * 0.001
+            if gps.sample_due(t):
+                gps.take(t, (1.0, 2.0, 3.0), (0.5, -0.5, 0.1))
+            out += gps.release(t)
+        return out
+    exact, noisy = fixes(0.0), fixes(0.05)
+    assert [s.pos for s in exact] == [s.pos for s in noisy] and len(noisy) > 400
+    assert all(s.vel == (0.5, -0.5, 0.1) for s in exact)
+    e = np.array([s.vel for s in noisy]) - (0.5, -0.5, 0.1)
+    assert np.allclose(e.std(axis=0), 0.05, rtol=0.15) and np.all(np.abs(e.mean(axis=0)) < 0.01)
+
+
 def test_velocity_bias_wanders_with_its_stationary_std_and_correlation_time():
     vs = VelocitySensor(np.random.default_rng(4), noise=0.0, bias=0.02, bias_tau_s=30.0)
     b = np.array([vs.measure(k * 0.1, (0.0, 0.0, 0.0)) for k in range(200000)])

@@ -117,7 +117,7 @@ class GpsSample:
     pos: tuple                # measured position, paper frame (m)
     true_pos: tuple           # truth at t_sample, for logs
     sigma_s: float            # t_release - t_sample
-    vel: tuple = (float("nan"),) * 3     # true velocity at t_sample (the velocity fields of the fix)
+    vel: tuple = (float("nan"),) * 3     # velocity at t_sample, with the fix's velocity noise (its velocity fields)
 
 
 class DelayedGps:
@@ -132,12 +132,16 @@ class DelayedGps:
     and never released."""
 
     def __init__(self, rate_hz: float, delay: DelayModel, rng: np.random.Generator,
-                 noise_std_m: float = 0.0, dropout: float = 0.0):
+                 noise_std_m: float = 0.0, dropout: float = 0.0, vel_noise: float = 0.0,
+                 vel_rng: np.random.Generator | None = None):
         self.period = 1.0 / rate_hz
         self.delay = delay
         self.rng = rng
         self.noise = noise_std_m
         self.dropout = dropout
+        # the velocity of a fix: its own generator, so that it leaves the positions' draws as they were
+        self.vel_noise = vel_noise
+        self.vel_rng = vel_rng if vel_rng is not None else np.random.default_rng(0)
         self._next = 0.0
         self._queue: list = []
         self._n = 0
@@ -200,7 +204,12 @@ class DelayedGps:
         if self.dropout > 0.0 and float(self.rng.random()) < self.dropout:
             self.dropped += 1
             return
-        vel = (float("nan"),) * 3 if true_vel is None else tuple(float(v) for v in true_vel)
+        if true_vel is None:
+            vel = (float("nan"),) * 3
+        elif self.vel_noise > 0.0:
+            vel = tuple(float(v) + float(self.vel_rng.normal(0.0, self.vel_noise)) for v in true_vel)
+        else:
+            vel = tuple(float(v) for v in true_vel)
         heapq.heappush(self._queue, (t + sigma, self._n, GpsSample(t, t + sigma, meas, p, sigma, vel)))
         self._n += 1
 

@@ -41,6 +41,7 @@ class SensorConfig:
     gps_rate: float = 30.0             # Hz
     gps_noise: float = 0.0             # m, std per axis
     gps_dropout: float = 0.0           # probability a sample is lost
+    gps_vel_noise: float = 0.0         # m/s, std per axis of a sample's velocity
     delay_kind: DelayKind = DelayKind.UNIFORM
     delay_min: float = 0.0             # s
     delay_max: float = 1.0             # s
@@ -59,7 +60,7 @@ class PlantConfig:
 
 
 def _world_rngs(seed: int) -> dict:
-    names = ("gps", "velocity", "attitude", "spare")
+    names = ("gps", "velocity", "attitude", "gps_vel")
     return dict(zip(names, (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(len(names)))))
 
 
@@ -88,7 +89,8 @@ class World:
         self.rng = _world_rngs(seed)
         self.sensors = sensors
         self.gps = DelayedGps(sensors.gps_rate, DelayModel(sensors.delay_kind, sensors.delay_min, sensors.delay_max),
-                              self.rng["gps"], sensors.gps_noise, sensors.gps_dropout)
+                              self.rng["gps"], sensors.gps_noise, sensors.gps_dropout,
+                              sensors.gps_vel_noise, self.rng["gps_vel"])
         self.gps.reset(0.0)
         self.vel_sensor = VelocitySensor(self.rng["velocity"], sensors.vel_noise, sensors.vel_bias,
                                          sensors.vel_bias_tau)
