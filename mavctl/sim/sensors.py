@@ -2,7 +2,8 @@
 passed in (every noise source is written here once).
 
 - DelayedGps: position samples stamped with the time they were true and
-  released late (eq. 16), with noise and dropouts.
+  released late (eq. 16), with noise and dropouts; each carries the
+  velocity of its time, with a noise of its own.
 - VelocitySensor: the current velocity as an estimator publishes it: white
   noise plus a slowly wandering (first-order Gauss-Markov) bias.
 - AttitudeSensor: Euler angles and Euler rates with white noise.
