@@ -162,12 +162,13 @@ def test_param_table_refuses_out_of_range_and_keeps_old_value():
 
 def test_sensor_params_reach_the_world_at_once(params):
     v = make(params, SIM_GPS_VNOISE=0.05)
-    assert v.gps.vel_noise == 0.05
-    for name, value, now in (("SIM_GPS_NOISE", 0.03, lambda: v.gps.noise), ("SIM_GPS_VNOISE", 0.2,
-                             lambda: v.gps.vel_noise), ("SIM_GPS_DROP", 0.1, lambda: v.gps.dropout),
-                             ("SIM_VEL_NOISE", 0.04, lambda: v.world.vel_sensor.noise)):
+    assert v.gps.vel_noise == pytest.approx(0.05)
+    reads = {"SIM_GPS_NOISE": lambda: v.gps.noise, "SIM_GPS_VNOISE": lambda: v.gps.vel_noise,
+             "SIM_GPS_DROP": lambda: v.gps.dropout, "SIM_VEL_NOISE": lambda: v.world.vel_sensor.noise}
+    for name, value in (("SIM_GPS_NOISE", 0.03), ("SIM_GPS_VNOISE", 0.2), ("SIM_GPS_DROP", 0.1),
+                        ("SIM_VEL_NOISE", 0.04)):
         v.p.set(name, value)
-        assert now() == pytest.approx(value)
+        assert reads[name]() == pytest.approx(value), name
 
 
 def test_bytewise_int_param_is_understood():
