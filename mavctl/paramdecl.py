@@ -217,6 +217,8 @@ FILE_DECLS: tuple[Spec, ...] = (
          desc="attitude noise std", vehicle="SIM_ATT_NOISE"),
     Spec("sensors.rate_noise", "SNS_RATE_NOISE", "rad/s", "float", lo=0.0, hi=5.0, default=0.0,
          desc="angular rate noise std", vehicle="SIM_RATE_NOISE"),
+    Spec("sensors.acc_noise", "SNS_ACC_NOISE", "m/s^2", "float", lo=0.0, hi=20.0, default=0.0,
+         desc="accelerometer white noise std per axis (HIGHRES_IMU)", vehicle="SIM_ACC_NOISE"),
     # where the delay lives (docs/link.md; the order of the choices is mavctl.sim.sensors.EstimatorKind)
     Spec("sensors.estimator", "SNS_EST_MODE", "", "str", default="paper", choices=("paper", "px4"),
          desc="paper = LOCAL_POSITION_NED carries the late samples (eq. 16); px4 = as PX4 publishes: "

@@ -164,6 +164,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="std of the velocity's wandering bias (m/s)")
     ap.add_argument("--att-noise", type=_nonneg, default=None, metavar="RAD", help="attitude noise std (rad)")
     ap.add_argument("--rate-noise", type=_nonneg, default=None, metavar="RAD/S", help="rate noise std (rad/s)")
+    ap.add_argument("--acc-noise", type=_nonneg, default=None, metavar="M/S2",
+                    help="accelerometer noise std (m/s^2, HIGHRES_IMU)")
     ap.add_argument("--latency", type=_nonneg, default=None, metavar="S",
                     help="one-way latency of each link direction, in vehicle time (default: the params file's [link])")
     ap.add_argument("--jitter", type=_nonneg, default=None, metavar="S", help="uniform jitter on that latency")
@@ -205,7 +207,7 @@ def main(argv=None) -> int:
                    "SIM_GPS_NOISE": args.gps_noise, "SIM_VEL_NOISE": args.vel_noise,
                    "SIM_GPS_DROP": args.gps_dropout, "SIM_GPS_VNOISE": args.gps_vel_noise,
                    "SIM_VEL_BIAS": args.vel_bias,
-                   "SIM_ATT_NOISE": args.att_noise, "SIM_RATE_NOISE": args.rate_noise,
+                   "SIM_ATT_NOISE": args.att_noise, "SIM_RATE_NOISE": args.rate_noise, "SIM_ACC_NOISE": args.acc_noise,
                    "SIM_LINK_LAT": args.latency, "SIM_LINK_JIT": args.jitter,
                    "SIM_DIST_ATT": args.dist_att, "SIM_DIST_POS": args.dist_pos,
                    "SIM_EST_MODE": None if args.estimator is None else int(EstimatorKind[args.estimator.upper()]),

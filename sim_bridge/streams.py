@@ -231,14 +231,14 @@ def attitude_quaternion(v):
 
 
 def highres_imu(v):
-    """Gyro = body rates (FRD).  Accelerometer = specific force of the rotor
-    thrust alone, U4/m along -z body (the drag and d4..d6 of eq. 1 are left
-    out of it); on the ground the ground's reaction, g along -z."""
+    """Gyro = body rates (FRD) of the attitude estimate.  Accelerometer = the
+    world's accelerometer (World.specific_force_estimate: the rotors' thrust
+    over the plant's mass, with the accelerometer's noise), FRD."""
     _, body = _ned_att(v)
-    f = v.g if v.contact else v.U[3] / v.m
+    acc = flip3(v.world.specific_force_estimate())
     alt = v.pos[2]
     pressure = 1013.25 * (1.0 - 2.25577e-5 * (v.home_alt_amsl + alt)) ** 5.25588      # hPa, ISA
-    return M.MAVLink_highres_imu_message(v.t_us, 0.0, 0.0, -f, *body, 0.21, 0.0, 0.42,
+    return M.MAVLink_highres_imu_message(v.t_us, *acc, *body, 0.21, 0.0, 0.42,
                                          pressure, 0.0, alt, 20.0, 0x1FFF, 0)
 
 

@@ -498,8 +498,9 @@ class Vehicle:
     # ------------------------------------------------------------ parameters
     def _apply_all_params(self) -> None:
         for name in ("SIM_GPS_DLY_MODE", "SIM_DIST_ATT", "SIM_GPS_NOISE", "SIM_GPS_VNOISE", "SIM_INNER_DIV",
-                     "SIM_GPS_DROP", "SIM_VEL_NOISE", "SIM_VEL_BIAS", "SIM_VEL_BIAS_T", "SIM_ATT_NOISE", "SIM_RATE_NOISE",
-                     "SIM_EST_P_NOISE", "SIM_EST_P_WANDER", "SIM_EST_WANDER_T", "SIM_EST_LAG"):
+                     "SIM_GPS_DROP", "SIM_VEL_NOISE", "SIM_VEL_BIAS", "SIM_VEL_BIAS_T", "SIM_ATT_NOISE",
+                     "SIM_RATE_NOISE", "SIM_ACC_NOISE", "SIM_EST_P_NOISE", "SIM_EST_P_WANDER", "SIM_EST_WANDER_T",
+                     "SIM_EST_LAG"):
             self._param_changed(name, self.p[name])
 
     def _param_changed(self, name: str, value: float) -> None:
@@ -535,6 +536,8 @@ class Vehicle:
             w.vel_sensor.tau = value
         elif name == "SIM_ATT_NOISE":
             w.att_sensor.angle_noise = value
+        elif name == "SIM_ACC_NOISE":
+            w.accelerometer.noise = value
         elif name == "SIM_RATE_NOISE":
             w.att_sensor.rate_noise = value
         elif name == "SIM_INNER_LOOP":

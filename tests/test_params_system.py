@@ -203,7 +203,7 @@ def test_the_vehicle_table_and_the_file_schema_come_from_the_declaration():
     assert [d.name for d in simparams.DEFS][:len(paramdecl.VEHICLE_ORDER)] == list(paramdecl.VEHICLE_ORDER)
     # a mirrored key is declared once: the vehicle's unit, range, default and meaning are the file's
     mirrored = [d for d in simparams.DEFS if d.key]
-    assert len(mirrored) == 21          # 15, and the px4 estimator mode's six (SIM_EST_*, EKF2_GPS_DELAY)
+    assert len(mirrored) == 22          # 16, and the px4 estimator mode's six (SIM_EST_*, EKF2_GPS_DELAY)
     for d in mirrored:
         s = SPECS[d.key]
         assert d.unit == s.unit and d.desc.startswith(s.desc)

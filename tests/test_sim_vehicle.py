@@ -164,9 +164,10 @@ def test_sensor_params_reach_the_world_at_once(params):
     v = make(params, SIM_GPS_VNOISE=0.05)
     assert v.gps.vel_noise == pytest.approx(0.05)
     reads = {"SIM_GPS_NOISE": lambda: v.gps.noise, "SIM_GPS_VNOISE": lambda: v.gps.vel_noise,
-             "SIM_GPS_DROP": lambda: v.gps.dropout, "SIM_VEL_NOISE": lambda: v.world.vel_sensor.noise}
+             "SIM_GPS_DROP": lambda: v.gps.dropout, "SIM_VEL_NOISE": lambda: v.world.vel_sensor.noise,
+             "SIM_ACC_NOISE": lambda: v.world.accelerometer.noise}
     for name, value in (("SIM_GPS_NOISE", 0.03), ("SIM_GPS_VNOISE", 0.2), ("SIM_GPS_DROP", 0.1),
-                        ("SIM_VEL_NOISE", 0.04)):
+                        ("SIM_VEL_NOISE", 0.04), ("SIM_ACC_NOISE", 0.35)):
         v.p.set(name, value)
         assert reads[name]() == pytest.approx(value), name
 

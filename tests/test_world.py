@@ -87,6 +87,20 @@ def test_a_fixs_velocity_has_its_noise_and_leaves_the_positions_as_they_were():
     assert np.allclose(e.std(axis=0), 0.05, rtol=0.15) and np.all(np.abs(e.mean(axis=0)) < 0.01)
 
 
+def test_the_accelerometer_reads_thrust_over_the_plants_mass_with_its_noise():
+    p = P.load("params/sitl.toml")
+    w = World(p.plant, p.vehicle, p.sensors, 3, 1000.0, 0.0, 0.0)
+    w.place((0.0, 0.0, 2.0), hover=True)
+    f = []
+    for k in range(20000):                                    # a reading per millisecond, the vehicle held
+        w.t_us = 1000 * k
+        f.append(w.specific_force_estimate())
+    f = np.array(f)
+    want = w.U[3] / p.plant.vehicle.mass_kg                     # the plant's mass, not the model's
+    assert abs(f[:, 2].mean() - want) < 0.02 and np.allclose(f.std(axis=0), p.sensors.acc_noise, rtol=0.05)
+    assert w.specific_force_estimate() == w.specific_force_estimate()      # one reading per time
+
+
 def test_velocity_bias_wanders_with_its_stationary_std_and_correlation_time():
     vs = VelocitySensor(np.random.default_rng(4), noise=0.0, bias=0.02, bias_tau_s=30.0)
     b = np.array([vs.measure(k * 0.1, (0.0, 0.0, 0.0)) for k in range(200000)])

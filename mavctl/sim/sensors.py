@@ -7,6 +7,7 @@ passed in (every noise source is written here once).
 - VelocitySensor: the current velocity as an estimator publishes it: white
   noise plus a slowly wandering (first-order Gauss-Markov) bias.
 - AttitudeSensor: Euler angles and Euler rates with white noise.
+- Accelerometer: the IMU's specific force with white noise.
 
 Two delay kinds matter (docs/link.md):
 - `paper`: eq. 16 as printed, y(t) = x(t - sigma(t)).  The position in use at
@@ -279,6 +280,29 @@ class VelocitySensor:
             v = np.array([v0 + b[0], v1 + b[1], v2 + b[2]])
         self._last = v
         return v
+
+
+class Accelerometer:
+    """The IMU's specific force (body frame) with white noise of std `noise`
+    per axis; one reading per time, so every consumer of one instant sees
+    the same one."""
+
+    def __init__(self, rng: np.random.Generator, noise: float = 0.0):
+        self.noise = noise
+        self._z = Normals(rng)
+        self._memo = (None, None)
+
+    def measure(self, t: float, force) -> tuple:
+        if self._memo[0] == t:
+            return self._memo[1]
+        f0, f1, f2 = (float(x) for x in force)
+        if self.noise > 0.0:
+            n, (z0, z1, z2) = self.noise, self._z.take3()
+            f = (f0 + n * z0, f1 + n * z1, f2 + n * z2)
+        else:
+            f = (f0, f1, f2)
+        self._memo = (t, f)
+        return f
 
 
 class AttitudeSensor:

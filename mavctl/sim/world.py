@@ -32,7 +32,7 @@ from ..control.mixer import Mixer
 from ..control.vehicle import VehicleParams
 from .model import (B_CMD, B_LEN, B_STATE, B_U, B_W2, DZ, K_A, K_ATT, K_DIST, K_LEN, K_POS, PSI, X, Y, Z,
                     Quadrotor, Rotors, initial_state, no_disturbance, paper_disturbance, world_steps)
-from .sensors import AttitudeSensor, DelayedGps, DelayKind, DelayModel, VelocitySensor
+from .sensors import Accelerometer, AttitudeSensor, DelayedGps, DelayKind, DelayModel, VelocitySensor
 
 
 @dataclass(frozen=True)
@@ -50,6 +50,7 @@ class SensorConfig:
     vel_bias_tau: float = 30.0         # s, its correlation time
     att_noise: float = 0.0             # rad
     rate_noise: float = 0.0            # rad/s
+    acc_noise: float = 0.0             # m/s^2, the accelerometer's white noise
 
 
 @dataclass(frozen=True)
@@ -60,7 +61,7 @@ class PlantConfig:
 
 
 def _world_rngs(seed: int) -> dict:
-    names = ("gps", "velocity", "attitude", "gps_vel")
+    names = ("gps", "velocity", "attitude", "gps_vel", "imu")     # (a new name goes last: the others keep their draws)
     return dict(zip(names, (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(len(names)))))
 
 
@@ -95,6 +96,7 @@ class World:
         self.vel_sensor = VelocitySensor(self.rng["velocity"], sensors.vel_noise, sensors.vel_bias,
                                          sensors.vel_bias_tau)
         self.att_sensor = AttitudeSensor(self.rng["attitude"], sensors.att_noise, sensors.rate_noise)
+        self.accelerometer = Accelerometer(self.rng["imu"], sensors.acc_noise)
         self.ground = bool(ground)
         self.contact = self.ground
         self.s = initial_state((0.0, 0.0, 0.0))
@@ -281,4 +283,11 @@ class World:
     def velocity_estimate(self) -> np.ndarray:
         """What the estimator says of the velocity now (paper frame)."""
         return self.vel_sensor.measure(self.t, self._buf[7:12:2])        # (the sensor copies)
+
+    def specific_force_estimate(self) -> tuple:
+        """What the accelerometer reads now, body frame (paper: forward, left,
+        up; m/s^2): the rotors' thrust U4/m along +z (the drag and d4..d6 of
+        eq. 1 are left out of it), on the ground the ground's reaction g."""
+        f = self.g if self.contact else self.U[3] / self.m
+        return self.accelerometer.measure(self.t, (0.0, 0.0, f))
 
