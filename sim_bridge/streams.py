@@ -232,8 +232,8 @@ def attitude_quaternion(v):
 
 def highres_imu(v):
     """Gyro = body rates (FRD) of the attitude estimate.  Accelerometer = the
-    world's accelerometer (World.specific_force_estimate: the rotors' thrust
-    over the plant's mass, with the accelerometer's noise), FRD."""
+    world's accelerometer (World.specific_force_estimate: the specific force
+    of eq. 1 in the body frame, with the accelerometer's noise), FRD."""
     _, body = _ned_att(v)
     acc = flip3(v.world.specific_force_estimate())
     alt = v.pos[2]

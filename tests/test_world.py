@@ -87,7 +87,7 @@ def test_a_fixs_velocity_has_its_noise_and_leaves_the_positions_as_they_were():
     assert np.allclose(e.std(axis=0), 0.05, rtol=0.15) and np.all(np.abs(e.mean(axis=0)) < 0.01)
 
 
-def test_the_accelerometer_reads_thrust_over_the_plants_mass_with_its_noise():
+def test_the_accelerometer_reads_the_specific_force_with_its_noise():
     p = P.load("params/sitl.toml")
     w = World(p.plant, p.vehicle, p.sensors, 3, 1000.0, 0.0, 0.0)
     w.place((0.0, 0.0, 2.0), hover=True)
@@ -99,6 +99,18 @@ def test_the_accelerometer_reads_thrust_over_the_plants_mass_with_its_noise():
     want = w.U[3] / p.plant.vehicle.mass_kg                     # the plant's mass, not the model's
     assert abs(f[:, 2].mean() - want) < 0.02 and np.allclose(f.std(axis=0), p.sensors.acc_noise, rtol=0.05)
     assert w.specific_force_estimate() == w.specific_force_estimate()      # one reading per time
+    # tilted, moving, with drag and the disturbances: the body reading turned back is eq. 1's a + g
+    from dataclasses import replace
+    w = World(p.plant, p.vehicle, replace(p.sensors, acc_noise=0.0), 3, 1000.0, 0.1, 0.1)
+    w.s = [0.2, 0.1, -0.1, 0.0, 1.0, 0.0, 1.0, 0.5, 2.0, -0.3, 5.0, 0.2]
+    w.command((0.1, -0.1, 0.05, 25.0))
+    w.step()
+    phi, th, psi = w.s[0], w.s[2], w.s[4]
+    cf, sf, ct, st, cp, sp = np.cos(phi), np.sin(phi), np.cos(th), np.sin(th), np.cos(psi), np.sin(psi)
+    R = np.array([[cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf],
+                  [sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf],
+                  [-st, ct * sf, ct * cf]])
+    assert np.allclose(R @ np.array(w.specific_force_estimate()), np.array(w.accel()) + [0.0, 0.0, w.g], atol=1e-12)
 
 
 def test_velocity_bias_wanders_with_its_stationary_std_and_correlation_time():

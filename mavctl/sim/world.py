@@ -30,7 +30,7 @@ import numpy as np
 from .. import jit
 from ..control.mixer import Mixer
 from ..control.vehicle import VehicleParams
-from .model import (B_CMD, B_LEN, B_STATE, B_U, B_W2, DZ, K_A, K_ATT, K_DIST, K_LEN, K_POS, PSI, X, Y, Z,
+from .model import (B_CMD, B_LEN, B_STATE, B_U, B_W2, DZ, K_A, K_ATT, K_DIST, K_LEN, K_POS, PHI, PSI, THETA, X, Y, Z,
                     Quadrotor, Rotors, initial_state, no_disturbance, paper_disturbance, world_steps)
 from .sensors import Accelerometer, AttitudeSensor, DelayedGps, DelayKind, DelayModel, VelocitySensor
 
@@ -286,8 +286,18 @@ class World:
 
     def specific_force_estimate(self) -> tuple:
         """What the accelerometer reads now, body frame (paper: forward, left,
-        up; m/s^2): the rotors' thrust U4/m along +z (the drag and d4..d6 of
-        eq. 1 are left out of it), on the ground the ground's reaction g."""
-        f = self.g if self.contact else self.U[3] / self.m
-        return self.accelerometer.measure(self.t, (0.0, 0.0, f))
+        up; m/s^2): the specific force, eq. 1's acceleration less gravity
+        (thrust, drag and d4..d6 over the plant's mass; on the ground the
+        ground's reaction), turned into the body frame by the true attitude."""
+        ax, ay, az = self.accel()
+        b = self._buf
+        cf, sf = math.cos(b[B_STATE + PHI]), math.sin(b[B_STATE + PHI])
+        ct, st = math.cos(b[B_STATE + THETA]), math.sin(b[B_STATE + THETA])
+        cp, sp = math.cos(b[B_STATE + PSI]), math.sin(b[B_STATE + PSI])
+        fx, fy, fz = ax, ay, az + self.g
+        # R^T (fx, fy, fz) with R = Rz(psi) Ry(theta) Rx(phi), eq. 3's thrust axis as its third column
+        return self.accelerometer.measure(self.t, (
+            ct * cp * fx + ct * sp * fy - st * fz,
+            (sf * st * cp - cf * sp) * fx + (sf * st * sp + cf * cp) * fy + sf * ct * fz,
+            (cf * st * cp + sf * sp) * fx + (cf * st * sp - sf * cp) * fy + cf * ct * fz))
 
