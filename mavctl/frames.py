@@ -51,6 +51,18 @@ def quat_to_euler(q) -> tuple:
     return roll, pitch, yaw
 
 
+def rotation_zyx(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """The attitude rotation of ZYX Euler angles, body -> world:
+    R = Rz(yaw) Ry(pitch) Rx(roll), whose third column is eq. 3's thrust axis.
+    The same matrix in the paper's frame and in NED/FRD (an attitude, not a
+    frame convention: that is flip)."""
+    cr, sr, cp, sp, cy, sy = (math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch),
+                              math.cos(yaw), math.sin(yaw))
+    return np.array([[cp * cy, sr * sp * cy - cr * sy, cr * sp * cy + sr * sy],
+                     [cp * sy, sr * sp * sy + cr * cy, cr * sp * sy - sr * cy],
+                     [-sp, sr * cp, cr * cp]])
+
+
 def euler_rates_to_body(roll: float, pitch: float, rates) -> np.ndarray:
     """(roll', pitch', yaw') of ZYX angles -> body rates (p, q, r)."""
     dr, dp, dy = (float(v) for v in rates)

@@ -216,18 +216,6 @@ def decode_actuator_target(group: int, controls, torque_max_nm) -> Setpoint:
     return Setpoint(SetpointKind.ACTUATOR, torque=frames.flip(tq_frd), thrust=c[3])
 
 
-def _body_to_ned(roll: float, pitch: float, yaw: float, v) -> np.ndarray:
-    """A vector in the body frame (FRD) -> NED, at ZYX angles roll, pitch,
-    yaw (an attitude rotation, not a frame convention: mavctl.frames has the
-    paper <-> NED one)."""
-    cr, sr, cp, sp, cy, sy = (math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch),
-                              math.cos(yaw), math.sin(yaw))
-    R = np.array([[cp * cy, sr * sp * cy - cr * sy, cr * sp * cy + sr * sy],
-                  [cp * sy, sr * sp * sy + cr * cy, cr * sp * sy - sr * cy],
-                  [-sp, sr * cp, cr * cp]])
-    return R @ np.asarray(v, dtype=float)
-
-
 def decode_position_target(frame: int, type_mask: int, pos, vel, acc, yaw: float, yaw_rate: float,
                            attitude_ned=(0.0, 0.0, 0.0), name: str = "SET_POSITION_TARGET_LOCAL_NED") -> Setpoint:
     """SET_POSITION_TARGET_LOCAL_NED fields (NED, m, m/s, m/s^2, rad, rad/s)
@@ -269,7 +257,7 @@ def decode_position_target(frame: int, type_mask: int, pos, vel, acc, yaw: float
         else:
             c, s = math.cos(yaw_now), math.sin(yaw_now)
             v = np.array([c * v[0] - s * v[1], s * v[0] + c * v[1], v[2]])
-        a = nan3 if tm & PT_ACC else _body_to_ned(roll, pitch, yaw_now, a)
+        a = nan3 if tm & PT_ACC else frames.rotation_zyx(roll, pitch, yaw_now) @ np.asarray(a, dtype=float)
     elif int(frame) != FRAME_LOCAL_NED:
         raise SetpointError(f"{name}: frame {int(frame)} unsupported")
     has = [bool(np.any(np.isfinite(x))) for x in (p, v, a)]

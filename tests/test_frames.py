@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from mavctl.control.position import attitude_to_virtual
-from mavctl.frames import body_to_euler_rates, euler_rates_to_body, euler_to_quat, flip, quat_to_euler
+from mavctl.frames import (body_to_euler_rates, euler_rates_to_body, euler_to_quat, flip, quat_to_euler,
+                           rotation_zyx)
 
 
 def test_flip_is_its_own_inverse_and_turns_psi_d_into_minus_60_degrees():
@@ -29,6 +30,16 @@ def test_thrust_direction_agrees_between_frames():
                       [2 * (x * yq + w * z), 1 - 2 * (x * x + z * z), 2 * (yq * z - w * x)],
                       [2 * (x * z - w * yq), 2 * (yq * z + w * x), 1 - 2 * (x * x + yq * yq)]])
         np.testing.assert_allclose(flip(a_paper), -R[:, 2], atol=1e-12)
+
+
+def test_the_attitude_rotation_is_a_rotation_with_eq3s_thrust_axis():
+    rng = np.random.default_rng(8)
+    for roll, pitch, yaw in rng.uniform(-3.0, 3.0, (50, 3)):
+        R = rotation_zyx(roll, pitch, yaw)
+        np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
+        assert np.linalg.det(R) == pytest.approx(1.0)
+        np.testing.assert_allclose(R[:, 2], attitude_to_virtual(roll, pitch, yaw, 2.0, 2.0), atol=1e-12)
+    np.testing.assert_allclose(rotation_zyx(0.0, 0.0, math.pi / 2) @ [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], atol=1e-12)
 
 
 def test_quaternion_and_rate_conversions_round_trip():

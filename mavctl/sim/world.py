@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .. import jit
+from .. import frames, jit
 from ..control.mixer import Mixer
 from ..control.vehicle import VehicleParams
 from .model import (B_CMD, B_LEN, B_STATE, B_U, B_W2, DZ, K_A, K_ATT, K_DIST, K_LEN, K_POS, PHI, PSI, THETA, X, Y, Z,
@@ -291,13 +291,6 @@ class World:
         ground's reaction), turned into the body frame by the true attitude."""
         ax, ay, az = self.accel()
         b = self._buf
-        cf, sf = math.cos(b[B_STATE + PHI]), math.sin(b[B_STATE + PHI])
-        ct, st = math.cos(b[B_STATE + THETA]), math.sin(b[B_STATE + THETA])
-        cp, sp = math.cos(b[B_STATE + PSI]), math.sin(b[B_STATE + PSI])
-        fx, fy, fz = ax, ay, az + self.g
-        # R^T (fx, fy, fz) with R = Rz(psi) Ry(theta) Rx(phi), eq. 3's thrust axis as its third column
-        return self.accelerometer.measure(self.t, (
-            ct * cp * fx + ct * sp * fy - st * fz,
-            (sf * st * cp - cf * sp) * fx + (sf * st * sp + cf * cp) * fy + sf * ct * fz,
-            (cf * st * cp + sf * sp) * fx + (cf * st * sp - sf * cp) * fy + cf * ct * fz))
+        R = frames.rotation_zyx(b[B_STATE + PHI], b[B_STATE + THETA], b[B_STATE + PSI])
+        return self.accelerometer.measure(self.t, R.T @ (ax, ay, az + self.g))
 
