@@ -31,6 +31,7 @@ log = logging.getLogger("mavctl.simulator")
 # where one side's poll would take the other's CPU.
 LOCKSTEP_SPIN_S = 0.002 if (os.cpu_count() or 1) >= 2 else 0.0
 
+
 class SimulatorError(RuntimeError):
     """The simulator could not be started; str() says why."""
 

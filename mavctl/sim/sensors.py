@@ -143,7 +143,7 @@ class DelayedGps:
         self.dropout = dropout
         # the velocity of a fix: its own generator, so that it leaves the positions' draws as they were
         self.vel_noise = vel_noise
-        self.vel_rng = vel_rng if vel_rng is not None else np.random.default_rng(0)
+        self._vel_z = Normals(vel_rng if vel_rng is not None else np.random.default_rng(0))
         self._next = 0.0
         self._queue: list = []
         self._n = 0
@@ -209,7 +209,9 @@ class DelayedGps:
         if true_vel is None:
             vel = (float("nan"),) * 3
         elif self.vel_noise > 0.0:
-            vel = tuple(float(v) + float(self.vel_rng.normal(0.0, self.vel_noise)) for v in true_vel)
+            n, (z0, z1, z2) = self.vel_noise, self._vel_z.take3()
+            v0, v1, v2 = (float(v) for v in true_vel)
+            vel = (v0 + n * z0, v1 + n * z1, v2 + n * z2)
         else:
             vel = tuple(float(v) for v in true_vel)
         heapq.heappush(self._queue, (t + sigma, self._n, GpsSample(t, t + sigma, meas, p, sigma, vel)))
