@@ -239,7 +239,8 @@ class Bridge:
         last = end - v.h_us                  # the last step that starts before it ends before end
         out = (lambda: links[0].attitudes_out) if len(links) == 1 else \
             (lambda: sum(lk.attitudes_out for lk in links))
-        while w.t_us < last and out() == n0 and delayed is self._delayed and not self.stop:   # (a new latency: stop here)
+        # (a new latency: stop here)
+        while w.t_us < last and out() == n0 and delayed is self._delayed and not self.stop:
             self._step(delayed)
             self.steps_ahead += 1
 
