@@ -297,13 +297,18 @@ def odometry(v, vel_noise: float = 0.0):
         for i in (0, 6, 11):
             vcov[i] = vel_noise ** 2
         return M.MAVLink_odometry_message(v.t_us, 1, 1, *pn, q, *vn, *body, pcov, vcov, 0, 0, 100)
-    vcov = [nan] + [0.0] * 20
-    if vel_noise > 0.0:
-        vcov = [0.0] * 21
-        for i in (0, 6, 11):
-            vcov[i] = vel_noise ** 2
     return M.MAVLink_odometry_message(v.t_us, 1, 1, nan, nan, nan, q, *vn, *body,
-                                      [nan] + [0.0] * 20, vcov, 0, 0, 100)
+                                      [nan] + [0.0] * 20, _velocity_covariance(vel_noise), 0, 0, 100)
+
+
+def _velocity_covariance(vel_noise: float) -> list:
+    """ODOMETRY's velocity covariance (upper triangle): vel_noise^2 on the
+    diagonal, or unknown (NaN first) without noise.  A new list per message."""
+    if not vel_noise > 0.0:
+        return [math.nan] + [0.0] * 20
+    vcov = [0.0] * 21
+    vcov[0] = vcov[6] = vcov[11] = vel_noise ** 2
+    return vcov
 
 
 def _pos_ned(sample, vel):

@@ -54,6 +54,7 @@ FORCE_MAGIC = 21196
 LANDED_ON_GROUND, LANDED_IN_AIR, LANDED_TAKEOFF, LANDED_LANDING = 1, 2, 3, 4
 # type_mask bits of SET_ATTITUDE_TARGET (SPEC.md 3)
 TM_ROLL_RATE, TM_PITCH_RATE, TM_YAW_RATE = 1, 2, 4
+TM_RATES = TM_ROLL_RATE | TM_PITCH_RATE | TM_YAW_RATE
 TM_THRUST_BODY, TM_THRUST, TM_ATTITUDE = 32, 64, 128
 
 # bounds of a setpoint: PX4's largest MC_*RATE_MAX is 1800 deg/s; q must be a
@@ -182,15 +183,17 @@ def decode_attitude_target(type_mask: int, q, rates, thrust: float, thrust_body=
         t = float(thrust)
     if not 0.0 <= t <= 1.0:
         raise SetpointError(f"SET_ATTITUDE_TARGET: thrust {t:.3g} not in 0..1")
-    used = [i for i, bit in enumerate((TM_ROLL_RATE, TM_PITCH_RATE, TM_YAW_RATE)) if not tm & bit]
-    if not _finite(*(rates[i] for i in used)):
-        raise SetpointError("SET_ATTITUDE_TARGET: body rates not finite")
-    if any(abs(float(rates[i])) > RATE_MAX_RAD_S for i in used):
-        raise SetpointError("SET_ATTITUDE_TARGET: body rate above 1800 deg/s")
+    if tm & TM_RATES != TM_RATES:                     # a rate is used (an offboard client's attitude: none)
+        used = [i for i, bit in enumerate((TM_ROLL_RATE, TM_PITCH_RATE, TM_YAW_RATE)) if not tm & bit]
+        if not _finite(*(rates[i] for i in used)):
+            raise SetpointError("SET_ATTITUDE_TARGET: body rates not finite")
+        if any(abs(float(rates[i])) > RATE_MAX_RAD_S for i in used):
+            raise SetpointError("SET_ATTITUDE_TARGET: body rate above 1800 deg/s")
     if not tm & TM_ATTITUDE:
-        if not _finite(*q):
+        q0, q1, q2, q3 = (float(c) for c in q)
+        if not (math.isfinite(q0) and math.isfinite(q1) and math.isfinite(q2) and math.isfinite(q3)):
             raise SetpointError("SET_ATTITUDE_TARGET: q not finite")
-        n = math.sqrt(sum(float(c) ** 2 for c in q))
+        n = math.sqrt(q0 ** 2 + q1 ** 2 + q2 ** 2 + q3 ** 2)
         if abs(n - 1.0) > Q_NORM_TOL:
             raise SetpointError("SET_ATTITUDE_TARGET: q is not a rotation (|q| %.3g)" % n)
         ned = frames.quat_to_euler(q)
@@ -707,7 +710,7 @@ class Vehicle:
                 tq = self.inner.update(t, ang, rat, self._rate_ref).torque_nm
         else:
             out = self.inner.update(t, ang, rat, angles_sp)
-            tq = out if isinstance(self.inner, Px4Cascade) else out.torque_nm
+            tq = out if isinstance(self.inner, Px4Cascade) else out.law.floats("torque_nm")
         # what the mixer commands (World.command takes the four as floats)
         U = self.world.command([tq[0], tq[1], tq[2], thrust * self.thrust_max])
         if isinstance(self.inner, Px4Cascade):

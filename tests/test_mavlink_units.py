@@ -339,3 +339,43 @@ def test_velocity_is_taken_at_the_step_time():
     np.testing.assert_allclose(vt.at(1.0), [0.6, -1.2, 0.0])       # at most 50 ms ahead
     vt.add(0.005, [9.0, 9.0, 9.0])                                  # older than the newest: ignored
     np.testing.assert_allclose(vt.at(0.0137), [0.1, -0.2, 0.0])
+
+
+
+def _sample_message(cls, rng):
+    """A message of cls with random values of each field's type, a fifth of
+    them zero (MAVLink 2 trims a payload's trailing zeros)."""
+    args = []
+    for name, ftype in zip(cls.fieldnames, cls.fieldtypes):
+        n = cls.array_lengths[cls.ordered_fieldnames.index(name)]
+        if ftype == "char":
+            args.append(bytes(rng.randint(97, 122) for _ in range(max(1, n // 2))))
+            continue
+        if ftype in ("float", "double"):
+            one = lambda: rng.gauss(0.0, 100.0) if rng.random() > 0.2 else 0.0        # noqa: E731
+        else:
+            bits = int("".join(c for c in ftype if c.isdigit()))
+            lo, hi = (-(1 << (bits - 1)), (1 << (bits - 1)) - 1) if ftype.startswith("int") else (0, (1 << bits) - 1)
+            one = lambda: rng.randint(lo, hi) if rng.random() > 0.2 else 0             # noqa: E731
+        args.append([one() for _ in range(n)] if n else one())
+    return cls(*args)
+
+
+def test_fast_packing_and_parsing_are_pymavlinks_for_every_message_of_the_dialect():
+    # both edges send through FastMAVLink (codec.pack_fast) and read datagrams with
+    # codec.parse_datagram_fast; pymavlink's m.pack and parser are the reference
+    import random
+    rng = random.Random(7)
+    fast, ref = codec.FastMAVLink(None, srcSystem=1, srcComponent=1), mav.MAVLink(None, srcSystem=1, srcComponent=1)
+    datagram, want = b"", []
+    for cls in mav.mavlink_map.values():
+        for _ in range(3):
+            m = _sample_message(cls, rng)
+            buf = m.pack(ref)
+            assert codec.pack_fast(m, fast) == buf, cls.__name__
+            datagram += buf
+            want.append(mav.MAVLink(None).parse_buffer(buf)[0])
+    got = codec.parse_datagram_fast(mav.MAVLink(None), datagram)
+    assert len(got) == len(want) > 600
+    for g, w in zip(got, want):
+        assert (g.get_type(), g.to_dict(), g.get_msgbuf()) == (w.get_type(), w.to_dict(), w.get_msgbuf())

@@ -526,14 +526,14 @@ def _raw(m, name: str):
 
 def _pack_plan(cls):
     # the payload's values in wire order, as pymavlink's generated pack()
-    # reads them (arrays element by element, char arrays raw), compiled once
+    # reads them (an array's first L entries, char arrays raw), compiled once
     parts = []
     for name, L, ftype in zip(cls.ordered_fieldnames, cls.array_lengths,
                               [cls.fieldtypes[cls.fieldnames.index(n)] for n in cls.ordered_fieldnames]):
         if ftype == "char":
             parts.append(f"raw(m, {name!r})")
         elif L > 0:
-            parts += [f"m.{name}[{k}]" for k in range(L)]
+            parts.append(f"*m.{name}[:{L}]")          # its first L entries, as m.name[0], ..., m.name[L - 1]
         else:
             parts.append(f"m.{name}")
     values = eval(f"lambda m, raw: ({', '.join(parts)},)")    # noqa: S307 - built from the dialect's names
