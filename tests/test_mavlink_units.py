@@ -5,6 +5,7 @@ ack paths against a real UDP peer."""
 from __future__ import annotations
 
 import math
+import random
 import subprocess
 import sys
 
@@ -341,7 +342,6 @@ def test_velocity_is_taken_at_the_step_time():
     np.testing.assert_allclose(vt.at(0.0137), [0.1, -0.2, 0.0])
 
 
-
 def _sample_message(cls, rng):
     """A message of cls with random values of each field's type, a fifth of
     them zero (MAVLink 2 trims a payload's trailing zeros)."""
@@ -364,7 +364,6 @@ def _sample_message(cls, rng):
 def test_fast_packing_and_parsing_are_pymavlinks_for_every_message_of_the_dialect():
     # both edges send through FastMAVLink (codec.pack_fast) and read datagrams with
     # codec.parse_datagram_fast; pymavlink's m.pack and parser are the reference
-    import random
     rng = random.Random(7)
     fast, ref = codec.FastMAVLink(None, srcSystem=1, srcComponent=1), mav.MAVLink(None, srcSystem=1, srcComponent=1)
     datagram, want = b"", []
