@@ -242,7 +242,7 @@ async def goto_and_mission(api: Api, truth: Truth, seen: dict) -> None:
     items = [api.waypoint(*S.ned_to_global(n, e), 5.0) for n, e in corners]
     await api.mission.set_return_to_launch_after_mission(True)
     await api.mission.upload_mission(api.types_mission.MissionPlan(items))
-    track, progress = [], []
+    progress = []
 
     async def watch():
         async for p in api.mission_progress():
@@ -250,14 +250,14 @@ async def goto_and_mission(api: Api, truth: Truth, seen: dict) -> None:
             if p.current == p.total:
                 return
     watcher = asyncio.ensure_future(watch())
+    truth.start_track()
     await api.mission.start_mission()
     t_end = time.monotonic() + 90 / SPEED
     while not watcher.done() and time.monotonic() < t_end:
-        track.append(truth.pos())
         await asyncio.sleep(0.05)
     watcher.cancel()
     seen["mission_progress"] = [(c, t) for c, t, _ in progress]
-    seen["mission_track"] = np.array(track)
+    seen["mission_track"] = truth.end_track()
     seen["mission_corners"] = corners
     await until(lambda: truth.armed is False, 60, "RTL landed and disarmed")
     seen["rtl_landed_at"] = truth.pos()

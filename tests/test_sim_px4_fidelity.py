@@ -257,6 +257,7 @@ class Truth:
         self.mav = M.MAVLink(None)
         self.mav.robust_parsing = True
         self.gt = None                  # (t_s, pos, vel, att)
+        self.track = None               # while recording (start_track): every GT position
         self.mode = None
         self.armed = None
         self.stop = False
@@ -273,11 +274,22 @@ class Truth:
                 if m.get_type() == "DEBUG_FLOAT_ARRAY" and m.name == "GT":
                     d = np.array(m.data[:9])
                     self.gt = (m.time_usec * 1e-6, d[0:3], d[3:6], d[6:9])
+                    if self.track is not None:
+                        self.track.append(d[0:3])
                 elif m.get_type() == "HEARTBEAT":
                     self.mode, self.armed = m.custom_mode, bool(m.base_mode & 128)
 
     def pos(self):
         return self.gt[1].copy()
+
+    def start_track(self):
+        """Record every ground-truth position from now on (the vehicle's rate,
+        not the test's polling, which a busy machine slows)."""
+        self.track = []
+
+    def end_track(self) -> np.ndarray:
+        track, self.track = self.track, None
+        return np.array(track)
 
     def vel(self):
         return self.gt[2].copy()
