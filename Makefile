@@ -19,10 +19,8 @@ demo: $(BIN)/mavctl
 compare: $(BIN)/mavctl
 	$(BIN)/mavctl compare --params params/paper.toml --trajectory infinity --duration 60 --seed 1 --out out/compare
 
-# two workers (pytest-xdist), each test file on one of them, so that a file's
-# module fixtures (a MAVSDK session, a batch of subprocesses) run once
 test: $(BIN)/mavctl
-	$(BIN)/python -m pytest -q -n 2 --dist loadfile
+	$(BIN)/python -m pytest -q
 
 clean:
 	rm -rf $(VENV) out
