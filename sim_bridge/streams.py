@@ -290,25 +290,20 @@ def odometry(v, vel_noise: float = 0.0):
     nan = math.nan
     if _estimator_px4(v):
         pn = frames.flip(v.position_estimate())
-        pcov = [0.0] * 21
-        for i in (0, 6, 11):
-            pcov[i] = v.p["SIM_EST_P_NOISE"] ** 2 + v.p["SIM_EST_P_WANDER"] ** 2
-        vcov = [0.0] * 21
-        for i in (0, 6, 11):
-            vcov[i] = vel_noise ** 2
-        return M.MAVLink_odometry_message(v.t_us, 1, 1, *pn, q, *vn, *body, pcov, vcov, 0, 0, 100)
+        pcov = _diagonal_covariance(v.p["SIM_EST_P_NOISE"] ** 2 + v.p["SIM_EST_P_WANDER"] ** 2)
+        return M.MAVLink_odometry_message(v.t_us, 1, 1, *pn, q, *vn, *body, pcov,
+                                          _diagonal_covariance(vel_noise ** 2), 0, 0, 100)
+    vcov = _diagonal_covariance(vel_noise ** 2) if vel_noise > 0.0 else [nan] + [0.0] * 20    # NaN first: unknown
     return M.MAVLink_odometry_message(v.t_us, 1, 1, nan, nan, nan, q, *vn, *body,
-                                      [nan] + [0.0] * 20, _velocity_covariance(vel_noise), 0, 0, 100)
+                                      [nan] + [0.0] * 20, vcov, 0, 0, 100)
 
 
-def _velocity_covariance(vel_noise: float) -> list:
-    """ODOMETRY's velocity covariance (upper triangle): vel_noise^2 on the
-    diagonal, or unknown (NaN first) without noise.  A new list per message."""
-    if not vel_noise > 0.0:
-        return [math.nan] + [0.0] * 20
-    vcov = [0.0] * 21
-    vcov[0] = vcov[6] = vcov[11] = vel_noise ** 2
-    return vcov
+def _diagonal_covariance(var: float) -> list:
+    """An ODOMETRY covariance (the upper triangle of 6 x 6, 21 entries) with
+    var on x, y and z and nothing else; a new list per message."""
+    cov = [0.0] * 21
+    cov[0] = cov[6] = cov[11] = var
+    return cov
 
 
 def _pos_ned(sample, vel):
