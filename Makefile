@@ -19,8 +19,11 @@ demo: $(BIN)/mavctl
 compare: $(BIN)/mavctl
 	$(BIN)/mavctl compare --params params/paper.toml --trajectory infinity --duration 60 --seed 1 --out out/compare
 
+# two stages on two workers: first what runs on simulated time, then the
+# modules whose vehicles run on the wall clock (tests/conftest.py)
 test: $(BIN)/mavctl
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n 2 --dist loadfile -m 'not realtime'
+	$(BIN)/python -m pytest -q -n 2 --dist loadfile -m realtime
 
 clean:
 	rm -rf $(VENV) out
