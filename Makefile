@@ -11,6 +11,7 @@ $(BIN)/mavctl: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
 	$(BIN)/python -m pip install -q -e '.[test]'
+	$(BIN)/python -m mavctl.warm
 	touch $@
 
 demo: $(BIN)/mavctl

@@ -189,3 +189,35 @@ def test_compiled_inner_loop_step_matches_its_source(dobs):
         args = (0.004, *(float(x) for x in v))
         _same(_inner3(2, np.array(kl), np.array(kf), np.array(kd), dobs, *args),
               _inner3.py_func(2, tuple(kl), tuple(kf), tuple(kd), dobs, *args))
+
+
+def test_warm_up_compiles_every_kernel_a_vehicle_loads(tmp_path):
+    """`python -m mavctl.warm` (make runs it after installing) fills an empty
+    kernel cache with everything a vehicle needs: starting one afterwards
+    compiles nothing (its cache files stay as they were)."""
+    import os
+    import subprocess
+    import sys
+
+    from sim_bridge.peer import Peer
+    cache = tmp_path / "cache"
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(cache))
+    out = subprocess.run([sys.executable, "-m", "mavctl.warm"], env=env, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0 and "kernels ready" in out.stdout, out.stderr
+    if not jit.ENABLED:
+        return
+    files = lambda: {(f.name, f.stat().st_mtime_ns) for f in cache.rglob("*") if f.is_file()}   # noqa: E731
+    before = files()
+    assert any(name.endswith(".nbi") for name, _ in before), "no kernel was cached"
+    old = os.environ.get("NUMBA_CACHE_DIR")
+    os.environ["NUMBA_CACHE_DIR"] = str(cache)
+    try:
+        peer = Peer()
+        peer.start_vehicle("--lockstep", "--lockstep-timeout", "5")
+        peer.stop_vehicle()
+    finally:
+        if old is None:
+            del os.environ["NUMBA_CACHE_DIR"]
+        else:
+            os.environ["NUMBA_CACHE_DIR"] = old
+    assert files() == before, sorted(files() - before)
