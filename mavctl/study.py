@@ -173,7 +173,7 @@ def robustness_conditions(quick: bool = False) -> list:
     lat = [0.0, 0.05] if quick else [0.0, 0.01, 0.025, 0.05, 0.1]
     conds = [("velocity noise", f"{v:g} m/s", {"sensors.vel_noise": v}, False) for v in vel]
     conds += [("one-way latency", f"{l * 1e3:g} ms", {"link.latency": l, "link.jitter": l / 5}, True) for l in lat]
-    conds += [("plant mass", f"{m:+.0%}", {"plant.mass_scale": 1.0 + m}, False) for m in (-0.3, 0.3)]
+    conds += [("plant mass", f"{m:+.0%}", {"plant.mass_scale": 1.0 + m}, False) for m in (-0.3, -0.2, -0.1, 0.2, 0.3)]
     conds += [("delay kind", k, {"scenario.delay_model": k}, False) for k in ("uniform", "paper")]
     conds += [("delay kind", "constant 1 s", {"scenario.delay_model": "constant", "scenario.delay_max": 1.0}, False)]
     return conds
