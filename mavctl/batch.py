@@ -750,6 +750,16 @@ def fly_batch(params_list, seeds, controller: str = "c4", trajectory: str | Refe
     if rdob is not None:
         rdob.reset(vel)
     lpf_y = np.zeros((3, N))
+    # the outer poles for a lighter plant (position.LightPlantGains), where a vehicle has them
+    lights = [c.light for c in cfgs]
+    has_light = np.array([lt is not None for lt in lights]) & dobs
+    if np.any(has_light):
+        lam_hi, K_hi = law.lam, law.K
+        lam_lo = _axes([c.light.lam if c.light else c.position.lam for c in cfgs])
+        K_lo = _axes([c.light.K if c.light else c.position.K for c in cfgs])
+        margin = np.array([c.light.margin if c.light else 1.0 for c in cfgs])
+        light_w = np.array([c.light.omega if c.light else 0.0 for c in cfgs])
+        eff = np.where(has_light, 1.0 + margin, 1.0)               # OuterLoop.reset: on the light gains
     v_prev = vel.copy()
     att_prev = att.copy()
     thrust_prev = m * g                               # OuterLoop.reset: as if hovering
@@ -818,8 +828,17 @@ def fly_batch(params_list, seeds, controller: str = "c4", trajectory: str | Refe
                         lpf_y = np.where(lpf_w > 0.0, lpf_y + (1.0 - np.exp(-lpf_w * (gap / n))) * (d8 - lpf_y),
                                          d8)
                     obs.update(gap / n, u_held, lpf_y if dobs else zeros3, vel)   # eq. 18
+                if np.any(has_light):                                          # position.thrust_effectiveness
+                    ta = u_held[2]
+                    k_new = eff + (1.0 - np.exp(-light_w * gap)) * (1.0 + lpf_y[2] / np.where(ta > 1.0, ta, 1.0)
+                                                                   - eff)
+                    eff = np.where(has_light & (ta > 1.0), k_new, eff)
                 t_outer = t
             d_hat = lpf_y if dobs else zeros3
+            if np.any(has_light):                                              # position.light_share, blend_gains
+                f = np.round(20.0 * np.clip((eff - 1.0) / margin, 0.0, 1.0)) / 20.0
+                law.lam = np.where(has_light, lam_hi + f * (lam_lo - lam_hi), lam_hi)
+                law.K = np.where(has_light, K_hi + f * (K_lo - K_hi), K_hi)
             phi_d, theta_d, thrust, _S = law.update(obs.pos, obs.vel, rp.pos, rp.vel, rp.acc, d_hat, att[2])
             v_prev = vel
             att_prev = att

@@ -127,6 +127,16 @@ FILE_DECLS: tuple[Spec, ...] = (
               "(1: all of it; cascade.OuterLoop)"),
     Spec("position.max_tilt", "PSMC_TILT_MAX", "rad", "float", lo=0.0, hi=math.pi / 2, lo_open=True, hi_open=True,
          desc="largest tilt the position law may ask for"),
+    Spec("position.light_lambda", "PSMC_LT_LAM", "1/s", "vec3", **NONNEG, hi=100.0, default=0.0,
+         desc="lambda_j for a plant lighter than the model, and until its thrust is known (0: lambda "
+              "always; position.LightPlantGains)"),
+    Spec("position.light_K", "PSMC_LT_K", "1/s", "vec3", **NONNEG, hi=100.0, default=0.0,
+         desc="K_j for a plant lighter than the model, and until its thrust is known (0: K always)"),
+    Spec("position.light_margin", "PSMC_LT_MARGIN", "", "float", **POS, hi=10.0, default=0.1,
+         desc="thrust effectiveness above 1 (the plant's thrust acceleration over the model's, from z's "
+              "disturbance estimate) at which light_lambda and light_K apply fully"),
+    Spec("position.light_omega", "PSMC_LT_OMEGA", "rad/s", "float", **POS, hi=1000.0, default=0.5,
+         desc="bandwidth of that effectiveness estimate"),
     Spec("position.uz_min", "PSMC_UZ_MIN", "m/s^2", "float", **POS, hi=100.0,
          desc="lower bound on U_z (eq. 4 needs U_z > 0)"),
     Spec("position_dob.L", "PDOB_L", "1/s", "vec3", **POS, hi=1000.0,
@@ -631,6 +641,14 @@ def _uz_min(f):
         yield "position.uz_min", f"must be below gravity ({f['vehicle.gravity']})", f["position.uz_min"]
 
 
+def _light(f):
+    three = lambda v: [float(x) for x in v] if hasattr(v, "__len__") else [float(v)] * 3   # noqa: E731
+    gains = three(f["position.light_lambda"]) + three(f["position.light_K"])
+    if not (all(g > 0 for g in gains) or all(g == 0 for g in gains)):
+        yield ("position.light_lambda", "and position.light_K must both be positive on every axis, or both 0 (off)",
+               f["position.light_lambda"])
+
+
 def _jitter(f):
     if f["link.jitter"] > f["link.latency"]:
         yield "link.jitter", f"must not exceed link.latency = {f['link.latency']:g} s", f["link.jitter"]
@@ -681,6 +699,8 @@ RULES: tuple[Rule, ...] = (
     Rule(_VEHICLE_KEYS, "the rotors lift the vehicle: 4 kT omega_max^2 > m g", _lift),
     Rule(("position.uz_min", "vehicle.gravity"), "position.uz_min below vehicle.gravity", _uz_min),
     Rule(("link.jitter", "link.latency"), "link.jitter <= link.latency", _jitter),
+    Rule(("position.light_lambda", "position.light_K"), "light_lambda and light_K both positive or both 0",
+         _light),
     Rule(tuple(f"plant.{k}{s}" for k in PLANT_KEYS for s in ("", "_scale")),
          "each [plant] constant as a value or a scale, not both", _plant_value_or_scale),
 )

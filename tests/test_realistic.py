@@ -124,3 +124,59 @@ def test_a_lockstep_flight_over_a_link_with_latency_repeats_exactly(tmp_path):
         runs.append([[r[j] for j in keep] for r in rows])
     assert len(runs[0]) > 300
     assert runs[0] == runs[1]
+
+
+def test_thrust_effectiveness_converges_at_its_bandwidth_and_the_gains_follow_it():
+    """position.thrust_effectiveness: with z's disturbance (k - 1) U_z of a
+    plant that gets k times the model's thrust, the estimate's error decays
+    as exp(-omega t) (exact for a held input), and holds while U_z < 1 m/s^2;
+    light_share and blend_gains take the gains from PositionGains (k <= 1)
+    to LightPlantGains (k >= 1 + margin) in steps of 1/20."""
+    from mavctl.control.position import LightPlantGains, PositionGains, blend_gains, light_share, thrust_effectiveness
+    k_true, omega, h, ta = 1.25, 0.5, 0.01, 7.84
+    k = 1.1
+    for _ in range(400):
+        k = thrust_effectiveness(k, h, omega, ta, (k_true - 1.0) * ta)
+    assert k - k_true == pytest.approx((1.1 - k_true) * math.exp(-omega * 4.0), rel=1e-9)
+    assert thrust_effectiveness(1.1, h, omega, 0.5, 3.0) == 1.1
+    g = PositionGains(np.array([1.4] * 3), np.array([2.6] * 3), 0.3)
+    light = LightPlantGains(np.array([1.0] * 3), np.array([2.0] * 3), 0.1, omega)
+    shares = [light_share(k, 0.1) for k in (0.9, 1.0, 1.03, 1.05, 1.1, 1.3)]
+    assert shares == [0.0, 0.0, 0.3, 0.5, 1.0, 1.0]
+    assert np.allclose(blend_gains(g, light, 0.0).lam, 1.4) and np.allclose(blend_gains(g, light, 1.0).K, 2.0)
+    mid = blend_gains(g, light, 0.5)
+    assert np.allclose(mid.lam, 1.2) and np.allclose(mid.K, 2.3) and mid.max_error == 0.3
+
+
+def test_a_plant_20_percent_lighter_flies_on_the_light_gains_and_diverges_without_them(tmp_path):
+    """sitl.toml with the plant 20 % lighter than the model (seed 1, 30 s in
+    process): the outer poles scheduled on the thrust effectiveness fly it;
+    the same flight with position.light_* off diverges (the x/y loop's
+    3-4 rad/s mode once the torques saturate)."""
+    errs = {}
+    for name, over in (("light", {}), ("off", {"position.light_lambda": 0.0, "position.light_K": 0.0})):
+        (tmp_path / name).mkdir()
+        p = P.load(study.variant(SITL, {"plant.mass_scale": 0.8, **over}, tmp_path / name))
+        try:
+            L = inprocess.fly(p, "c4", "infinity", duration=30.0, seed=1)
+            t = L["t"] > 5.0
+            errs[name] = max(float(np.abs(L[a] - L[a + "_ref"])[t].max()) for a in "xyz")
+        except FloatingPointError:
+            errs[name] = math.inf
+    assert errs["light"] < 0.1 and errs["off"] > 0.5, errs
+
+
+def test_the_light_gains_give_way_to_position_gains_once_the_thrust_is_the_models():
+    """An outer loop hovering a plant that is the model (velocity 0, level):
+    it starts on the light gains and ends on position.lambda and K."""
+    from mavctl.control.cascade import OuterLoop, kind
+    from mavctl.control.reference import RefPoint
+    p = P.load(SITL)
+    o = OuterLoop(p.controller, p.vehicle, kind("c4"))
+    o.reset(0.0, (0.0, 0.0, 1.0))
+    hover = RefPoint(np.array([0.0, 0.0, 1.0]), np.zeros(3), np.zeros(3), 0.0)
+    seen = []
+    for k in range(1, 2001):                       # 20 s at 100 Hz
+        o.update(k * 0.01, hover, (0.0, 0.0, 0.0), velocity=np.zeros(3))
+        seen.append(float(np.asarray(o.law.g.lam)[0]))
+    assert seen[0] == pytest.approx(1.0) and o.law.g is p.controller.position

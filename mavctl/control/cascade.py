@@ -22,7 +22,8 @@ from .attitude import SURFACE_CODE, AttitudeGains, AttitudeLaw, AttitudeOutput, 
 from .filters import BandwidthSchedule, CommandFilter, LowPass, _zoh3
 from .mixer import Mixer
 from .observers import DelayObserver, DelayObserverState, DisturbanceObserver, _dob3, make_position_dob
-from .position import PositionGains, PositionLaw, PositionOutput, eq3
+from .position import (LightPlantGains, PositionGains, PositionLaw, PositionOutput, blend_gains, eq3, light_share,
+                       thrust_effectiveness)
 from .reference import RefPoint
 from .util import ArrayField, Lazy, check_dt, floats3
 from .vehicle import VehicleParams
@@ -50,6 +51,7 @@ class ControllerConfig:
     filter_budget: float = 0.0           # rad^2/s^5, the command filter's noise budget (0: fixed omega)
     filter_omega_min: float = 2.0        # rad/s, the lowest roll/pitch bandwidth the budget may choose
     lead_dob: np.ndarray | float = 1.0   # share of d_hat in the prediction over the link's lead, per axis
+    light: LightPlantGains | None = None  # the outer poles for a lighter plant (None: PositionGains always)
 
 
 @dataclass(frozen=True)
@@ -189,6 +191,9 @@ class OuterLoop:
         self.history = ThrustHistory()
         self.history.clear(self.t, self.m * self.gvec[2])
         self.commit(self.m * self.gvec[2])           # as if hovering until the first command
+        light = self.cfg.light
+        self.effectiveness = 1.0 + light.margin if light is not None else 1.0   # start on the light gains
+        self._gains_of = None
         self._state = DelayObserverState(self.obs.pos.copy(), self.obs.vel.copy(), np.zeros(3), math.nan)
 
     def commit(self, thrust_n: float) -> None:
@@ -242,6 +247,9 @@ class OuterLoop:
                     # eq. 8 (or its ramp-model departure)
                     d_for_obs = self.d_lpf.update_floats(h, self.dob.update_floats(h, vel_f, a_known))
                 self._state = self.obs._update_floats(h, u_held, d_for_obs, vel_f)   # eq. 18
+            if use_dob and self.cfg.light is not None:
+                self.effectiveness = thrust_effectiveness(self.effectiveness, gap, self.cfg.light.omega,
+                                                          u_held[2], d_for_obs[2])
             self.t = t
         d_hat = self.d_lpf.y_floats() if use_dob else [0.0, 0.0, 0.0]
         st = self._state
@@ -259,12 +267,25 @@ class OuterLoop:
             a3, w = eq3(*att, th, self.m), self._lead_w()
             a = [a3[i] - g - c * vel_hat[i] + w[i] * d_hat[i] for i, (c, g) in enumerate(axes)]   # eq. 6
             pos_hat, vel_hat = predict(pos_hat, vel_hat, a, lead_s)
+        if use_dob and self.cfg.light is not None:
+            self._schedule_gains()
         out = self.law.update_floats(pos_hat, vel_hat, floats3(ref.pos), floats3(ref.vel), floats3(ref.acc),
                                      d_hat, att[2])
         self._v_prev = vel_f if vel_f is not None else st.floats("vel")
         self._att = att
         self.commit(out.thrust_n)
         return OuterOutput((out.phi_d, out.theta_d, float(ref.yaw)), out.thrust_n, out, self._state, d_hat)
+
+    def _schedule_gains(self) -> None:
+        """The law's lambda and K between cfg.position and cfg.light by the
+        thrust effectiveness (position.LightPlantGains); rebuilt when the
+        share, either set of gains (live tuning) or the config changes."""
+        cfg = self.cfg
+        f = light_share(self.effectiveness, cfg.light.margin)
+        of = self._gains_of
+        if of is None or of[0] is not cfg.position or of[1] is not cfg.light or of[2] != f:
+            self.law.g = cfg.position if f == 0.0 else blend_gains(cfg.position, cfg.light, f)
+            self._gains_of = (cfg.position, cfg.light, f)
 
     def _lead_w(self) -> list:
         """position.lead_dob per axis as floats, rebuilt when the gains are replaced (live tuning)."""

@@ -25,6 +25,49 @@ class PositionGains:
     max_error: float = 0.0   # m: the surface's position error saturated here (0: eq. 39 as printed)
 
 
+@dataclass(frozen=True)
+class LightPlantGains:
+    """Departure (sitl.toml; README, "The realistic world"): the outer poles
+    for a plant lighter than the model, and until its thrust is known.
+
+    A plant lighter than the model gets more acceleration from a tilt and
+    hovers nearer the rotors' low end, so the x/y loop, whose 3-4 rad/s mode
+    is poorly damped, diverged once the torques saturated (sitl.toml: 2
+    seeds of 3 at -10 % of mass, 3 of 3 at -20 %).  z's disturbance estimate
+    says how much thrust the plant really gets (thrust_effectiveness); the
+    law's lambda and K go from PositionGains to these as that effectiveness
+    goes from 1 to 1 + margin, and start here."""
+    lam: np.ndarray      # lambda_j, 1/s
+    K: np.ndarray        # K_j, 1/s
+    margin: float        # effectiveness above 1 at which these apply fully
+    omega: float         # rad/s, the effectiveness estimate's bandwidth
+
+
+def thrust_effectiveness(k: float, h: float, omega: float, thrust_acc: float, d_z: float) -> float:
+    """One step of length h of the estimate k of the plant's vertical thrust
+    acceleration over the model's: a first-order low-pass (exact for a held
+    input) of 1 + d_z / thrust_acc, eq. 6's z row read as v_z' = k U_z - g
+    (held while U_z is under 1 m/s^2)."""
+    if not thrust_acc > 1.0:
+        return k
+    return k + (1.0 - math.exp(-omega * h)) * (1.0 + d_z / thrust_acc - k)
+
+
+def light_share(k: float, margin: float) -> float:
+    """How far the gains are toward LightPlantGains at effectiveness k: 0 at
+    k <= 1, 1 at k >= 1 + margin, in steps of 1/20 (the law's constants are
+    rebuilt only when it changes)."""
+    f = (k - 1.0) / margin
+    return round(20.0 * (0.0 if f < 0.0 else (1.0 if f > 1.0 else f))) / 20.0
+
+
+def blend_gains(g: PositionGains, light: LightPlantGains, f: float) -> PositionGains:
+    """g's lambda and K moved the share f toward light's."""
+    lam, K = np.asarray(g.lam, dtype=float), np.asarray(g.K, dtype=float)
+    return PositionGains(lam + f * (np.asarray(light.lam, dtype=float) - lam),
+                         K + f * (np.asarray(light.K, dtype=float) - K), g.max_error)
+
+
 def virtual_to_attitude(u_xyz, psi: float, mass_kg: float):
     """Eq. 4: (U_x, U_y, U_z) and yaw -> (phi_d, theta_d, U4).  Needs U_z > 0."""
     ux, uy, uz = map(float, u_xyz)
