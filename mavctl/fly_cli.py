@@ -19,7 +19,6 @@ from pathlib import Path
 
 from .control.reference import BUILTIN
 
-DEMO_PORT = 14541
 DAY_S = 86400.0                 # longest flight or settle time accepted
 MAX_WAIT_S = 3600.0             # longest --timeout / --link-timeout
 MAX_PRESTREAM_S = 60.0
@@ -325,7 +324,8 @@ def add_commands(sub) -> None:
 
     d = sub.add_parser("demo", help="start the built-in simulator (params/sitl.toml: a realistic vehicle) and fly the paper's infinity with c4")
     _flight_args(d, demo=True)
-    d.add_argument("--port", type=port_arg, default=DEMO_PORT, help="UDP port the client listens on")
+    d.add_argument("--port", type=port_arg, default=None,
+                   help="UDP port the client listens on (default: a free one, so that demos can run side by side)")
     d.add_argument("--seed", type=seed_arg, default=1)
     d.add_argument("--real-time", action="store_true", help="run the simulator in real time, not lockstep")
     d.set_defaults(func=_demo)

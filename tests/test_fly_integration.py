@@ -206,3 +206,28 @@ def test_a_lost_link_ends_in_land_or_hold(tmp_path):
                     break
         watch.close()
     assert mode in (HOLD, LAND), mode
+
+
+def test_two_demos_side_by_side_each_fly_their_own_vehicle(tmp_path):
+    """Two `mavctl demo` at once (lockstep, 15 s): each client listens on a
+    port of its own, so each flies its own vehicle, and the flights are the
+    ones the same seeds give alone (lockstep flights repeat exactly).  With
+    one fixed port for both, clients took the other vehicle's telemetry and
+    ended "link lost"."""
+    def demo(seed, out):
+        return subprocess.Popen([sys.executable, "-m", "mavctl", "demo", "--seed", str(seed), "--duration", "15",
+                                 "--out", str(out)], cwd=ROOT, stdout=subprocess.PIPE,
+                                stderr=subprocess.STDOUT, text=True)
+
+    def settled(out):
+        return json.loads((out / "metrics.json").read_text())["controllers"]["c4"]["max_abs_error_settled"]
+
+    alone = tmp_path / "alone"
+    p = demo(2, alone)
+    assert p.wait(timeout=120) == 0, p.stdout.read()
+    procs = [(demo(s, tmp_path / f"side{s}"), tmp_path / f"side{s}") for s in (2, 3)]
+    for proc, out in procs:
+        assert proc.wait(timeout=120) == 0, proc.stdout.read()
+        assert "flight ended: completed" in proc.stdout.read()
+    assert settled(tmp_path / "side2") == settled(alone)
+    assert settled(tmp_path / "side3") != settled(alone)
