@@ -212,8 +212,9 @@ def test_two_demos_side_by_side_each_fly_their_own_vehicle(tmp_path):
     """Two `mavctl demo` at once (lockstep, 15 s): each client listens on a
     port of its own, so each flies its own vehicle, and the flights are the
     ones the same seeds give alone (lockstep flights repeat exactly).  With
-    one fixed port for both, clients took the other vehicle's telemetry and
-    ended "link lost"."""
+    one fixed port for both (14541, before), the kernel handed both
+    vehicles' datagrams to one client, which dropped the other's as foreign,
+    and the other client ended "link lost"."""
     def demo(seed, out):
         return subprocess.Popen([sys.executable, "-m", "mavctl", "demo", "--seed", str(seed), "--duration", "15",
                                  "--out", str(out)], cwd=ROOT, stdout=subprocess.PIPE,
