@@ -643,10 +643,11 @@ def _uz_min(f):
 
 def _light(f):
     three = lambda v: [float(x) for x in v] if hasattr(v, "__len__") else [float(v)] * 3   # noqa: E731
-    gains = three(f["position.light_lambda"]) + three(f["position.light_K"])
-    if not (all(g > 0 for g in gains) or all(g == 0 for g in gains)):
-        yield ("position.light_lambda", "and position.light_K must both be positive on every axis, or both 0 (off)",
-               f["position.light_lambda"])
+    lam, K = three(f["position.light_lambda"]), three(f["position.light_K"])
+    if not (all(g > 0 for g in lam + K) or all(g == 0 for g in lam + K)):
+        key, other, vals = (("position.light_K", "position.light_lambda", K) if all(g > 0 for g in lam) or
+                            all(g == 0 for g in lam) else ("position.light_lambda", "position.light_K", lam))
+        yield key, f"must be positive on every axis where {other} is, or 0 on every axis with it (off)", vals
 
 
 def _jitter(f):

@@ -49,6 +49,8 @@ def _broken(tmp_path, old, new):
     ("omega_max = 1000.0", "omega_max = 600.0", "vehicle.omega_max", "cannot lift"),
     ("delay_max = 1.0                 # s\ndelay_model", "delay_max = 1.5\ndelay_model", "scenario.delay_max",
      "exceeds delay_observer.max_delay"),
+    ("max_tilt = 0.35", "max_tilt = 0.35\nlight_lambda = [1.0, 1.0, 1.0]", "position.light_K",
+     "positive on every axis where position.light_lambda is"),
 ])
 def test_a_broken_rule_names_file_key_and_rule(tmp_path, old, new, key, rule):
     f = _broken(tmp_path, old, new)
