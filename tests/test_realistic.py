@@ -175,8 +175,8 @@ def test_the_light_gains_give_way_to_position_gains_once_the_thrust_is_the_model
     o = OuterLoop(p.controller, p.vehicle, kind("c4"))
     o.reset(0.0, (0.0, 0.0, 1.0))
     hover = RefPoint(np.array([0.0, 0.0, 1.0]), np.zeros(3), np.zeros(3), 0.0)
-    seen = []
-    for k in range(1, 2001):                       # 20 s at 100 Hz
+    o.update(0.01, hover, (0.0, 0.0, 0.0), velocity=np.zeros(3))
+    assert np.allclose(o.law.g.lam, p.controller.light.lam) and np.allclose(o.law.g.K, p.controller.light.K)
+    for k in range(2, 2001):                       # 20 s at 100 Hz
         o.update(k * 0.01, hover, (0.0, 0.0, 0.0), velocity=np.zeros(3))
-        seen.append(float(np.asarray(o.law.g.lam)[0]))
-    assert seen[0] == pytest.approx(1.0) and o.law.g is p.controller.position
+    assert o.law.g is p.controller.position
