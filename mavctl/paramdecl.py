@@ -137,6 +137,9 @@ FILE_DECLS: tuple[Spec, ...] = (
               "disturbance estimate) at which light_lambda and light_K apply fully"),
     Spec("position.light_omega", "PSMC_LT_OMEGA", "rad/s", "float", **POS, hi=1000.0, default=0.5,
          desc="bandwidth of that effectiveness estimate"),
+    Spec("position.light_lead", "PSMC_LT_LEAD", "s", "float", **NONNEG, hi=10.0, default=0.0,
+         desc="the link's lead (round trip, from TIMESYNC) at which light_lambda and light_K apply fully, "
+              "from 2/3 of it on (0: not on the lead)"),
     Spec("position.uz_min", "PSMC_UZ_MIN", "m/s^2", "float", **POS, hi=100.0,
          desc="lower bound on U_z (eq. 4 needs U_z > 0)"),
     Spec("position_dob.L", "PDOB_L", "1/s", "vec3", **POS, hi=1000.0,

@@ -143,6 +143,9 @@ def test_thrust_effectiveness_converges_at_its_bandwidth_and_the_gains_follow_it
     light = LightPlantGains(np.array([1.0] * 3), np.array([2.0] * 3), 0.1, omega)
     shares = [light_share(k, 0.1) for k in (0.9, 1.0, 1.03, 1.05, 1.1, 1.3)]
     assert shares == [0.0, 0.0, 0.3, 0.5, 1.0, 1.0]
+    # on the link's lead: 0 up to 2/3 of light_lead, 1 from it on; the larger share wins
+    leads = [light_share(0.9, 0.1, lead, 0.18) for lead in (0.06, 0.12, 0.15, 0.18, 0.25)]
+    assert leads == [0.0, 0.0, 0.5, 1.0, 1.0] and light_share(1.08, 0.1, 0.15, 0.18) == 0.8
     assert np.allclose(blend_gains(g, light, 0.0).lam, 1.4) and np.allclose(blend_gains(g, light, 1.0).K, 2.0)
     mid = blend_gains(g, light, 0.5)
     assert np.allclose(mid.lam, 1.2) and np.allclose(mid.K, 2.3) and mid.max_error == 0.3
@@ -180,3 +183,18 @@ def test_the_light_gains_give_way_to_position_gains_once_the_thrust_is_the_model
     for k in range(2, 2001):                       # 20 s at 100 Hz
         o.update(k * 0.01, hover, (0.0, 0.0, 0.0), velocity=np.zeros(3))
     assert o.law.g is p.controller.position
+
+
+@pytest.mark.network
+def test_over_a_100_ms_link_the_light_gains_fly_what_the_others_lose(tmp_path):
+    """sitl.toml over MAVLink, lockstep, 100 +- 20 ms each way (seed 1, 20 s):
+    with position.light_lead the light gains take over as the measured lead
+    passes 0.12 s and the flight completes; without it the guard ends it at
+    14 s (y 0.91 m)."""
+    out = {}
+    for name, over in (("lead", {}), ("off", {"position.light_lead": 0.0})):
+        (tmp_path / name).mkdir()
+        path = study.variant(SITL, {"link.latency": 0.1, "link.jitter": 0.02, **over}, tmp_path / name)
+        out[name] = study.fly_mavlink((path, "c4", "infinity", 1, 20.0, "attitude"))
+    assert not out["lead"].diverged and max(out["lead"].max_abs) < 0.1, out["lead"]
+    assert out["off"].diverged, out["off"]

@@ -268,7 +268,7 @@ class OuterLoop:
             a = [a3[i] - g - c * vel_hat[i] + w[i] * d_hat[i] for i, (c, g) in enumerate(axes)]   # eq. 6
             pos_hat, vel_hat = predict(pos_hat, vel_hat, a, lead_s)
         if use_dob and self.cfg.light is not None:
-            self._schedule_gains()
+            self._schedule_gains(lead_s)
         out = self.law.update_floats(pos_hat, vel_hat, floats3(ref.pos), floats3(ref.vel), floats3(ref.acc),
                                      d_hat, att[2])
         self._v_prev = vel_f if vel_f is not None else st.floats("vel")
@@ -276,12 +276,13 @@ class OuterLoop:
         self.commit(out.thrust_n)
         return OuterOutput((out.phi_d, out.theta_d, float(ref.yaw)), out.thrust_n, out, self._state, d_hat)
 
-    def _schedule_gains(self) -> None:
+    def _schedule_gains(self, lead_s: float) -> None:
         """The law's lambda and K between cfg.position and cfg.light by the
-        thrust effectiveness (position.LightPlantGains); rebuilt when the
-        share, either set of gains (live tuning) or the config changes."""
+        thrust effectiveness and the link's lead (position.LightPlantGains);
+        rebuilt when the share, either set of gains (live tuning) or the
+        config changes."""
         cfg = self.cfg
-        f = light_share(self.effectiveness, cfg.light.margin)
+        f = light_share(self.effectiveness, cfg.light.margin, lead_s, cfg.light.lead)
         of = self._gains_of
         if of is None or of[0] is not cfg.position or of[1] is not cfg.light or of[2] != f:
             self.law.g = cfg.position if f == 0.0 else blend_gains(cfg.position, cfg.light, f)

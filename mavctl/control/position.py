@@ -36,11 +36,15 @@ class LightPlantGains:
     seeds of 3 at -10 % of mass, 3 of 3 at -20 %).  z's disturbance estimate
     says how much thrust the plant really gets (thrust_effectiveness); the
     law's lambda and K go from PositionGains to these as that effectiveness
-    goes from 1 to 1 + margin, and start here."""
+    goes from 1 to 1 + margin, and start here.  Over a slow link the same
+    mode went unstable (sitl.toml, 100 ms each way: 2 seeds of 3): they also
+    apply as the link's lead (the round trip that TIMESYNC measures) goes
+    from 2/3 of `lead` to `lead`."""
     lam: np.ndarray      # lambda_j, 1/s
     K: np.ndarray        # K_j, 1/s
     margin: float        # effectiveness above 1 at which these apply fully
     omega: float         # rad/s, the effectiveness estimate's bandwidth
+    lead: float = 0.0    # s: the link's lead at which these apply fully, from 2/3 of it (0: not on the lead)
 
 
 def thrust_effectiveness(k: float, h: float, omega: float, thrust_acc: float, d_z: float) -> float:
@@ -53,11 +57,15 @@ def thrust_effectiveness(k: float, h: float, omega: float, thrust_acc: float, d_
     return k + (1.0 - math.exp(-omega * h)) * (1.0 + d_z / thrust_acc - k)
 
 
-def light_share(k: float, margin: float) -> float:
-    """How far the gains are toward LightPlantGains at effectiveness k: 0 at
-    k <= 1, 1 at k >= 1 + margin, in steps of 1/20 (the law's constants are
-    rebuilt only when it changes)."""
+def light_share(k: float, margin: float, lead_s: float = 0.0, light_lead: float = 0.0) -> float:
+    """How far the gains are toward LightPlantGains: 0 at effectiveness k <=
+    1, 1 at k >= 1 + margin; or, if more, 0 at a lead of 2/3 light_lead and
+    1 at light_lead; in steps of 1/20 (the law's constants are rebuilt only
+    when it changes)."""
     f = (k - 1.0) / margin
+    if light_lead > 0.0:
+        fl = 3.0 * lead_s / light_lead - 2.0
+        f = fl if fl > f else f
     return round(20.0 * (0.0 if f < 0.0 else (1.0 if f > 1.0 else f))) / 20.0
 
 
