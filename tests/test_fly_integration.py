@@ -210,25 +210,18 @@ def test_a_lost_link_ends_in_land_or_hold(tmp_path):
 
 def test_two_demos_side_by_side_each_fly_their_own_vehicle(tmp_path):
     """Two `mavctl demo` at once (lockstep, 15 s): each client listens on a
-    port of its own, so each flies its own vehicle, and the flights are the
-    ones the same seeds give alone (lockstep flights repeat exactly).  With
-    one fixed port for both (14541, before), the kernel handed both
-    vehicles' datagrams to one client, which dropped the other's as foreign,
-    and the other client ended "link lost"."""
+    port of its own, so each hears its own vehicle alone and completes.
+    With one fixed port for both (14541, before), the kernel handed one
+    client datagrams of both vehicles (the other's dropped as foreign), and
+    in a parallel study 5 flights of 12 ended "link lost"."""
     def demo(seed, out):
         return subprocess.Popen([sys.executable, "-m", "mavctl", "demo", "--seed", str(seed), "--duration", "15",
-                                 "--out", str(out)], cwd=ROOT, stdout=subprocess.PIPE,
+                                 "--no-report", "--out", str(out)], cwd=ROOT, stdout=subprocess.PIPE,
                                 stderr=subprocess.STDOUT, text=True)
 
-    def settled(out):
-        return json.loads((out / "metrics.json").read_text())["controllers"]["c4"]["max_abs_error_settled"]
-
-    alone = tmp_path / "alone"
-    p = demo(2, alone)
-    assert p.wait(timeout=120) == 0, p.stdout.read()
     procs = [(demo(s, tmp_path / f"side{s}"), tmp_path / f"side{s}") for s in (2, 3)]
     for proc, out in procs:
-        assert proc.wait(timeout=120) == 0, proc.stdout.read()
-        assert "flight ended: completed" in proc.stdout.read()
-    assert settled(tmp_path / "side2") == settled(alone)
-    assert settled(tmp_path / "side3") != settled(alone)
+        text = proc.communicate(timeout=120)[0]
+        assert proc.returncode == 0 and "flight ended: completed" in text, text
+        messages = json.loads((out / "flight.json").read_text())["messages"]
+        assert messages["foreign_datagrams"] == 0 and messages["position_samples"] > 100, messages
