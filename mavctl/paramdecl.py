@@ -422,6 +422,11 @@ def px4_index(schema: Iterable[Spec] | None = None) -> dict[str, tuple[Spec, int
     return out
 
 
+def floats3(v) -> list[float]:
+    """A vec3 value (a number for all three axes, or three numbers) as 3 floats."""
+    return [float(x) for x in v] if hasattr(v, "__len__") else [float(v)] * 3
+
+
 def to_px4(values: dict, schema: Iterable[Spec] | None = None) -> list[tuple[str, float | int, int]]:
     """A loaded params file's values ("section.key" -> value) as the client's
     PARAM table: (name, number, MAV_PARAM_TYPE), in declaration order.  A
@@ -432,7 +437,7 @@ def to_px4(values: dict, schema: Iterable[Spec] | None = None) -> list[tuple[str
             continue
         v = values[s.key]
         if s.kind == "vec3":
-            items = [float(x) for x in (list(v) if hasattr(v, "__len__") else [v] * 3)]
+            items = floats3(v)
             out += [(n, x, s.mav_type) for n, x in zip(s.px4_names, items)]
         elif s.kind == "str":
             out.append((s.name, s.choices.index(v), s.mav_type))
@@ -486,8 +491,7 @@ def from_px4(named: dict[str, float], schema: Iterable[Spec] | None = None,
                 problems.append((s.px4_names[items.index(None)], f"{key} needs all three of "
                                  f"{', '.join(s.px4_names)}: missing {missing}"))
                 continue
-            have = list(have) if hasattr(have, "__len__") else [have] * 3
-            items = [float(h) if v is None else v for v, h in zip(items, have)]
+            items = [h if v is None else v for v, h in zip(items, floats3(have))]
         flat[key] = items
     raw: dict[str, dict] = {}
     order = list(by_key)
@@ -645,8 +649,7 @@ def _uz_min(f):
 
 
 def _light(f):
-    three = lambda v: [float(x) for x in v] if hasattr(v, "__len__") else [float(v)] * 3   # noqa: E731
-    lam, K = three(f["position.light_lambda"]), three(f["position.light_K"])
+    lam, K = floats3(f["position.light_lambda"]), floats3(f["position.light_K"])
     if not (all(g > 0 for g in lam + K) or all(g == 0 for g in lam + K)):
         key, other, vals = (("position.light_K", "position.light_lambda", K) if all(g > 0 for g in lam) or
                             all(g == 0 for g in lam) else ("position.light_lambda", "position.light_K", lam))

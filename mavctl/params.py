@@ -28,7 +28,7 @@ from .sim.link import LinkConfig
 from .sim.sensors import DelayKind
 from .sim.world import PlantConfig, SensorConfig
 from .paramdecl import (NONNEG, PLANT_KEYS, POS, RULES, ParamError, Spec,  # noqa: F401
-                        bounds, delay_gains, file_specs, model, oldest_sample)
+                        bounds, delay_gains, file_specs, floats3, model, oldest_sample)
 
 __all__ = ["ParamError", "Spec", "SCHEMA", "SPECS", "SECTIONS", "Params", "Scenario", "GuardConfig",
            "load", "check", "check_raw", "from_dict", "read_raw"]
@@ -273,7 +273,8 @@ def _build(f: dict, path: str) -> Params:
         pos_dob_omega=f["position_dob.omega"], filter_budget=f["command_filter.noise_budget"],
         filter_omega_min=f["command_filter.omega_min"], lead_dob=f["position.lead_dob"],
         light=LightPlantGains(f["position.light_lambda"], f["position.light_K"], f["position.light_margin"],
-                              f["position.light_omega"], f["position.light_lead"]) if np.any(np.asarray(f["position.light_lambda"]) > 0) else None)
+                              f["position.light_omega"], f["position.light_lead"])
+        if any(g > 0 for g in floats3(f["position.light_lambda"])) else None)       # the rule: all or none
     scn = Scenario(**{k.split(".")[1]: v for k, v in f.items() if k.startswith("scenario.")})
     sensors = SensorConfig(
         gps_rate=f["sensors.gps_rate"], gps_noise=f["sensors.gps_noise"], gps_dropout=f["sensors.gps_dropout"],
