@@ -29,7 +29,9 @@ to 1e-13 over 10 s):
   (`Quadrotor.step`/`_acc`, on (3, N) blocks; numpy's sin and cos for math's),
   the rotors' lag and eq. 2 (`Rotors.step`), eq. 2's prioritised allocation
   (`Mixer.allocate`), the position law with eq. 3/4 and its limits
-  (`PositionLaw`), the delay observer of eq. 17/18 with its history
+  (`PositionLaw`) and its gains' schedule on the thrust effectiveness
+  (`position.thrust_effectiveness`, `light_share`, `blend_gains`; no lead in
+  process), the delay observer of eq. 17/18 with its history
   (`DelayObserver`), the outer and inner loops' sequencing
   (`OuterLoop.update`, `InnerLoop.update`, `Cascade.update`), the low-pass on
   eq. 8 (`LowPass`), and the velocity and attitude sensors (their normals come
