@@ -191,7 +191,7 @@ def test_compiled_inner_loop_step_matches_its_source(dobs):
               _inner3.py_func(2, tuple(kl), tuple(kf), tuple(kd), dobs, *args))
 
 
-def test_warm_up_compiles_every_kernel_a_vehicle_loads(tmp_path):
+def test_warm_up_compiles_every_kernel_a_vehicle_loads(tmp_path, monkeypatch):
     """`python -m mavctl.warm` (make runs it after installing) fills an empty
     kernel cache with everything a vehicle needs: starting one afterwards
     compiles nothing (its cache files stay as they were)."""
@@ -209,15 +209,8 @@ def test_warm_up_compiles_every_kernel_a_vehicle_loads(tmp_path):
     files = lambda: {(f.name, f.stat().st_mtime_ns) for f in cache.rglob("*") if f.is_file()}   # noqa: E731
     before = files()
     assert any(name.endswith(".nbi") for name, _ in before), "no kernel was cached"
-    old = os.environ.get("NUMBA_CACHE_DIR")
-    os.environ["NUMBA_CACHE_DIR"] = str(cache)
-    try:
-        peer = Peer()
-        peer.start_vehicle("--lockstep", "--lockstep-timeout", "5")
-        peer.stop_vehicle()
-    finally:
-        if old is None:
-            del os.environ["NUMBA_CACHE_DIR"]
-        else:
-            os.environ["NUMBA_CACHE_DIR"] = old
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(cache))           # the vehicle's process inherits it
+    peer = Peer()
+    peer.start_vehicle("--lockstep", "--lockstep-timeout", "5")
+    peer.stop_vehicle()
     assert files() == before, sorted(files() - before)
