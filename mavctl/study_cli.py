@@ -1,5 +1,5 @@
-"""`mavctl seeds` and `mavctl robustness`: the long studies (mavctl.study)
-as commands whose tables the README quotes."""
+"""`mavctl seeds`, `mavctl robustness` and `mavctl floor`: the long studies
+(mavctl.study, mavctl.floor) as commands whose tables the README quotes."""
 
 from __future__ import annotations
 
@@ -60,6 +60,14 @@ def _robustness(args) -> int:
     return 0
 
 
+def _floor(args) -> int:
+    from . import floor
+    from .params import load
+    doc = floor.study(load(args.params))
+    _write(args.out, "floor", doc, floor.table(doc))
+    return 0
+
+
 def add_commands(sub) -> None:
     s = sub.add_parser("seeds", help="controllers x trajectories x seeds in process: mean settled errors")
     s.add_argument("--params", default="params/sitl.toml")
@@ -83,3 +91,9 @@ def add_commands(sub) -> None:
     r.add_argument("--workers", type=int, default=2)
     r.add_argument("--out", default=None)
     r.set_defaults(func=_robustness)
+
+    f = sub.add_parser("floor", help="the least settled error any linear controller could reach with "
+                                     "a params file's sensors and airframe (LQG)")
+    f.add_argument("--params", default="params/sitl.toml")
+    f.add_argument("--out", default=None)
+    f.set_defaults(func=_floor)

@@ -52,6 +52,21 @@ def test_sitl_in_process_c4_flies_within_regression_bounds():
     assert psi.max() < 0.15                                   # the yaw is no longer lost
 
 
+def test_the_same_world_on_the_x500_airframe_is_flown_closer_than_sitl_toml():
+    """x500_sitl.toml: sitl.toml's sensors, plant errors and delay on PX4's
+    x500 (README, "The floor"): the issue's bounds per flight, and below
+    sitl.toml's flight of the same seed (whose airframe's floor is higher)."""
+    out = {}
+    for path in (SITL, "params/x500_sitl.toml"):
+        p = P.load(path)
+        log = inprocess.fly(p, "c4", "infinity", 40.0, seed=1)
+        out[path] = study.summarize(log, p.scenario.settle, p.guard.max_error, "c4", "infinity", 1)
+    x5 = out["params/x500_sitl.toml"]
+    print("settled max", x5.max_abs, "rms", x5.rms)
+    assert not x5.diverged and max(x5.max_abs) < 0.05 and max(x5.rms) < 0.02
+    assert np.mean(x5.rms[:2]) < np.mean(out[SITL].rms[:2])
+
+
 def test_each_sitl_ingredient_is_in_the_flight():
     """The world really is the realistic one: noise, plant error, paper delay."""
     p = P.load(SITL)
