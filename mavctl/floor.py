@@ -18,13 +18,14 @@ LQR on the state augmented with the last a/dt positions) gives the least
 E[p^2] for the torque spent, and rho is chosen so that the torque's RMS is a
 given share of the rotors' roll/pitch authority (eq. 2's torque limit).
 
-The floor is optimistic, so a controller above it may still be improved
-only so far and one below it has a bug:
-- the model is exact (no [plant] error, no lag but the motor's);
-- with a time-varying age, each instant is given the information of a fixed
-  delay equal to its age (the samples of the `paper` kind arrive in order, so
-  it has at most that), and E[p^2] is averaged over the ages (taken from the
-  world's own DelayedGps, mavctl.sim.sensors);
+What makes it optimistic:
+- the model is exact (no [plant] error, no lag but the motor's, no yaw);
+- each instant is given the information of a fixed delay equal to the age
+  of its newest sample (the `paper` kind's samples arrive in order, so it has
+  exactly that; `uniform`'s, less).
+What makes it approximate (a controller a few per cent under it is possible):
+- E[p^2] is averaged over the ages of a flight (from the world's own
+  DelayedGps, mavctl.sim.sensors) as if each age held long;
 - the GPS samples at gps_rate are spread over every step as one measurement
   with gps_rate/control_rate of their information (variance scaled up).
 
