@@ -81,6 +81,15 @@ class Spec:
         return (self.name,)
 
     @property
+    def vehicle_names(self) -> tuple[str, ...]:
+        """The vehicle's PARAM names of this key: one, or one per axis of a vec3."""
+        if not self.vehicle:
+            return ()
+        if self.kind == "vec3":
+            return tuple(f"{self.vehicle}_{a}" for a in self.axes)
+        return (self.vehicle,)
+
+    @property
     def mav_type(self) -> int:
         return MAV_PARAM_TYPE_REAL32 if self.kind in ("float", "vec3") else MAV_PARAM_TYPE_INT32
 
@@ -161,19 +170,25 @@ FILE_DECLS: tuple[Spec, ...] = (
     Spec("delay_observer.max_delay", "DOBS_DLY_MAX", "s", "float", **NONNEG, hi=60.0,
          desc="largest measurement age the observer must handle (nabla of eq. 16)"),
     # inner loop: eq. 28-31
-    Spec("attitude.lambda", "ASMC_LAM", "1/s", "vec3", **POS, hi=100.0, **RPY, desc="surface gain lambda_i (eq. 28)"),
-    Spec("attitude.K", "ASMC_K", "1/s", "vec3", **POS, hi=100.0, **RPY, desc="reaching gain K_i (eq. 31)"),
-    Spec("attitude.eta", "ASMC_ETA", "rad/s^2", "vec3", **POS, hi=100.0, **RPY, desc="switching gain eta_i (eq. 31)"),
+    # (the vehicle's own NFTSMC inner loop, SIM_INNER_LOOP 0, flies attitude setpoints with these; its
+    # SIM_ATT_*, SIM_ADOB_L and SIM_ACF_* tune it in flight, sim_bridge.vehicle)
+    Spec("attitude.lambda", "ASMC_LAM", "1/s", "vec3", **POS, hi=100.0, **RPY, desc="surface gain lambda_i (eq. 28)",
+         vehicle="SIM_ATT_LAM"),
+    Spec("attitude.K", "ASMC_K", "1/s", "vec3", **POS, hi=100.0, **RPY, desc="reaching gain K_i (eq. 31)",
+         vehicle="SIM_ATT_K"),
+    Spec("attitude.eta", "ASMC_ETA", "rad/s^2", "vec3", **POS, hi=100.0, **RPY, desc="switching gain eta_i (eq. 31)",
+         vehicle="SIM_ATT_ETA"),
     Spec("attitude.p", "ASMC_P", "", "int", lo=1, hi=99, desc="numerator p of p/q (eq. 30), positive odd, p < q"),
     Spec("attitude.q", "ASMC_Q", "", "int", lo=1, hi=99, desc="denominator q of p/q (eq. 30), positive odd"),
     Spec("attitude.varsigma", "ASMC_VSIG", "rad", "float", lo=0.0, hi=1.0, lo_open=True, hi_open=True,
          desc="exponent switch threshold varsigma (eq. 30)"),
     Spec("attitude.delta", "ASMC_DELTA", "rad/s", "float", **POS, hi=10.0, desc="tanh boundary layer Delta"),
     Spec("attitude_dob.L", "ADOB_L", "1/s", "vec3", **POS, hi=1000.0, **RPY,
-         desc="attitude disturbance observer gain L_i (eq. 7)"),
+         desc="attitude disturbance observer gain L_i (eq. 7)", vehicle="SIM_ADOB_L"),
     Spec("command_filter.omega", "ACF_OMEGA", "rad/s", "vec3", **POS, hi=1000.0, **RPY,
-         desc="bandwidth of the filter giving the desired angles' derivatives"),
-    Spec("command_filter.zeta", "ACF_ZETA", "", "float", **POS, hi=10.0, desc="damping of that filter"),
+         desc="bandwidth of the filter giving the desired angles' derivatives", vehicle="SIM_ACF_OMEGA"),
+    Spec("command_filter.zeta", "ACF_ZETA", "", "float", **POS, hi=10.0, desc="damping of that filter",
+         vehicle="SIM_ACF_ZETA"),
     # scenario of section 4
     Spec("scenario.trajectory", "SCN_TRAJ", "", "str", default="infinity",
          choices=("circle", "infinity", "hover", "step"), desc="reference"),
@@ -207,9 +222,10 @@ FILE_DECLS: tuple[Spec, ...] = (
               "observers.RampDisturbanceObserver)"),
     Spec("command_filter.noise_budget", "ACF_BUDGET", "rad^2/s^5", "float", **NONNEG, hi=1e6, default=0.0,
          desc="roll/pitch bandwidth from the setpoints' noise q: omega = (budget/q)^(1/4), up to "
-              "command_filter.omega (0: omega fixed; filters.BandwidthSchedule)"),
+              "command_filter.omega (0: omega fixed; filters.BandwidthSchedule)", vehicle="SIM_ACF_BUDGET"),
     Spec("command_filter.omega_min", "ACF_OMEGA_MIN", "rad/s", "float", **POS, hi=1000.0, default=2.0,
-         desc="lowest roll/pitch bandwidth that noise_budget may choose, and the one it starts at"),
+         desc="lowest roll/pitch bandwidth that noise_budget may choose, and the one it starts at",
+         vehicle="SIM_ACF_OMG_MIN"),
     # sensors: what the vehicle's estimator publishes (mavctl.sim.sensors)
     Spec("sensors.gps_rate", "SNS_GPS_RATE", "Hz", "float", lo=0.5, hi=100.0, default=30.0,
          desc="position sample rate"),
@@ -366,13 +382,16 @@ DECLS: list[Spec] = [*FILE_DECLS, *_plant_decls(FILE_DECLS), *VEHICLE_DECLS]
 # The vehicle's PARAM indices as ground stations first saw them (PARAM_VALUE
 # param_index); a vehicle parameter not listed follows, in DECLS order.
 VEHICLE_ORDER = (
-    "COM_OF_LOSS_T", "COM_OBL_RC_ACT", "COM_DISARM_LAND", "COM_DISARM_PRFLT", "MIS_TAKEOFF_ALT",
-    "MPC_LAND_SPEED", "MPC_TKO_SPEED", "MPC_XY_P", "MPC_Z_P", "MPC_XY_VEL_P", "MPC_Z_VEL_P", "MPC_TILTMAX_AIR",
-    "SIM_GPS_DLY_MODE", "SIM_GPS_DLY_MIN", "SIM_GPS_DLY_MAX", "SIM_GPS_NOISE", "SIM_GPS_DROP", "SIM_VEL_NOISE",
-    "SIM_VEL_BIAS", "SIM_VEL_BIAS_T", "SIM_ATT_NOISE", "SIM_RATE_NOISE", "SIM_LINK_LAT", "SIM_LINK_JIT",
-    "SIM_DIST_ATT", "SIM_DIST_POS", "SIM_INNER_LOOP", "SIM_INNER_DIV",
-    "MC_ROLL_P", "MC_PITCH_P", "MC_YAW_P", "MC_ROLLRATE_P", "MC_ROLLRATE_I", "MC_ROLLRATE_D",
-    "MC_PITCHRATE_P", "MC_PITCHRATE_I", "MC_PITCHRATE_D", "MC_YAWRATE_P", "MC_YAWRATE_I", "MC_YAWRATE_D",
+    "COM_OF_LOSS_T", "COM_OBL_RC_ACT", "COM_DISARM_LAND", "COM_DISARM_PRFLT", "MIS_TAKEOFF_ALT", "MPC_LAND_SPEED",
+    "MPC_TKO_SPEED", "MPC_XY_P", "MPC_Z_P", "MPC_XY_VEL_P", "MPC_Z_VEL_P", "MPC_TILTMAX_AIR", "SIM_GPS_DLY_MODE",
+    "SIM_GPS_DLY_MIN", "SIM_GPS_DLY_MAX", "SIM_GPS_NOISE", "SIM_GPS_DROP", "SIM_VEL_NOISE", "SIM_VEL_BIAS",
+    "SIM_VEL_BIAS_T", "SIM_ATT_NOISE", "SIM_RATE_NOISE", "SIM_LINK_LAT", "SIM_LINK_JIT", "SIM_DIST_ATT",
+    "SIM_DIST_POS", "SIM_INNER_LOOP", "SIM_INNER_DIV", "MC_ROLL_P", "MC_PITCH_P", "MC_YAW_P", "MC_ROLLRATE_P",
+    "MC_ROLLRATE_I", "MC_ROLLRATE_D", "MC_PITCHRATE_P", "MC_PITCHRATE_I", "MC_PITCHRATE_D", "MC_YAWRATE_P",
+    "MC_YAWRATE_I", "MC_YAWRATE_D", "SIM_GPS_VNOISE", "SIM_ACC_NOISE", "SIM_EST_MODE", "EKF2_GPS_DELAY",
+    "SIM_EST_P_NOISE", "SIM_EST_P_WANDER", "SIM_EST_WANDER_T", "SIM_EST_LAG", "RTL_RETURN_ALT", "RTL_DESCEND_ALT",
+    "RTL_LAND_DELAY", "MPC_XY_CRUISE", "MPC_ACC_HOR", "NAV_ACC_RAD", "NAV_MC_ALT_RAD", "MPC_VEL_MANUAL",
+    "MPC_MAN_TILT_MAX", "MPC_MAN_Y_MAX", "MPC_HOLD_DZ", "COM_RC_IN_MODE", "COM_RC_LOSS_T", "NAV_RCL_ACT",
 )
 
 

@@ -253,6 +253,15 @@ def _apply_rules(f: dict, path: str, problems: list | None, bad: frozenset | set
             problems.append(str(err))
 
 
+def rule_problems(values: dict, path: str = "<values>") -> list[str]:
+    """Every cross-field rule (paramdecl.RULES) that checked values (the
+    flat "section.key" dict of Params.values) break, one line each,
+    "key: rule (got value)"; the ranges are the caller's to check."""
+    problems: list = []
+    _apply_rules(values, path, problems)
+    return [p.split(": ", 1)[1] if p.startswith(f"{path}: ") else p for p in problems]
+
+
 def _build(f: dict, path: str) -> Params:
     _apply_rules(f, path, None)
     p, q = f["attitude.p"], f["attitude.q"]

@@ -170,7 +170,7 @@ def read_qgc(text: str, path: str = "<params>") -> tuple[dict[str, float], list[
     Names are mapped to the client's (a mirrored vehicle name becomes its file
     key's); the vehicle's own parameters are left out with a note."""
     file_names = paramdecl.px4_index()
-    mirror = {s.vehicle: s for s in SCHEMA if s.vehicle}
+    mirror = {vn: pn for s in SCHEMA if s.vehicle for vn, pn in zip(s.vehicle_names, s.px4_names)}
     vehicle_only = {s.vehicle for s in paramdecl.DECLS if s.vehicle and not s.key}
     named: dict[str, float] = {}
     where: dict[str, int] = {}
@@ -206,7 +206,7 @@ def read_qgc(text: str, path: str = "<params>") -> tuple[dict[str, float], list[
         if name in file_names:
             key_name = name
         elif name in mirror:                  # the vehicle's name of a file key (one number: sim_bridge.params)
-            key_name = mirror[name].name
+            key_name = mirror[name]
         elif name in vehicle_only:
             skipped.append(name)
             continue
@@ -327,7 +327,8 @@ def reference_markdown(decls=None) -> str:
                 rng += ", integer"
             veh = ""
             if s.vehicle:
-                veh = f"`{s.vehicle}`" + (f" {range_text(*s.vehicle_range)}" if s.vehicle_range else "")
+                vname = s.vehicle if s.kind != "vec3" else f"{s.vehicle}_{s.axes[0]}/_{s.axes[1]}/_{s.axes[2]}"
+                veh = f"`{vname}`" + (f" {range_text(*s.vehicle_range)}" if s.vehicle_range else "")
             out.append(f"| `{s.key.split('.', 1)[1]}` | `{name}` | {_md(s.unit) and f'`{s.unit}`'} | {rng} | "
                        f"{_md(_default(s))} | {veh} | {_md(s.desc)} |")
         out.append("")
@@ -345,7 +346,8 @@ def reference_markdown(decls=None) -> str:
         rng = range_text(s.lo, s.hi) + (f", one of {', '.join(str(a) for a in s.allowed)}" if s.allowed else "")
         out.append(f"| `{name}` | {s.kind} | {s.unit and f'`{s.unit}`'} | {rng} | {_short(s.default)} | "
                    f"{_md(s.desc)} |")
-    out += ["", "The vehicle's PARAM index order: " + ", ".join(f"`{n}`" for n in vehicle) + ".", ""]
+    order = [n for s in vehicle.values() for n in s.vehicle_names]
+    out += ["", "The vehicle's PARAM index order: " + ", ".join(f"`{n}`" for n in order) + ".", ""]
     return "\n".join(out)
 
 

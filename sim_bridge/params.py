@@ -41,6 +41,7 @@ class ParamDef:
     choices: tuple = ()       # a mirrored string key: value i is choices[i]
     lo_open: bool = False
     hi_open: bool = False
+    axis: int | None = None   # a mirrored vec3 key: the component (0, 1, 2) this one is
 
     @property
     def mav_type(self) -> int:
@@ -50,6 +51,8 @@ class ParamDef:
         """A params file value of the mirrored key as this parameter's number."""
         if self.choices:
             return self.choices.index(value)
+        if self.axis is not None:
+            return paramdecl.floats3(value)[self.axis]
         return int(value) if self.kind == "int" else float(value)
 
 
@@ -57,7 +60,21 @@ class ParamRefused(ValueError):
     """str() is one line saying why; the old value stays."""
 
 
-def _def(spec: paramdecl.Spec) -> ParamDef:
+def _defs(spec: paramdecl.Spec) -> tuple[ParamDef, ...]:
+    """The PARAM entries of one declaration: one, or one per axis of a vec3
+    (NAME_R/_P/_Y).  A mirrored key without a numeric default (a params file
+    must give it) has NaN, which the vehicle replaces by its params file's
+    value (overrides_from_params, Vehicle)."""
+    if spec.kind == "vec3":
+        if not spec.key:
+            raise ValueError(f"{spec.vehicle}: a vec3 vehicle parameter must mirror a params file key")
+        one = _def(spec, "float", spec.default if isinstance(spec.default, (int, float)) else math.nan)
+        return tuple(ParamDef(**{**one.__dict__, "name": name, "axis": i})
+                     for i, name in enumerate(spec.vehicle_names))
+    return (_def(spec),)
+
+
+def _def(spec: paramdecl.Spec, kind: str | None = None, default=None) -> ParamDef:
     lo, hi = spec.vehicle_range or (spec.lo, spec.hi)
     lo = -math.inf if lo is None else lo
     hi = math.inf if hi is None else hi
@@ -67,12 +84,14 @@ def _def(spec: paramdecl.Spec) -> ParamDef:
         codes = ", ".join(f"{i} {c}" for i, c in enumerate(spec.choices))
         return ParamDef(spec.vehicle, "int", float(spec.choices.index(spec.default)), 0, len(spec.choices) - 1,
                         spec.unit, f"{spec.desc} ({codes})", key=spec.key, choices=spec.choices)
-    if spec.kind not in ("float", "int", "bool"):
+    if kind is None and spec.kind not in ("float", "int", "bool"):
         raise ValueError(f"{spec.vehicle}: a {spec.kind} cannot be a vehicle parameter (one number each)")
-    kind = "float" if spec.kind == "float" else "int"
+    kind = kind or ("float" if spec.kind == "float" else "int")
     if spec.kind == "bool":
         lo, hi = 0, 1
-    default = spec.default
+    default = spec.default if default is None else default
+    if default is None and spec.key:
+        default = math.nan                  # required in a params file: the vehicle's file gives it
     if not isinstance(default, (int, float)):
         raise ValueError(f"{spec.vehicle}: a vehicle parameter needs a number as its default, not {default!r}")
     return ParamDef(spec.vehicle, kind, float(default), lo, hi, spec.unit, spec.desc, tuple(spec.allowed),
@@ -82,7 +101,7 @@ def _def(spec: paramdecl.Spec) -> ParamDef:
 
 def build_defs(decls: Iterable[paramdecl.Spec] | None = None) -> tuple[ParamDef, ...]:
     """The vehicle's PARAM table from the declaration, in PARAM index order."""
-    defs = tuple(_def(s) for s in paramdecl.vehicle_specs(decls))
+    defs = tuple(d for s in paramdecl.vehicle_specs(decls) for d in _defs(s))
     names = [d.name for d in defs]
     bad = [n for n in names if len(n) > 16 or names.count(n) > 1]
     if bad:
@@ -115,6 +134,8 @@ class ParamTable:
         self.values = {d.name: float(d.default) for d in DEFS}
         self.order_rules = build_order_rules(DEFS)
         self._listeners = []
+        self._checks = []
+        self.explicit: set[str] = set()      # the names set() has stored (the rest hold their defaults)
         for name, value in (overrides or {}).items():
             self.set(name, value)
 
@@ -133,6 +154,11 @@ class ParamTable:
     def on_change(self, fn) -> None:
         """fn(name, value) after every accepted set."""
         self._listeners.append(fn)
+
+    def add_check(self, fn) -> None:
+        """fn(name, value) before a set, after the range checks; it raises
+        ParamRefused to refuse it (the owner's cross-field rules)."""
+        self._checks.append(fn)
 
     def check(self, name: str, value: float) -> float:
         d = self.defs.get(name)
@@ -158,12 +184,15 @@ class ParamTable:
                 raise ParamRefused(f"{name}: {v:g} above {hi} = {self.values[hi]:g}")
             if name == hi and v < self.values[lo]:
                 raise ParamRefused(f"{name}: {v:g} below {lo} = {self.values[lo]:g}")
+        for fn in self._checks:
+            fn(name, v)
         return v
 
     def set(self, name: str, value: float) -> float:
         """Check and store; raises ParamRefused (old value kept)."""
         v = self.check(name, value)
         self.values[name] = v
+        self.explicit.add(name)
         for fn in self._listeners:
             fn(name, v)
         return v

@@ -20,7 +20,7 @@ from __future__ import annotations
 import enum
 import logging
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -29,6 +29,8 @@ from mavctl.control.cascade import InnerLoop, kind as controller_kind
 from mavctl.control.mixer import Mixer
 from mavctl.control.px4 import Px4PositionControl, Px4PositionGains, lowpass_derivative
 from mavctl.control.util import wrap_pi
+from mavctl.paramdecl import floats3
+from mavctl.params import rule_problems
 from mavctl.sim.model import PSI, X, Y
 from mavctl.sim.sensors import DelayKind, DelayModel, EstimatorKind, PositionEstimate
 from mavctl.sim.world import World
@@ -36,7 +38,7 @@ from mavctl.sim.world import World
 from . import mission as MS
 from .manual import RC_IN_JOYSTICK, ManualModes, Sticks
 from .navigator import RTL_LAND, Home, MissionRun, Rtl, Smoother, Target, to_global, to_local
-from .params import INNER_PX4, OBL_HOLD, OBL_LAND, OBL_POSCTL, ParamTable
+from .params import INNER_PX4, OBL_HOLD, OBL_LAND, OBL_POSCTL, ParamRefused, ParamTable
 
 log = logging.getLogger("sim_bridge.vehicle")
 
@@ -61,6 +63,9 @@ TM_THRUST_BODY, TM_THRUST, TM_ATTITUDE = 32, 64, 128
 # unit quaternion (MAVLink), within float32 rounding and a client's care
 RATE_MAX_RAD_S = math.radians(1800.0)
 Q_NORM_TOL = 0.1
+# the params file keys of the NFTSMC inner loop that the PARAM table tunes in flight (SIM_ATT_*, ...)
+INNER_KEYS = frozenset(("attitude.lambda", "attitude.K", "attitude.eta", "attitude_dob.L", "command_filter.omega",
+                        "command_filter.zeta", "command_filter.noise_budget", "command_filter.omega_min"))
 # bounds of a NAV_TAKEOFF / NAV_LAND position (AMSL; nothing flies below the Dead Sea shore)
 ALT_MIN_AMSL_M = -1000.0
 TAKEOFF_MAX_ABOVE_HOME_M = 1000.0
@@ -482,8 +487,14 @@ class Vehicle:
         # generator of its own: the world's four (mavctl.sim.world) draw as they did without it
         self.estimator = EstimatorKind.PAPER
         self.estimate = PositionEstimate(np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(4,))))
+        # the NFTSMC inner loop's gains (SIM_ATT_*, SIM_ADOB_L_*, SIM_ACF_*): the params file's where
+        # the table holds its defaults (sim-bridge --params sets them all; --param NAME=VALUE wins)
+        for d in self.p.defs.values():
+            if d.key in INNER_KEYS and d.name not in self.p.explicit:
+                self.p.set(d.name, d.encode(params.values[d.key]))
         self._build_inner()
         self._apply_all_params()
+        table.add_check(self._check_inner)
         table.on_change(self._param_changed)
 
     # ------------------------------------------------------------ parameters
@@ -533,6 +544,8 @@ class Vehicle:
             w.att_sensor.rate_noise = value
         elif name == "SIM_INNER_LOOP":
             self._build_inner()
+        elif self.p.defs[name].key in INNER_KEYS and isinstance(self.inner, InnerLoop):
+            self.inner.set_gains(self._inner_config())          # in flight: the loop's state carries over
         elif name == "SIM_INNER_DIV":
             self._inner_div = int(value)
         elif name.startswith("MPC_") and hasattr(self, "pos_ctrl"):
@@ -552,11 +565,50 @@ class Vehicle:
             xy_vel_max=PX4_POS.xy_vel_max, z_vel_max_up=PX4_POS.z_vel_max_up, z_vel_max_dn=PX4_POS.z_vel_max_dn,
             tilt_max=p["MPC_TILTMAX_AIR"], thr_xy_margin=PX4_POS.thr_xy_margin, veld_lp_hz=PX4_POS.veld_lp_hz)
 
+    def _inner_values(self, name: str | None = None, value: float | None = None) -> dict:
+        """The params file's checked values with the inner loop's keys as the
+        table has them (and name set to value, when given)."""
+        f = dict(self.params.values)
+        by_key: dict = {}
+        for d in self.p.defs.values():
+            if d.key in INNER_KEYS:
+                v = value if d.name == name else self.p[d.name]
+                if d.axis is None:
+                    f[d.key] = v
+                else:
+                    by_key.setdefault(d.key, list(floats3(f[d.key])))[d.axis] = v
+        f.update(by_key)
+        return f
+
+    def _inner_config(self, f: dict | None = None):
+        """The NFTSMC inner loop's ControllerConfig: the params file's, with
+        the table's attitude, eq. 7 and command filter gains."""
+        f = self._inner_values() if f is None else f
+        cfg = self.params.controller
+        return replace(cfg, attitude=replace(cfg.attitude, lam=np.asarray(f["attitude.lambda"], dtype=float),
+                                             K=np.asarray(f["attitude.K"], dtype=float),
+                                             eta=np.asarray(f["attitude.eta"], dtype=float)),
+                       att_dob_L=np.asarray(f["attitude_dob.L"], dtype=float),
+                       filter_omega=np.asarray(f["command_filter.omega"], dtype=float),
+                       filter_zeta=float(f["command_filter.zeta"]),
+                       filter_budget=float(f["command_filter.noise_budget"]),
+                       filter_omega_min=float(f["command_filter.omega_min"]))
+
+    def _check_inner(self, name: str, value: float) -> None:
+        """A change of the inner loop's gains must keep the params file's
+        cross-field rules (eq. 7's Euler step, omega_min <= omega, ...)."""
+        d = self.p.defs[name]
+        if d.key not in INNER_KEYS:
+            return
+        problems = rule_problems(self._inner_values(name, value), self.params.path)
+        if problems:
+            raise ParamRefused(f"{name}: {problems[0]}")
+
     def _build_inner(self) -> None:
         if self.p.get_int("SIM_INNER_LOOP") == INNER_PX4:
             self.inner = Px4Cascade(self.veh, self.p)
         else:
-            self.inner = InnerLoop(self.params.controller, self.veh, controller_kind("c4"))
+            self.inner = InnerLoop(self._inner_config(), self.veh, controller_kind("c4"))
         self.inner.reset(self.t, self.angles, self.euler_rates)
         self._rate_ref = None
 

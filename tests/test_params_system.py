@@ -5,6 +5,8 @@ import`, with QGroundControl's .params format."""
 
 from __future__ import annotations
 
+import math
+
 import subprocess
 import sys
 import textwrap
@@ -165,6 +167,12 @@ def test_a_hand_written_qgc_file_imports(tmp_path, capsys):
                        "sensors.gps_rate", "sensors.gps_noise"}
 
 
+def test_the_vehicles_per_axis_names_import_as_their_file_keys():
+    # a ground station's save of sim-bridge's table: the inner loop's SIM_ATT_K_R is attitude.K's roll
+    named, problems, _ = params_cli.read_qgc("1\t1\tSIM_ATT_K_R\t9.0\t9\n1\t1\tSIM_ACF_ZETA\t0.9\t9\n")
+    assert named == {"ASMC_K_R": 9.0, "ACF_ZETA": 0.9} and not problems
+
+
 def test_a_bad_qgc_file_reports_every_problem(tmp_path, capsys):
     f = tmp_path / "bad.params"
     f.write_text(textwrap.dedent("""\
@@ -199,16 +207,22 @@ def test_float32_values_are_read_as_written():
 
 def test_the_vehicle_table_and_the_file_schema_come_from_the_declaration():
     assert SCHEMA == paramdecl.file_specs() and SCHEMA == tuple(d for d in paramdecl.DECLS if d.key)
-    assert [d.name for d in simparams.DEFS] == [s.vehicle for s in paramdecl.vehicle_specs()]
+    assert [d.name for d in simparams.DEFS] == [n for s in paramdecl.vehicle_specs() for n in s.vehicle_names]
     assert [d.name for d in simparams.DEFS][:len(paramdecl.VEHICLE_ORDER)] == list(paramdecl.VEHICLE_ORDER)
     # a mirrored key is declared once: the vehicle's unit, range, default and meaning are the file's
     mirrored = [d for d in simparams.DEFS if d.key]
-    assert len(mirrored) == 22          # 16, and the px4 estimator mode's six (SIM_EST_*, EKF2_GPS_DELAY)
+    # 16, the px4 estimator mode's six (SIM_EST_*, EKF2_GPS_DELAY), and the NFTSMC inner loop's five
+    # vec3 (SIM_ATT_LAM/K/ETA, SIM_ADOB_L, SIM_ACF_OMEGA: _R/_P/_Y each) and three SIM_ACF_* numbers
+    assert len(mirrored) == 22 + 15 + 3
     for d in mirrored:
         s = SPECS[d.key]
         assert d.unit == s.unit and d.desc.startswith(s.desc)
         assert (d.lo, d.hi) == (s.vehicle_range or ((0, len(s.choices) - 1) if s.choices else (s.lo, s.hi)))
-        assert d.default == (s.choices.index(s.default) if s.choices else s.default)
+        want = s.choices.index(s.default) if s.choices else s.default
+        assert math.isnan(d.default) if want is None else d.default == want      # NaN: the file must give it
+        assert (d.axis is not None) == (s.kind == "vec3")
+    over = simparams.overrides_from_params(load(ROOT / "params" / "x500.toml"))
+    assert [over[f"SIM_ATT_K_{a}"] for a in "RPY"] == [15.0, 15.0, 10.0]        # x500.toml's attitude.K
     # the vehicle's GPS delay mode is the index of scenario.delay_model's choices
     from mavctl.sim.sensors import DelayKind
     for i, label in enumerate(SPECS["scenario.delay_model"].choices):
@@ -232,7 +246,7 @@ from mavctl import params as P, params_cli
 from sim_bridge import params as S
 assert "sensors.baro_noise" in P.SPECS and "SIM_WIND" not in [s.name for s in P.SCHEMA]
 names = [d.name for d in S.DEFS]
-assert names[-2:] == ["SIM_BARO_NOISE", "SIM_WIND"] and names[:40] == list(D.VEHICLE_ORDER), names
+assert names[-2:] == ["SIM_BARO_NOISE", "SIM_WIND"] and names[:len(D.VEHICLE_ORDER)] == list(D.VEHICLE_ORDER), names
 d = S.DEFS[-2]
 assert (d.key, d.lo, d.hi, d.default, d.unit) == ("sensors.baro_noise", 0.0, 5.0, 0.0, "m")
 raw = P.read_raw("params/paper.toml")
@@ -269,10 +283,15 @@ def test_adding_one_declaration_makes_it_appear_in_both_tables():
     assert "`LNK_LOSS`" in params_cli.reference_markdown(decls)
 
 
-def test_a_vec3_cannot_be_a_vehicle_parameter():
-    bad = paramdecl.Spec("position.extra", "PSMC_EXTRA", "", "vec3", lo=0.0, hi=1.0, default=0.0, vehicle="SIM_X")
-    with pytest.raises(ValueError, match="one number each"):
-        simparams.build_defs([*paramdecl.DECLS, bad])
+def test_a_vec3_vehicle_parameter_is_one_per_axis_and_must_mirror_a_file_key():
+    vec = paramdecl.Spec("position.extra", "PSMC_EXTRA", "", "vec3", lo=0.0, hi=1.0, default=0.5, vehicle="SIM_X")
+    defs = simparams.build_defs([*paramdecl.DECLS, vec])[-3:]
+    assert [(d.name, d.key, d.axis, d.default) for d in defs] == \
+        [(f"SIM_X_{a}", "position.extra", i, 0.5) for i, a in enumerate("XYZ")]
+    assert [d.encode([0.1, 0.2, 0.3]) for d in defs] == [0.1, 0.2, 0.3] and defs[1].encode(0.7) == 0.7
+    own = paramdecl.Spec(None, "SIM_Y", "", "vec3", lo=0.0, hi=1.0, default=0.0, vehicle="SIM_Y")
+    with pytest.raises(ValueError, match="must mirror a params file key"):
+        simparams.build_defs([*paramdecl.DECLS, own])
 
 
 # --------------------------------------------------------------------------- reference, show, diff

@@ -366,6 +366,25 @@ def test_bad_setpoints_are_dropped_counted_and_still_tick(peer):
     assert stop(peer)["setpoint"] == len(bad)
 
 
+def test_the_inner_loops_gains_are_set_over_the_param_protocol(peer):
+    """PARAM_SET of SIM_ATT_K_R (the vehicle's NFTSMC inner loop, params/paper.toml's
+    attitude.K) echoes the new value; one that breaks a params file rule (eq. 7's
+    Euler step) echoes the old one, with a STATUSTEXT that names the rule."""
+    peer.start_vehicle("--lockstep", cwd=ROOT)
+
+    def value(name):
+        peer.send(M.MAVLink_param_request_read_message(1, 1, name.encode(), -1))
+        return peer.recv_until(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == name).param_value
+    assert value("SIM_ATT_K_R") == 10.0 and value("SIM_ADOB_L_R") == 20.0
+    peer.send(M.MAVLink_param_set_message(1, 1, b"SIM_ATT_K_R", 7.5, 9))
+    assert peer.recv_until(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "SIM_ATT_K_R").param_value == 7.5
+    peer.send(M.MAVLink_param_set_message(1, 1, b"SIM_ADOB_L_R", 500.0, 9))
+    assert peer.recv_until(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "SIM_ADOB_L_R").param_value == 20.0
+    assert any("SIM_ADOB_L_R" in m.text and "attitude_dob.L" in m.text for m in peer.log["STATUSTEXT"])
+    assert value("SIM_ATT_K_R") == 7.5
+    assert stop(peer)["param"] == 1
+
+
 def test_bad_parameter_values_are_refused_and_counted(peer):
     peer.start_vehicle("--lockstep", cwd=ROOT)
     for value in (math.nan, math.inf, -math.inf, 99.0):

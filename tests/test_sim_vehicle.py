@@ -218,3 +218,43 @@ def test_streams_of_one_rate_share_their_instants():
         if ATTITUDE in due or ODOMETRY in due:
             both.append((now, ATTITUDE in due, ODOMETRY in due))
     assert both and all(a and o for _, a, o in both), both
+
+
+def test_the_inner_loops_gains_are_the_files_and_are_tuned_in_flight():
+    """SIM_ATT_*, SIM_ADOB_L_* and SIM_ACF_* (paramdecl: the NFTSMC inner
+    loop's keys): the params file's values unless set, a change reaches the
+    loop in flight with its state kept, and a change that breaks a params
+    file rule is refused with the old value kept."""
+    x500 = mparams.load("params/x500.toml")
+    v = Vehicle(x500, ParamTable(), 1)
+    assert [v.p[f"SIM_ATT_K_{a}"] for a in "RPY"] == [15.0, 15.0, 10.0]          # x500.toml, not a default
+    assert Vehicle(x500, ParamTable({"SIM_ATT_K_R": 9.0}), 1).inner.law.g.K[0] == 9.0   # an explicit value wins
+    v = Vehicle(x500, ParamTable({"MIS_TAKEOFF_ALT": 1.0}), 1)
+    assert v.command(22, [0, 0, 0, 0, 0, 0, math.nan]) == ACCEPTED
+    assert v.command(400, [1, 0, 0, 0, 0, 0, 0]) == ACCEPTED
+    run(v, 6.0)
+    r, rd = list(v.inner.filter.r_floats()), list(v.inner.filter.rd)
+    v.p.set("SIM_ATT_K_R", 9.0)
+    v.p.set("SIM_ACF_OMEGA_P", 30.0)
+    v.p.set("SIM_ACF_ZETA", 0.8)
+    assert list(v.inner.law.g.K) == [9.0, 15.0, 10.0]
+    assert list(v.inner.filter.w) == [40.0, 30.0, 40.0] and v.inner.filter.zeta == 0.8
+    assert list(v.inner.filter.r_floats()) == r and list(v.inner.filter.rd) == rd     # the state carries over
+    with pytest.raises(ParamRefused, match="attitude_dob.L"):
+        v.p.set("SIM_ADOB_L_R", 500.0)                  # L dt >= 2 at 100 Hz: eq. 7's Euler step diverges
+    assert v.p["SIM_ADOB_L_R"] == 20.0 and list(v.inner.dob.L) == [20.0, 20.0, 20.0]
+    run(v, 3.0)
+    assert v.mode is Mode.AUTO_LOITER and v.pos[2] == pytest.approx(1.0, abs=0.2)
+
+
+def test_a_command_filter_given_new_gains_steps_as_a_new_one_would():
+    from mavctl.control.filters import CommandFilter
+    f = CommandFilter([5.0, 5.0, 5.0], 1.0)
+    f.reset(np.zeros(3))
+    f.update(0.01, np.ones(3))                          # fills the step cache for (dt, w)
+    f.set_gains([5.0, 5.0, 5.0], 0.5)                   # the same w, another zeta: the cache must not answer
+    g = CommandFilter([5.0, 5.0, 5.0], 0.5)
+    g.reset(f.r, f.rd)
+    for _ in range(20):
+        a, b = f.update(0.01, np.ones(3)), g.update(0.01, np.ones(3))
+    np.testing.assert_allclose(np.concatenate(a), np.concatenate(b), rtol=0, atol=1e-15)

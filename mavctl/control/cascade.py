@@ -434,6 +434,24 @@ class InnerLoop:
         self._rates_prev = rates
         return InnerOutput(out, r, rd, d)
 
+    def set_gains(self, cfg: ControllerConfig) -> None:
+        """Live tuning: cfg's attitude gains (eq. 28-31), eq. 7's L and the
+        command filter's bandwidth, damping and noise schedule, from the next
+        update on; every state (filter, observer, schedule) carries over."""
+        self.cfg = cfg
+        self.law.g = cfg.attitude
+        self.dob.L = np.asarray(cfg.att_dob_L, dtype=float)
+        self.filter.set_gains(cfg.filter_omega, cfg.filter_zeta)
+        top = float(np.max(self.filter.w[:2]))
+        if cfg.filter_budget <= 0.0:
+            self.schedule = None
+        elif self.schedule is None:
+            self.schedule = BandwidthSchedule(cfg.filter_budget, cfg.filter_omega_min, top)
+            r = self.filter.r_floats()
+            self.filter.set_roll_pitch_omega(self.schedule.reset(r[0], r[1]))
+        else:
+            self.filter.set_roll_pitch_omega(self.schedule.set_bounds(cfg.filter_budget, cfg.filter_omega_min, top))
+
     def commit(self, torque_nm) -> None:
         """Record the torques U1..U3 really applied until the next update
         (default: the law's output within the torque box)."""

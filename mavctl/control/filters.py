@@ -42,6 +42,12 @@ class CommandFilter:
         self.r = np.asarray(value, dtype=float).copy()
         self.rd = np.zeros(3) if rate is None else np.asarray(rate, dtype=float).copy()
 
+    def set_gains(self, omega_rad_s, zeta: float) -> None:
+        """New bandwidths and damping (live tuning); the state carries over."""
+        self.w = np.asarray(omega_rad_s, dtype=float) * np.ones(3)
+        self.zeta = float(zeta)
+        self._cache, self._phi = {}, None      # (the cache's key has w, not zeta)
+
     def set_roll_pitch_omega(self, w: float) -> None:
         """A new bandwidth for roll and pitch (BandwidthSchedule); the state carries over."""
         self.w = np.array([w, w, self.w[2]])
@@ -148,6 +154,14 @@ class BandwidthSchedule:
         self._last = (roll, pitch)
         self.q = self.budget / self.omega_min ** 4 + 0.0 * roll
         self.omega = self._cap = self.omega_min + 0.0 * roll
+        return self.omega
+
+    def set_bounds(self, budget: float, omega_min: float, omega_max: float) -> float:
+        """A new budget and range (live tuning, one vehicle): the bandwidth in
+        use and the rise's cap are brought within it; returns the bandwidth."""
+        self.budget, self.omega_min, self.omega_max = float(budget), float(omega_min), float(omega_max)
+        self._cap = min(max(self._cap, self.omega_min), self.omega_max)
+        self.omega = min(max(self.omega, self.omega_min), self.omega_max)
         return self.omega
 
     def update(self, dt: float, roll, pitch):
