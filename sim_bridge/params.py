@@ -16,7 +16,7 @@ their defaults from the file (overrides_from_params), so `sim-bridge
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Iterable
 
 from mavctl import paramdecl
@@ -63,14 +63,13 @@ class ParamRefused(ValueError):
 def _defs(spec: paramdecl.Spec) -> tuple[ParamDef, ...]:
     """The PARAM entries of one declaration: one, or one per axis of a vec3
     (NAME_R/_P/_Y).  A mirrored key without a numeric default (a params file
-    must give it) has NaN, which the vehicle replaces by its params file's
-    value (overrides_from_params, Vehicle)."""
+    must give it) has NaN until the vehicle's params file gives it
+    (overrides_from_params; the Vehicle for its inner loop's)."""
     if spec.kind == "vec3":
         if not spec.key:
             raise ValueError(f"{spec.vehicle}: a vec3 vehicle parameter must mirror a params file key")
         one = _def(spec, "float", spec.default if isinstance(spec.default, (int, float)) else math.nan)
-        return tuple(ParamDef(**{**one.__dict__, "name": name, "axis": i})
-                     for i, name in enumerate(spec.vehicle_names))
+        return tuple(replace(one, name=name, axis=i) for i, name in enumerate(spec.vehicle_names))
     return (_def(spec),)
 
 
