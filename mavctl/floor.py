@@ -42,7 +42,7 @@ Pure: no sockets, clocks or files; scipy's Riccati and Lyapunov solvers.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -179,18 +179,33 @@ class Floor:
             Pp = solve_discrete_are(A.T, C.T, W, Vn)
             S = C @ Pp @ C.T + Vn                                        # the innovations' covariance
             L = A @ Pp @ C.T @ np.linalg.inv(S)                          # the predictor's gain
-            self._ages.append((A, Bm, Pp, L @ S @ L.T))
+            self._ages.append((A, Bm, Pp, L, L @ S @ L.T))
 
-    def at(self, rho: float) -> FloorPoint:
-        """E[p^2], E[p'^2] and E[tau_c^2] at rho, averaged over the ages."""
-        from scipy.linalg import solve_discrete_are, solve_discrete_lyapunov
+    def gain(self, rho: float) -> np.ndarray:
+        """The LQR gain on the base states at rho: tau_c = -K x_hat (the
+        delayed positions, neither controllable nor costed, get 0)."""
+        from scipy.linalg import solve_discrete_are
         A, Bm = self._ages[0][0][:N_BASE, :N_BASE], self._ages[0][1][:N_BASE]
         Qc = np.eye(N_BASE) * 1e-9
         Qc[P, P] = 1.0
         X = solve_discrete_are(A, Bm, Qc, np.array([[rho]]))
-        K0 = np.linalg.solve(rho + Bm.T @ X @ Bm, Bm.T @ X @ A)[0]     # tau_c = -K x_hat (the delayed positions: 0)
+        return np.linalg.solve(rho + Bm.T @ X @ Bm, Bm.T @ X @ A)[0]
+
+    def loop(self, rho: float, i: int = 0) -> tuple:
+        """The loop of age i at rho, to simulate it: (A, B, C, K, L), with
+        x' = A x + B tau_c + w, y = C x + v, tau_c = -K x_hat and the
+        predictor x_hat' = A x_hat + B tau_c + L (y - C x_hat)."""
+        A, Bm, _, L, _ = self._ages[i]
+        K = np.zeros(A.shape[0])
+        K[:N_BASE] = self.gain(rho)
+        return A, Bm[:, 0], _matrices(self.m, self.m.ages[i])[3], K, L
+
+    def at(self, rho: float) -> FloorPoint:
+        """E[p^2], E[p'^2] and E[tau_c^2] at rho, averaged over the ages."""
+        from scipy.linalg import solve_discrete_lyapunov
+        K0 = self.gain(rho)
         sums = np.zeros(3)
-        for A, Bm, Pp, LSL in self._ages:
+        for A, Bm, Pp, _, LSL in self._ages:
             K = np.zeros(A.shape[0])
             K[:N_BASE] = K0
             Xh = solve_discrete_lyapunov(A - np.outer(Bm[:, 0], K), LSL)   # Cov(x_hat)
@@ -210,11 +225,84 @@ class Floor:
         return pt
 
 
+def gps_releases(p: Params, seconds: float, seed: int) -> dict:
+    """{control step: age in control steps} of the GPS samples released at
+    each control step of a flight of `seconds` (the newest sample released
+    there), from the world's own DelayedGps."""
+    s, scn = p.sensors, p.scenario
+    gps = DelayedGps(s.gps_rate, DelayModel(s.delay_kind, s.delay_min, s.delay_max), np.random.default_rng(seed))
+    gps.reset(0.0)
+    n_sub = max(1, int(round(scn.physics_rate / scn.control_rate)))
+    dt_phys, dt = 1.0 / scn.physics_rate, 1.0 / scn.control_rate
+    out, newest = {}, -math.inf
+    for k in range(int(seconds * scn.physics_rate)):
+        t = k * dt_phys
+        if gps.sample_due(t):
+            gps.take(t, (0.0, 0.0, 0.0))
+        for smp in gps.release(t):
+            if smp.t_sample > newest:                  # an older one than the newest adds nothing here
+                newest = smp.t_sample
+                step = -(-k // n_sub)                  # the control step that first sees it
+                out[step] = int(round((step * dt - newest) / dt))
+    return out
+
+
+def simulate(p: Params, rho: float, axis: int = 0, seed: int = 1, seconds: float | None = None) -> tuple:
+    """One flight of the LQG loop of p's axis, with no approximation of
+    Floor's but the linear model: the GPS fixes at their rate and with the
+    ages the world's DelayedGps gives them, each fused once as it arrives by
+    a time-varying Kalman predictor (the delayed positions up to the oldest
+    age), and the LQR gain of Floor.gain.  Returns (settled max |p|, settled
+    RMS, torque RMS) after p.scenario.settle of the flight (and a first 10 s
+    to settle the filter, not counted)."""
+    scn = p.scenario
+    seconds = scn.duration if seconds is None else seconds
+    burn = 10.0
+    rel = gps_releases(p, burn + seconds, seed)
+    nd = max(rel.values()) + 1
+    m = AxisModel.from_params(p, axis, ages=((nd - 1) * 1.0 / scn.control_rate,))
+    A, Bm, W, C, Vn = _matrices(m, (nd - 1) / scn.control_rate)
+    n = A.shape[0]
+    K = np.zeros(n)
+    K[:N_BASE] = Floor(replace(m, ages=(0.0,))).gain(rho)
+    B = Bm[:, 0]
+    Vn = Vn.copy()
+    Vn[3, 3] = max(m.gps_noise, 1e-6) ** 2                 # one fix, its own noise: nothing spread
+    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(7,)))
+    sw, sv = np.sqrt(np.diag(W)), np.sqrt(np.diag(Vn))
+    x, xh, Pk = np.zeros(n), np.zeros(n), np.eye(n) * 1e-4
+    Cs = C[:3]
+    start = int(round((burn + scn.settle) / m.dt))
+    ps, us = [], []
+    for k in range(int(round((burn + seconds) / m.dt))):
+        age = rel.get(k)
+        if age is None:
+            Ck, Vk = Cs, Vn[:3, :3]
+        else:
+            row = np.zeros(n)
+            row[N_BASE + age - 1 if age > 0 else P] = 1.0
+            Ck, Vk = np.vstack([Cs, row]), Vn
+        y = Ck @ x + sv[:len(Ck)] * rng.standard_normal(len(Ck))
+        u = -K @ xh
+        S = Ck @ Pk @ Ck.T + Vk
+        L = A @ Pk @ Ck.T @ np.linalg.inv(S)
+        xh = A @ xh + B * u + L @ (y - Ck @ xh)
+        Pk = A @ Pk @ A.T + W - L @ S @ L.T
+        x = A @ x + B * u + sw * rng.standard_normal(n)
+        if k >= start:
+            ps.append(x[P])
+            us.append(u)
+    ps = np.asarray(ps)
+    return float(np.abs(ps).max()), float(np.sqrt(np.mean(ps ** 2))), float(np.sqrt(np.mean(np.square(us))))
+
+
 SHARES = (1.0 / 3.0, 1.0 / 2.0)      # torque RMS over the authority: rarely / often (5 %) at the limit
 
 
-def study(p: Params, shares=SHARES) -> dict:
-    """The floor of x and y at each torque share, with the expected settled max."""
+def study(p: Params, shares=SHARES, flights: int = 0) -> dict:
+    """The floor of x and y at each torque share, with the expected settled
+    max; with flights > 0, also the mean over that many simulated flights
+    (seeds 1..flights) of the settled max and RMS (simulate)."""
     window = p.scenario.duration - p.scenario.settle
     ages = gps_ages(p)
     rows = []
@@ -223,18 +311,26 @@ def study(p: Params, shares=SHARES) -> dict:
         f = Floor(m)
         for share in shares:
             pt = f.at_torque(share * m.torque_max)
-            rows.append({"axis": name, "share": share, "torque_max": m.torque_max, "torque_rms": pt.torque_rms,
-                         "pos_rms": pt.pos_rms, "expected_max": pt.expected_max(window)})
+            row = {"axis": name, "share": share, "torque_max": m.torque_max, "torque_rms": pt.torque_rms,
+                   "pos_rms": pt.pos_rms, "expected_max": pt.expected_max(window)}
+            if flights > 0:
+                sims = np.array([simulate(p, pt.rho, axis, seed) for seed in range(1, flights + 1)])
+                row.update(flights=flights, sim_max=float(sims[:, 0].mean()), sim_rms=float(sims[:, 1].mean()),
+                           sim_torque_rms=float(sims[:, 2].mean()))
+            rows.append(row)
     return {"params": p.path, "window_s": window, "ages": list(ages), "rows": rows}
 
 
 def table(doc: dict) -> str:
     ages = doc["ages"]
+    sim = "flights" in doc["rows"][0]
     lines = [f"LQG floor of {doc['params']} (one horizontal axis each; GPS age {min(ages):.2f}-{max(ages):.2f} s, "
              f"mean {np.mean(ages):.2f} s; settled window {doc['window_s']:g} s)", "",
-             "| axis | torque RMS (N m) | of the authority | position RMS floor (m) | expected settled max (m) |",
-             "|---|---|---|---|---|"]
+             "| axis | torque RMS (N m) | of the authority | position RMS floor (m) | expected settled max (m) |"
+             + (f" simulated, {doc['rows'][0]['flights']} flights: settled max / RMS (m) |" if sim else ""),
+             "|---|---|---|---|---|" + ("---|" if sim else "")]
     for r in doc["rows"]:
         lines.append(f"| {r['axis']} | {r['torque_rms']:.2f} of {r['torque_max']:.2f} | {r['share']:.0%} | "
-                     f"{r['pos_rms']:.4f} | {r['expected_max']:.4f} |")
+                     f"{r['pos_rms']:.4f} | {r['expected_max']:.4f} |"
+                     + (f" {r['sim_max']:.4f} / {r['sim_rms']:.4f} |" if sim else ""))
     return "\n".join(lines)

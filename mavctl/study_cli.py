@@ -63,7 +63,7 @@ def _robustness(args) -> int:
 def _floor(args) -> int:
     from . import floor
     from .params import load
-    doc = floor.study(load(args.params))
+    doc = floor.study(load(args.params), flights=args.flights)
     _write(args.out, "floor", doc, floor.table(doc))
     return 0
 
@@ -95,5 +95,8 @@ def add_commands(sub) -> None:
     f = sub.add_parser("floor", help="the least settled error any linear controller could reach with "
                                      "a params file's sensors and airframe (LQG)")
     f.add_argument("--params", default="params/sitl.toml")
+    f.add_argument("--flights", type=int, default=0, metavar="N",
+                   help="also fly the LQG loop N times (seeds 1-N) with the world's GPS ages, each fix fused "
+                        "as it arrives (about 1.5 s per flight and row)")
     f.add_argument("--out", default=None)
     f.set_defaults(func=_floor)

@@ -84,3 +84,17 @@ def test_floor_command_prints_the_table_and_rejects_a_bad_file(tmp_path):
     r = subprocess.run([sys.executable, "-m", "mavctl", "floor", "--params", str(bad)],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "gps_noise" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_a_simulated_lqg_flight_has_the_floors_rms_and_torque():
+    """simulate (each 10 Hz fix fused once as it arrives, a time-varying
+    Kalman predictor) against Floor (the fixes spread over every step, the
+    ages averaged): a constant 0.5 s delay, one 300 s flight."""
+    raw = P.read_raw(SITL)
+    raw["scenario"].update(delay_model="constant", delay_max=0.5)
+    p = P.from_dict(raw, "constant 0.5 s")
+    m = floor.AxisModel.from_params(p)
+    pt = floor.Floor(m).at(1e-4)
+    _, rms, torque = floor.simulate(p, 1e-4, seed=2, seconds=300.0)
+    print("floor", pt.pos_rms, pt.torque_rms, "simulated", rms, torque)
+    assert abs(rms / pt.pos_rms - 1.0) < 0.08 and abs(torque / pt.torque_rms - 1.0) < 0.05
