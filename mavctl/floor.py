@@ -28,6 +28,8 @@ What makes it approximate (a controller a few per cent under it is possible):
   DelayedGps, mavctl.sim.sensors) as if each age held long;
 - the GPS samples at gps_rate are spread over every step as one measurement
   with gps_rate/control_rate of their information (variance scaled up).
+simulate() flies the same loop without those two: each fix fused once as it
+arrives, with the age the world gives it, by a time-varying Kalman predictor.
 
 From the RMS and the rate of zero crossings the floor also gives the expected
 largest |error| over the settled part of a flight (the settled max of the
