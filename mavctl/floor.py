@@ -1,6 +1,6 @@
 """The floor of a params file's world: the smallest horizontal position error
-that any linear controller could reach with its sensors and its airframe
-(`mavctl floor`).
+that any linear controller could reach with its sensors and its airframe,
+against a disturbance it must estimate (`mavctl floor`).
 
 One horizontal axis, linearised about hover, on the control step dt:
 
@@ -23,6 +23,9 @@ What makes it optimistic:
 - each instant is given the information of a fixed delay equal to the age
   of its newest sample (the `paper` kind's samples arrive in order, so it has
   exactly that; `uniform`'s, less).
+What does not: the disturbance is a process the loop must estimate all the
+time; the world's d = A cos t is smoother, and the same loop meets it with
+less error (simulate, disturbance "world").
 What makes it approximate (a controller a few per cent under it is possible):
 - E[p^2] is averaged over the ages of a flight (from the world's own
   DelayedGps, mavctl.sim.sensors) as if each age held long;
@@ -249,14 +252,20 @@ def gps_releases(p: Params, seconds: float, seed: int) -> dict:
     return out
 
 
-def simulate(p: Params, rho: float, axis: int = 0, seed: int = 1, seconds: float | None = None) -> tuple:
+def simulate(p: Params, rho: float, axis: int = 0, seed: int = 1, seconds: float | None = None,
+             disturbance: str = "world") -> tuple:
     """One flight of the LQG loop of p's axis, with no approximation of
     Floor's but the linear model: the GPS fixes at their rate and with the
     ages the world's DelayedGps gives them, each fused once as it arrives by
     a time-varying Kalman predictor (the delayed positions up to the oldest
-    age), and the LQR gain of Floor.gain.  Returns (settled max |p|, settled
+    age), and the LQR gain of Floor.gain.  The loop models the disturbance
+    as Floor does (a Gauss-Markov process); the one it meets is the world's,
+    d = A cos t from the flight's start (disturbance "world", SPEC's d4..d6),
+    or that process itself ("process").  Returns (settled max |p|, settled
     RMS, torque RMS) after p.scenario.settle of the flight (and a first 10 s
     to settle the filter, not counted)."""
+    if disturbance not in ("world", "process"):
+        raise ValueError(f"disturbance {disturbance!r}: world or process")
     scn = p.scenario
     seconds = scn.duration if seconds is None else seconds
     burn = 10.0
@@ -272,11 +281,16 @@ def simulate(p: Params, rho: float, axis: int = 0, seed: int = 1, seconds: float
     Vn[3, 3] = max(m.gps_noise, 1e-6) ** 2                 # one fix, its own noise: nothing spread
     rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(7,)))
     sw, sv = np.sqrt(np.diag(W)), np.sqrt(np.diag(Vn))
+    world = disturbance == "world"
+    if world:
+        sw[D] = 0.0                                        # d is set below, not drawn
     x, xh, Pk = np.zeros(n), np.zeros(n), np.eye(n) * 1e-4
     Cs = C[:3]
     start = int(round((burn + scn.settle) / m.dt))
     ps, us = [], []
     for k in range(int(round((burn + seconds) / m.dt))):
+        if world:
+            x[D] = m.dist * math.cos(k * m.dt - burn)
         age = rel.get(k)
         if age is None:
             Ck, Vk = Cs, Vn[:3, :3]
@@ -304,7 +318,8 @@ SHARES = (1.0 / 3.0, 1.0 / 2.0)      # torque RMS over the authority: rarely / o
 def study(p: Params, shares=SHARES, flights: int = 0) -> dict:
     """The floor of x and y at each torque share, with the expected settled
     max; with flights > 0, also the mean over that many simulated flights
-    (seeds 1..flights) of the settled max and RMS (simulate)."""
+    (seeds 1..flights) of the settled max and RMS against the world's own
+    disturbance (simulate)."""
     window = p.scenario.duration - p.scenario.settle
     ages = gps_ages(p)
     rows = []
@@ -329,7 +344,7 @@ def table(doc: dict) -> str:
     lines = [f"LQG floor of {doc['params']} (one horizontal axis each; GPS age {min(ages):.2f}-{max(ages):.2f} s, "
              f"mean {np.mean(ages):.2f} s; settled window {doc['window_s']:g} s)", "",
              "| axis | torque RMS (N m) | of the authority | position RMS floor (m) | expected settled max (m) |"
-             + (f" simulated, {doc['rows'][0]['flights']} flights: settled max / RMS (m) |" if sim else ""),
+             + (f" flown, {doc['rows'][0]['flights']} flights, d = A cos t: settled max / RMS (m) |" if sim else ""),
              "|---|---|---|---|---|" + ("---|" if sim else "")]
     for r in doc["rows"]:
         lines.append(f"| {r['axis']} | {r['torque_rms']:.2f} of {r['torque_max']:.2f} | {r['share']:.0%} | "

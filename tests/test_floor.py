@@ -95,6 +95,6 @@ def test_a_simulated_lqg_flight_has_the_floors_rms_and_torque():
     p = P.from_dict(raw, "constant 0.5 s")
     m = floor.AxisModel.from_params(p)
     pt = floor.Floor(m).at(1e-4)
-    _, rms, torque = floor.simulate(p, 1e-4, seed=2, seconds=300.0)
+    _, rms, torque = floor.simulate(p, 1e-4, seed=2, seconds=300.0, disturbance="process")
     print("floor", pt.pos_rms, pt.torque_rms, "simulated", rms, torque)
     assert abs(rms / pt.pos_rms - 1.0) < 0.08 and abs(torque / pt.torque_rms - 1.0) < 0.05
