@@ -3,6 +3,7 @@
 (after its MAVLink FTP request was refused with a NAK)."""
 
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -125,9 +126,10 @@ def test_mavproxy_mode_takeoff_rtl_wp_load_and_list(tmp_path):
         say(f"wp load {tmp_path / 'mission.txt'}")
         out.wait("Loaded 4 waypoints in")
         say("wp list")
-        listed = [out.wait("p1=") for _ in range(4)]
-        assert [int(x.split()[0]) for x in listed] == [16, 16, 178, 20]
-        assert float(listed[1].split()[3]) == pytest.approx(8.545727, abs=1e-6)
+        # a line may follow MAVProxy's prompt ("LOITER> 16 0 ..."): the prompt is not the item's
+        listed = [re.sub(r"^(\S+> )+", "", out.wait("p1=")).split() for _ in range(4)]
+        assert [int(x[0]) for x in listed] == [16, 16, 178, 20]
+        assert float(listed[1][3]) == pytest.approx(8.545727, abs=1e-6)
         say("arm throttle")
         out.wait("ARMED")
         say("mode TAKEOFF")
