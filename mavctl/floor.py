@@ -47,7 +47,7 @@ Pure: no sockets, clocks or files; scipy's Riccati and Lyapunov solvers.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -95,21 +95,16 @@ class AxisModel:
 
 def gps_ages(p: Params, n: int = 11, seed: int = 1, duration: float = 120.0) -> tuple:
     """n quantiles of the age of the newest GPS sample in use at the control
-    steps of a flight, from the world's own DelayedGps (its delay kind and
-    bounds), after the first second."""
-    s, scn = p.sensors, p.scenario
-    gps = DelayedGps(s.gps_rate, DelayModel(s.delay_kind, s.delay_min, s.delay_max), np.random.default_rng(seed))
-    gps.reset(0.0)
-    dt_phys, n_sub = 1.0 / scn.physics_rate, max(1, int(round(scn.physics_rate / scn.control_rate)))
-    newest, ages = -math.inf, []
-    for k in range(int(duration * scn.physics_rate)):
-        t = k * dt_phys
-        if gps.sample_due(t):
-            gps.take(t, (0.0, 0.0, 0.0))
-        for smp in gps.release(t):
-            newest = max(newest, smp.t_sample)
-        if k % n_sub == 0 and t >= 1.0 and newest > -math.inf:
-            ages.append(t - newest)
+    steps of a flight, from the world's own DelayedGps (gps_releases: its
+    delay kind and bounds), after the first second."""
+    rel = gps_releases(p, duration, seed)
+    dt = 1.0 / p.scenario.control_rate
+    ages, last = [], None
+    for k in range(int(duration * p.scenario.control_rate)):
+        if k in rel:
+            last = (k, rel[k])
+        if last is not None and k * dt >= 1.0:
+            ages.append(last[1] + (k - last[0]) * dt)         # the newest sample ages with the clock
     q = (np.arange(n) + 0.5) / n
     return tuple(float(a) for a in np.quantile(ages, q))
 
@@ -168,6 +163,18 @@ def expected_max(std: float, rate_std: float, window_s: float) -> float:
     return std * (r + EULER_GAMMA / r)
 
 
+def lqr_gain(m: AxisModel, rho: float) -> np.ndarray:
+    """The LQR gain on the base states at rho (cost E[p^2] + rho E[tau_c^2]):
+    tau_c = -K x_hat; the delayed positions, neither controllable nor costed,
+    get 0 and are left out."""
+    from scipy.linalg import solve_discrete_are
+    A, Bm = _matrices(m, 0.0)[:2]                          # age 0: the base states alone
+    Qc = np.eye(N_BASE) * 1e-9
+    Qc[P, P] = 1.0
+    X = solve_discrete_are(A, Bm, Qc, np.array([[rho]]))
+    return np.linalg.solve(rho + Bm.T @ X @ Bm, Bm.T @ X @ A)[0]
+
+
 class Floor:
     """The LQG loop of one AxisModel at any rho.  By the separation principle
     the Kalman predictor (one per GPS age, solved once) does not depend on
@@ -186,29 +193,19 @@ class Floor:
             L = A @ Pp @ C.T @ np.linalg.inv(S)                          # the predictor's gain
             self._ages.append((A, Bm, Pp, L, L @ S @ L.T))
 
-    def gain(self, rho: float) -> np.ndarray:
-        """The LQR gain on the base states at rho: tau_c = -K x_hat (the
-        delayed positions, neither controllable nor costed, get 0)."""
-        from scipy.linalg import solve_discrete_are
-        A, Bm = self._ages[0][0][:N_BASE, :N_BASE], self._ages[0][1][:N_BASE]
-        Qc = np.eye(N_BASE) * 1e-9
-        Qc[P, P] = 1.0
-        X = solve_discrete_are(A, Bm, Qc, np.array([[rho]]))
-        return np.linalg.solve(rho + Bm.T @ X @ Bm, Bm.T @ X @ A)[0]
-
     def loop(self, rho: float, i: int = 0) -> tuple:
         """The loop of age i at rho, to simulate it: (A, B, C, K, L), with
         x' = A x + B tau_c + w, y = C x + v, tau_c = -K x_hat and the
         predictor x_hat' = A x_hat + B tau_c + L (y - C x_hat)."""
         A, Bm, _, L, _ = self._ages[i]
         K = np.zeros(A.shape[0])
-        K[:N_BASE] = self.gain(rho)
+        K[:N_BASE] = lqr_gain(self.m, rho)
         return A, Bm[:, 0], _matrices(self.m, self.m.ages[i])[3], K, L
 
     def at(self, rho: float) -> FloorPoint:
         """E[p^2], E[p'^2] and E[tau_c^2] at rho, averaged over the ages."""
         from scipy.linalg import solve_discrete_lyapunov
-        K0 = self.gain(rho)
+        K0 = lqr_gain(self.m, rho)
         sums = np.zeros(3)
         for A, Bm, Pp, _, LSL in self._ages:
             K = np.zeros(A.shape[0])
@@ -231,9 +228,9 @@ class Floor:
 
 
 def gps_releases(p: Params, seconds: float, seed: int) -> dict:
-    """{control step: age in control steps} of the GPS samples released at
-    each control step of a flight of `seconds` (the newest sample released
-    there), from the world's own DelayedGps."""
+    """{control step: age (s)} of the GPS samples released at each control
+    step of a flight of `seconds` (the newest sample released there, if it
+    is newer than the one in use), from the world's own DelayedGps."""
     s, scn = p.sensors, p.scenario
     gps = DelayedGps(s.gps_rate, DelayModel(s.delay_kind, s.delay_min, s.delay_max), np.random.default_rng(seed))
     gps.reset(0.0)
@@ -248,7 +245,7 @@ def gps_releases(p: Params, seconds: float, seed: int) -> dict:
             if smp.t_sample > newest:                  # an older one than the newest adds nothing here
                 newest = smp.t_sample
                 step = -(-k // n_sub)                  # the control step that first sees it
-                out[step] = int(round((step * dt - newest) / dt))
+                out[step] = step * dt - newest
     return out
 
 
@@ -269,13 +266,13 @@ def simulate(p: Params, rho: float, axis: int = 0, seed: int = 1, seconds: float
     scn = p.scenario
     seconds = scn.duration if seconds is None else seconds
     burn = 10.0
-    rel = gps_releases(p, burn + seconds, seed)
+    rel = {k: int(round(a * scn.control_rate)) for k, a in gps_releases(p, burn + seconds, seed).items()}
     nd = max(rel.values()) + 1
     m = AxisModel.from_params(p, axis, ages=((nd - 1) * 1.0 / scn.control_rate,))
     A, Bm, W, C, Vn = _matrices(m, (nd - 1) / scn.control_rate)
     n = A.shape[0]
     K = np.zeros(n)
-    K[:N_BASE] = Floor(replace(m, ages=(0.0,))).gain(rho)
+    K[:N_BASE] = lqr_gain(m, rho)
     B = Bm[:, 0]
     Vn = Vn.copy()
     Vn[3, 3] = max(m.gps_noise, 1e-6) ** 2                 # one fix, its own noise: nothing spread
