@@ -68,12 +68,14 @@ def _defs(spec: paramdecl.Spec) -> tuple[ParamDef, ...]:
     if spec.kind == "vec3":
         if not spec.key:
             raise ValueError(f"{spec.vehicle}: a vec3 vehicle parameter must mirror a params file key")
-        one = _def(spec, "float", spec.default if isinstance(spec.default, (int, float)) else math.nan)
+        # each axis a number of the vec3's range; a default that is not one number: the file's (NaN)
+        number = spec.default if isinstance(spec.default, (int, float)) else None
+        one = _def(replace(spec, kind="float", default=number))
         return tuple(replace(one, name=name, axis=i) for i, name in enumerate(spec.vehicle_names))
     return (_def(spec),)
 
 
-def _def(spec: paramdecl.Spec, kind: str | None = None, default=None) -> ParamDef:
+def _def(spec: paramdecl.Spec) -> ParamDef:
     lo, hi = spec.vehicle_range or (spec.lo, spec.hi)
     lo = -math.inf if lo is None else lo
     hi = math.inf if hi is None else hi
@@ -83,12 +85,12 @@ def _def(spec: paramdecl.Spec, kind: str | None = None, default=None) -> ParamDe
         codes = ", ".join(f"{i} {c}" for i, c in enumerate(spec.choices))
         return ParamDef(spec.vehicle, "int", float(spec.choices.index(spec.default)), 0, len(spec.choices) - 1,
                         spec.unit, f"{spec.desc} ({codes})", key=spec.key, choices=spec.choices)
-    if kind is None and spec.kind not in ("float", "int", "bool"):
+    if spec.kind not in ("float", "int", "bool"):
         raise ValueError(f"{spec.vehicle}: a {spec.kind} cannot be a vehicle parameter (one number each)")
-    kind = kind or ("float" if spec.kind == "float" else "int")
+    kind = "float" if spec.kind == "float" else "int"
     if spec.kind == "bool":
         lo, hi = 0, 1
-    default = spec.default if default is None else default
+    default = spec.default
     if default is None and spec.key:
         default = math.nan                  # required in a params file: the vehicle's file gives it
     if not isinstance(default, (int, float)):
