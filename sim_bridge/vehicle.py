@@ -580,10 +580,10 @@ class Vehicle:
         f.update(by_key)
         return f
 
-    def _inner_config(self, f: dict | None = None):
+    def _inner_config(self):
         """The NFTSMC inner loop's ControllerConfig: the params file's, with
         the table's attitude, eq. 7 and command filter gains."""
-        f = self._inner_values() if f is None else f
+        f = self._inner_values()
         cfg = self.params.controller
         return replace(cfg, attitude=replace(cfg.attitude, lam=np.asarray(f["attitude.lambda"], dtype=float),
                                              K=np.asarray(f["attitude.K"], dtype=float),
