@@ -269,6 +269,26 @@ FILE_DECLS: tuple[Spec, ...] = (
          desc="one-way latency of each direction", vehicle="SIM_LINK_LAT"),
     Spec("link.jitter", "LNK_JITTER", "s", "float", lo=0.0, hi=0.5, default=0.0,
          desc="uniform jitter on that latency (order kept)", vehicle="SIM_LINK_JIT"),
+    # autopilot: the simulated vehicle's own PX4 position controller (Hold, Takeoff, Land, Mission, RTL,
+    # offboard position and velocity setpoints) and the auto modes' trajectory (navigator.Smoother), set
+    # per airframe as PX4's airframe files do (param set-default).  The defaults are PX4's but where the
+    # paper's airframe, whose attitude loop is slow (2.2 rad/s^2 at most), needs less: a 4.5 m goto at
+    # PX4's 3 m/s^2 and 4 m/s^3 ran 0.7-2 m past the target and rang there (0.4-0.8 m 3 s after
+    # arrival; at half those, 0.07-0.09 m), and PX4's 45 deg tilt diverged.  params/x500.toml has PX4's.
+    Spec("autopilot.xy_p", "AP_XY_P", "1/s", "float", lo=0.0, hi=5.0, default=0.95,
+         desc="horizontal position gain of the vehicle's own position controller", vehicle="MPC_XY_P"),
+    Spec("autopilot.z_p", "AP_Z_P", "1/s", "float", lo=0.0, hi=5.0, default=1.0,
+         desc="vertical position gain of the vehicle's own position controller", vehicle="MPC_Z_P"),
+    Spec("autopilot.xy_vel_p", "AP_XY_VEL_P", "1/s", "float", lo=0.0, hi=10.0, default=1.8,
+         desc="its horizontal velocity gain (m/s^2 per m/s)", vehicle="MPC_XY_VEL_P"),
+    Spec("autopilot.z_vel_p", "AP_Z_VEL_P", "1/s", "float", lo=0.0, hi=20.0, default=4.0,
+         desc="its vertical velocity gain (m/s^2 per m/s)", vehicle="MPC_Z_VEL_P"),
+    Spec("autopilot.tilt_max", "AP_TILT_MAX", "rad", "float", lo=0.05, hi=1.2, default=0.35,
+         desc="its largest tilt", vehicle="MPC_TILTMAX_AIR"),
+    Spec("autopilot.acc_hor", "AP_ACC_HOR", "m/s^2", "float", lo=0.5, hi=15.0, default=1.5,
+         desc="horizontal acceleration in the auto modes", vehicle="MPC_ACC_HOR"),
+    Spec("autopilot.jerk_auto", "AP_JERK_AUTO", "m/s^3", "float", lo=1.0, hi=80.0, default=1.5,
+         desc="horizontal jerk limit in the auto modes", vehicle="MPC_JERK_AUTO"),
     # guard: the client's own bounds on its flight
     Spec("guard.max_error", "GRD_MAX_ERR", "m", "float", lo=0.01, hi=100.0, default=0.5,
          desc="largest estimated tracking error (per axis) while flying the trajectory"),
@@ -323,12 +343,6 @@ VEHICLE_DECLS: tuple[Spec, ...] = (
     vehicle_param("MIS_TAKEOFF_ALT", "float", 2.5, 0.0, 100.0, "m", "takeoff altitude above home"),
     vehicle_param("MPC_LAND_SPEED", "float", 0.7, 0.1, 3.0, "m/s", "descent speed in land mode"),
     vehicle_param("MPC_TKO_SPEED", "float", 1.5, 0.1, 5.0, "m/s", "climb speed in takeoff mode"),
-    vehicle_param("MPC_XY_P", "float", 0.5, 0.0, 5.0, "1/s", "hold/takeoff/land: horizontal position gain"),
-    vehicle_param("MPC_Z_P", "float", 1.0, 0.0, 5.0, "1/s", "hold/takeoff/land: vertical position gain"),
-    vehicle_param("MPC_XY_VEL_P", "float", 1.0, 0.0, 10.0, "1/s", "horizontal velocity gain (m/s^2 per m/s)"),
-    vehicle_param("MPC_Z_VEL_P", "float", 3.0, 0.0, 20.0, "1/s", "vertical velocity gain (m/s^2 per m/s)"),
-    vehicle_param("MPC_TILTMAX_AIR", "float", 0.35, 0.05, 1.2, "rad",
-                  "largest tilt of the internal position controller"),
     vehicle_param("SIM_INNER_LOOP", "int", INNER_NFTSMC, 0, 1, "",
                   "inner loop for attitude/rate setpoints: 0 NFTSMC + disturbance observer (c4), "
                   "1 PX4-style cascade"),
@@ -358,7 +372,6 @@ VEHICLE_DECLS: tuple[Spec, ...] = (
     vehicle_param("RTL_LAND_DELAY", "float", 0.0, -1.0, 300.0, "s",
                   "return mode: wait at RTL_DESCEND_ALT this long before landing (-1: hold there)"),
     vehicle_param("MPC_XY_CRUISE", "float", 5.0, 0.5, 20.0, "m/s", "horizontal speed in the auto modes"),
-    vehicle_param("MPC_ACC_HOR", "float", 3.0, 0.5, 15.0, "m/s^2", "horizontal acceleration in the auto modes"),
     vehicle_param("NAV_ACC_RAD", "float", 2.0, 0.05, 200.0, "m",
                   "mission: horizontal acceptance radius of a waypoint without its own (param2)"),
     vehicle_param("NAV_MC_ALT_RAD", "float", 0.8, 0.05, 200.0, "m", "mission: altitude acceptance radius"),

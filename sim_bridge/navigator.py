@@ -337,43 +337,109 @@ class MissionRun:
 
 
 # ---------------------------------------------------------------- the auto modes' trajectory
-MPC_ACC_HOR = 3.0        # m/s^2, PX4's default horizontal acceleration in the auto modes
+def stop_distance(v: float, a: float, a_max: float, j_max: float) -> float:
+    """How far a point moving at v (> 0) with acceleration a (both along the
+    way) goes before it can be at rest, braking at most at a_max with the
+    acceleration changing at most at j_max (Smoother's braking curve).
+
+    With a > 0, a is first ramped down to 0 (a / j_max s, a^2 / (2 j_max) m/s
+    more).  With a = -b < 0, the state is a point of the symmetric stop from
+    vs = v + b^2 / (2 j_max): that stop covers vs^2 / (2 a_max) + vs a_max /
+    (2 j_max) (its deceleration ramps in and out at j_max, so it takes
+    vs / a_max + a_max / j_max at a mean speed vs / 2), or vs ap / j_max when
+    the peak deceleration ap = sqrt(vs j_max) stays under a_max; less what its
+    ramp from 0 to b covered, vs tb - j_max tb^3 / 6 with tb = b / j_max."""
+    d0 = 0.0
+    if a > 0.0:
+        t0 = a / j_max
+        d0 = v * t0 + 0.5 * a * t0 * t0 - j_max * t0 ** 3 / 6.0
+        v, a = v + 0.5 * a * a / j_max, 0.0
+    b = -a
+    vs = v + 0.5 * b * b / j_max
+    if vs >= a_max * a_max / j_max:
+        d = vs * vs / (2.0 * a_max) + vs * a_max / (2.0 * j_max)
+    else:
+        d = vs * math.sqrt(vs * j_max) / j_max
+    tb = b / j_max
+    return d0 + max(d - (vs * tb - j_max * tb ** 3 / 6.0), 0.0)
 
 
 class Smoother:
     """The horizontal trajectory the auto modes feed the position controller
     with, after PX4's FlightTaskAutoLineSmoothVel
     (src/modules/flight_mode_manager/tasks/AutoLineSmoothVel/): a setpoint
-    that moves towards the target at most at the speed limit, accelerating
-    and braking at MPC_ACC_HOR (PX4 limits the jerk too; left out), given
-    with its velocity and acceleration as feed-forward.  Without it a far target is a
-    position step, which PX4's velocity loop tracks with a large overshoot.
-    Paper frame, x and y only."""
+    that moves towards the target at most at the speed limit, its
+    acceleration at most MPC_ACC_HOR and changing at most at MPC_JERK_AUTO,
+    given with its velocity and acceleration as feed-forward.  Along the
+    way to the target the jerk is +-MPC_JERK_AUTO: braking once the braking
+    curve (stop_distance) one step on reaches the target, else towards the
+    speed limit; moving away from it (past it, or Hold entered at speed), it
+    stops first.  A velocity across the way is taken out at MPC_ACC_HOR.
+    Within 1 cm and 5 cm/s, the acceleration ramped out, it is on the target.
+    Without it a far target is a position step, which PX4's velocity loop
+    tracks with a large overshoot; without the jerk limit the acceleration
+    feed-forward steps by 2 MPC_ACC_HOR, the attitude cannot follow, and the
+    vehicle lags the setpoint (x500.toml, goto 4.5 m: 0.3-0.6 m behind, then
+    0.7 m past the target).  Paper frame, x and y only."""
+
+    # closer and slower than this, the acceleration ramped out: on the target, at rest
+    ARRIVED_M, ARRIVED_M_S = 0.01, 0.05
 
     def __init__(self):
         self.p: np.ndarray | None = None
         self.v = np.zeros(2)
+        self.a = np.zeros(2)
 
     def reset(self, pos, vel) -> None:
         self.p = np.array(pos[:2], dtype=float)
         self.v = np.array(vel[:2], dtype=float)
+        self.a = np.zeros(2)
 
-    def step(self, target, dt: float, v_max: float, a_max: float = MPC_ACC_HOR):
-        """(position setpoint, velocity and acceleration feed-forward) in x, y for this step."""
+    def _out(self):
+        return self.p.copy(), self.v.copy(), self.a.copy()
+
+    @staticmethod
+    def _towards(v: float, a: float, dist: float, dt: float, v_max: float, a_max: float, j_max: float) -> float:
+        """The jerk along the way for speed v >= 0 and acceleration a, dist
+        from the target: towards the speed limit while the braking curve
+        (stop_distance) one step on still ends short of the target, else
+        braking, the deceleration ramped out once that loses the speed left."""
+        if v + 0.5 * a * abs(a) / j_max < v_max:
+            jerk = j_max
+        else:
+            jerk = -j_max if a > 0.0 else 0.0               # at the speed limit: level off
+        a1 = min(max(a + jerk * dt, -a_max), a_max)
+        v1 = v + a1 * dt
+        if v1 > 0.0 and stop_distance(v1, a1, a_max, j_max) >= dist - v1 * dt:
+            jerk = j_max if a < 0.0 and v <= 0.5 * a * a / j_max else -j_max
+        return jerk
+
+    def step(self, target, dt: float, v_max: float, a_max: float, j_max: float):
+        """(position setpoint, velocity and acceleration feed-forward) in x, y for this step, at most
+        v_max (m/s), a_max (MPC_ACC_HOR, m/s^2) and j_max (MPC_JERK_AUTO, m/s^3)."""
+        if dt <= 0.0:
+            return self._out()
         d = np.asarray(target[:2], dtype=float) - self.p
         dist = float(math.hypot(*d))
-        want = np.zeros(2) if dist < 1e-9 else d / dist * min(v_max, math.sqrt(2.0 * a_max * dist))
-        dv = want - self.v
-        n = float(math.hypot(*dv))
-        if n > a_max * dt:
-            dv *= a_max * dt / n
-        v0 = self.v
-        self.v = self.v + dv
-        step = self.v * dt
-        if float(step @ d) >= dist * dist:          # would pass the target: there
-            self.p = np.array(target[:2], dtype=float)
-            self.v = np.zeros(2)
+        speed = float(math.hypot(*self.v))
+        if dist < self.ARRIVED_M and speed < self.ARRIVED_M_S and (
+                float(math.hypot(*self.a)) <= j_max * dt or (dist <= 1e-6 and speed <= 1e-9)):
+            self.p, self.v, self.a = np.array(target[:2], dtype=float), np.zeros(2), np.zeros(2)
+            return self._out()
+        # the way to the target; on it but moving (Hold entered at speed): the target is behind
+        u = d / dist if dist > 1e-6 else -self.v / speed
+        v_al, a_al = float(self.v @ u), float(self.a @ u)
+        if v_al < 0.0:
+            # moving away (past the target, or Hold entered at speed): stop as fast as the limits let
+            # it, the acceleration ramped out so that it is 0 at rest; then from rest as below
+            jerk = -j_max if a_al > 0.0 and -v_al <= 0.5 * a_al * a_al / j_max else j_max
         else:
-            self.p = self.p + step
-        acc = (self.v - v0) / dt if dt > 0 else np.zeros(2)
-        return self.p.copy(), self.v.copy(), acc
+            jerk = self._towards(v_al, a_al, dist, dt, v_max, a_max, j_max)
+        a_al = min(max(a_al + jerk * dt, -a_max), a_max)
+        v_cross = self.v - v_al * u
+        n = float(math.hypot(*v_cross))
+        a_cross = np.zeros(2) if n < 1e-9 else -v_cross / n * min(a_max, n / dt)
+        self.a = a_al * u + a_cross
+        self.v = self.v + self.a * dt
+        self.p = self.p + self.v * dt
+        return self._out()

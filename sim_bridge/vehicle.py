@@ -29,7 +29,7 @@ from mavctl.control.cascade import InnerLoop, kind as controller_kind
 from mavctl.control.mixer import Mixer
 from mavctl.control.px4 import Px4PositionControl, Px4PositionGains, lowpass_derivative
 from mavctl.control.util import wrap_pi
-from mavctl.paramdecl import floats3
+from mavctl.paramdecl import file_specs, floats3
 from mavctl.params import rule_problems
 from mavctl.sim.model import PSI, X, Y
 from mavctl.sim.sensors import DelayKind, DelayModel, EstimatorKind, PositionEstimate
@@ -66,6 +66,9 @@ Q_NORM_TOL = 0.1
 # the params file keys of the NFTSMC inner loop that the PARAM table tunes in flight (SIM_ATT_*, ...)
 INNER_KEYS = frozenset(("attitude.lambda", "attitude.K", "attitude.eta", "attitude_dob.L", "command_filter.omega",
                         "command_filter.zeta", "command_filter.noise_budget", "command_filter.omega_min"))
+# the vehicle parameters that take the params file's value where the table holds its default: the
+# inner loop's gains and the airframe's position-controller gains ([autopilot], MPC_*)
+FILE_SEEDED_KEYS = INNER_KEYS | frozenset(s.key for s in file_specs() if s.key.startswith("autopilot."))
 # bounds of a NAV_TAKEOFF / NAV_LAND position (AMSL; nothing flies below the Dead Sea shore)
 ALT_MIN_AMSL_M = -1000.0
 TAKEOFF_MAX_ABOVE_HOME_M = 1000.0
@@ -455,6 +458,12 @@ class Vehicle:
         self._pos_cmd = (np.zeros(3), 0.0)      # internal controller: angles (paper), thrust norm
         self._rate_ref = None                   # rate mode through an angle law: integrated reference
         self._inner_wanted = np.zeros(3)
+        # the NFTSMC inner loop's gains (SIM_ATT_*, SIM_ADOB_L_*, SIM_ACF_*) and the position
+        # controller's (MPC_*): the params file's where the table holds its defaults (sim-bridge
+        # --params sets them all; --param NAME=VALUE wins)
+        for d in self.p.defs.values():
+            if d.key in FILE_SEEDED_KEYS and d.name not in self.p.explicit:
+                self.p.set(d.name, d.encode(params.values[d.key]))
         # PX4's position controller (mavctl.control.px4), its derivative filter and state
         self.pos_ctrl = Px4PositionControl(self._pos_gains(), self.m, self.g, self.thrust_max,
                                            MPC_THR_MIN * self.thrust_max / self.m)
@@ -487,11 +496,6 @@ class Vehicle:
         # generator of its own: the world's four (mavctl.sim.world) draw as they did without it
         self.estimator = EstimatorKind.PAPER
         self.estimate = PositionEstimate(np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(4,))))
-        # the NFTSMC inner loop's gains (SIM_ATT_*, SIM_ADOB_L_*, SIM_ACF_*): the params file's where
-        # the table holds its defaults (sim-bridge --params sets them all; --param NAME=VALUE wins)
-        for d in self.p.defs.values():
-            if d.key in INNER_KEYS and d.name not in self.p.explicit:
-                self.p.set(d.name, d.encode(params.values[d.key]))
         self._build_inner()
         self._apply_all_params()
         table.add_check(self._check_inner)
@@ -1035,7 +1039,8 @@ class Vehicle:
             if fresh or self.smoother.p is None or (self.contact and not climb):
                 self.smoother.reset(pos, vel)
             pos_sp, vel_sp, acc_sp = pos_sp.copy(), vel_sp.copy(), acc_sp.copy()
-            pos_sp[:2], vel_sp[:2], acc_sp[:2] = self.smoother.step(pos_sp, dt, lim[0], self.p["MPC_ACC_HOR"])
+            pos_sp[:2], vel_sp[:2], acc_sp[:2] = self.smoother.step(pos_sp, dt, lim[0], self.p["MPC_ACC_HOR"],
+                                                                       self.p["MPC_JERK_AUTO"])
         else:
             self.smoother.p = None
         if self.contact and not climb:

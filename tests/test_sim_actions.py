@@ -21,6 +21,7 @@ from mavctl import params as mparams
 from sim_bridge import streams as S
 from sim_bridge.bridge import command_params
 from sim_bridge.manual import StickError, decode_manual_control, manual_thrust
+from sim_bridge.navigator import Smoother, stop_distance
 from sim_bridge.params import ParamTable
 from sim_bridge.vehicle import (ACCEPTED, DENIED, TEMPORARILY_REJECTED, UNSUPPORTED, Mode, Vehicle,
                                 command_problem)
@@ -120,13 +121,76 @@ def test_rtl_above_return_alt_keeps_its_altitude_and_land_delay_minus_one_holds(
 
 
 # ---------------------------------------------------------------- goto, speed, home
-def test_goto_flies_there_in_hold_at_the_given_speed(x500):
-    """On the realistic vehicle (x500.toml).  The paper's vehicle, with its
-    slow attitude loop, lags the trajectory PX4's auto modes feed forward
-    (navigator.Smoother, MPC_ACC_HOR 3 m/s^2) and overshoots a 2 m/s goto by
-    about 60 % (measured: 3.2 m/s; 2.4 m/s without the acceleration
-    feed-forward); the x500 flies it at 2.07 m/s."""
+def _brake(v, a, a_max, j_max, dt=1e-4):
+    """Distance to rest braking as hard as a_max and j_max allow, by small steps:
+    the deceleration ramped in (a ramped down first if > 0), then out once
+    ramping it out loses the speed that is left."""
+    x = 0.0
+    while v > 0.0:
+        out = a < 0.0 and v <= 0.5 * a * a / j_max
+        a = min(a + j_max * dt, 0.0) if out else max(a - j_max * dt, -a_max)
+        x, v = x + v * dt, v + a * dt
+    return x
+
+
+@pytest.mark.parametrize("v, a", [(3.0, 0.0), (0.5, 0.0), (2.0, 2.0), (2.0, -1.0), (0.3, -1.2)])
+def test_stop_distance_is_the_jerk_limited_braking_curve(v, a):
+    assert stop_distance(v, a, 3.0, 4.0) == pytest.approx(_brake(v, a, 3.0, 4.0), abs=2e-3)
+
+
+@pytest.mark.parametrize("a_max, j_max", [(3.0, 4.0), (1.5, 1.5)])
+def test_the_auto_trajectory_keeps_its_limits_and_ends_on_the_target(a_max, j_max):
+    """PX4's auto-mode trajectory (navigator.Smoother): speed, acceleration and
+    jerk within MPC_XY_CRUISE, MPC_ACC_HOR and MPC_JERK_AUTO on a 4.5 m goto,
+    never more than 2 cm past the target, then on it and at rest (measured:
+    0.8 % over the speed limit while it levels off at 2 m/s, 0 m past)."""
+    s, dt, target = Smoother(), 0.01, np.array([-4.0, -2.0])
+    s.reset([0.0, 0.0], [0.0, 0.0])
+    way = target / np.linalg.norm(target)
+    a_prev, past = np.zeros(2), 0.0
+    for _ in range(1000):
+        p, v, a = s.step(target, dt, 2.0, a_max, j_max)
+        assert np.linalg.norm(v) <= 2.0 * 1.01 and np.linalg.norm(a) <= a_max + 1e-9   # (levelling off: 1 %)
+        assert np.linalg.norm(a - a_prev) <= j_max * dt + 1e-9
+        a_prev, past = a, max(past, float((p - target) @ way))
+    assert past < 0.02
+    assert np.array_equal(p, target) and not v.any() and not a.any()
+
+
+def test_hold_entered_at_speed_on_its_own_target_comes_back_to_it():
+    """Hold after offboard at 1 m/s: the target is where the vehicle was, the
+    setpoint starts there with the vehicle's velocity (no 0/0 for the way)."""
+    s = Smoother()
+    s.reset([1.0, 2.0], [1.0, 0.0])
+    for _ in range(1000):
+        p, v, a = s.step([1.0, 2.0], 0.01, 5.0, 3.0, 4.0)
+        assert np.all(np.isfinite(p))
+    assert np.array_equal(p, [1.0, 2.0]) and not v.any()
+
+
+def test_goto_on_the_x500_settles_as_px4s_does(x500):
+    """x500.toml's [autopilot] is PX4's defaults: a 4.5 m goto at the cruise
+    speed with a 90 deg yaw turn, within 0.3 m in 3 s, 0.1 m three seconds
+    later (the paper airframe's softer gains left 0.55 m; d4..d6 = 0.1 cos t
+    remain, which real PX4 SITL does not have)."""
     v = airborne(x500)
+    lat, lon = S.ned_to_global(-4.0, 2.0)
+    m = M.MAVLink_command_int_message(1, 1, 5, 192, 0, 0, -1, 1, 0, 90.0, int(lat * 1e7), int(lon * 1e7),
+                                      v.home_alt_amsl + 5.0)
+    assert v.command(192, command_params(m, v.home.alt)) == ACCEPTED
+    run(v, 3.0)
+    assert np.linalg.norm(ned(v) - [-4, 2, -5]) < 0.3
+    run(v, 3.0)
+    assert np.linalg.norm(ned(v) - [-4, 2, -5]) < 0.1
+
+
+@pytest.mark.parametrize("airframe", ["params", "x500"])
+def test_goto_flies_there_in_hold_at_the_given_speed(airframe, request):
+    """Both airframes, each with its [autopilot].  Measured: top speed 2.06
+    m/s on the paper's, 2.03 on the x500.  The paper's, with its slow
+    attitude loop, went to 3.2 m/s while the auto modes' trajectory had no
+    jerk limit and PX4's 3 m/s^2 (navigator.Smoother)."""
+    v = airborne(request.getfixturevalue(airframe))
     lat, lon = S.ned_to_global(10.0, 5.0)
     speeds = []
     # MAVSDK's goto_location: COMMAND_INT frame GLOBAL_INT, ground speed, CHANGE_MODE, yaw 90 (east)
