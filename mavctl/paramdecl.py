@@ -273,8 +273,8 @@ FILE_DECLS: tuple[Spec, ...] = (
     # offboard position and velocity setpoints) and the auto modes' trajectory (navigator.Smoother), set
     # per airframe as PX4's airframe files do (param set-default).  The defaults are PX4's but where the
     # paper's airframe, whose attitude loop is slow (2.2 rad/s^2 at most), needs less: a 4.5 m goto at
-    # PX4's 3 m/s^2 and 4 m/s^3 ran 0.7-2 m past the target and rang there (0.4-0.8 m 3 s after
-    # arrival; at half those, 0.07-0.09 m), and PX4's 45 deg tilt diverged.  params/x500.toml has PX4's.
+    # PX4's 3 m/s^2 and 4 m/s^3 ran up to 2 m past the target (0.9 m off 3 s after arrival; at half of
+    # each, 0.24 m and 0.06-0.09 m), and with PX4's 45 deg tilt too it diverged.  params/x500.toml has PX4's.
     Spec("autopilot.xy_p", "AP_XY_P", "1/s", "float", lo=0.0, hi=5.0, default=0.95,
          desc="horizontal position gain of the vehicle's own position controller", vehicle="MPC_XY_P"),
     Spec("autopilot.z_p", "AP_Z_P", "1/s", "float", lo=0.0, hi=5.0, default=1.0,
