@@ -280,10 +280,11 @@ FILE_DECLS: tuple[Spec, ...] = (
     Spec("autopilot.z_p", "AP_Z_P", "1/s", "float", lo=0.0, hi=5.0, default=1.0,
          desc="vertical position gain of the vehicle's own position controller", vehicle="MPC_Z_P"),
     Spec("autopilot.xy_vel_p", "AP_XY_VEL_P", "1/s", "float", lo=0.0, hi=10.0, default=1.8,
-         desc="its horizontal velocity gain (m/s^2 per m/s)", vehicle="MPC_XY_VEL_P"),
+         desc="its horizontal velocity gain (m/s^2 per m/s)", vehicle="MPC_XY_VEL_P_ACC"),
     Spec("autopilot.z_vel_p", "AP_Z_VEL_P", "1/s", "float", lo=0.0, hi=20.0, default=4.0,
-         desc="its vertical velocity gain (m/s^2 per m/s)", vehicle="MPC_Z_VEL_P"),
-    Spec("autopilot.tilt_max", "AP_TILT_MAX", "rad", "float", lo=0.05, hi=1.2, default=0.35,
+         desc="its vertical velocity gain (m/s^2 per m/s)", vehicle="MPC_Z_VEL_P_ACC"),
+    # in degrees, as PX4 has it (its range too)
+    Spec("autopilot.tilt_max", "AP_TILT_MAX", "deg", "float", lo=20.0, hi=89.0, default=20.0,
          desc="its largest tilt", vehicle="MPC_TILTMAX_AIR"),
     Spec("autopilot.acc_hor", "AP_ACC_HOR", "m/s^2", "float", lo=0.5, hi=15.0, default=1.5,
          desc="horizontal acceleration in the auto modes", vehicle="MPC_ACC_HOR"),
@@ -394,10 +395,12 @@ DECLS: list[Spec] = [*FILE_DECLS, *_plant_decls(FILE_DECLS), *VEHICLE_DECLS]
 
 # The vehicle's PARAM indices as ground stations first saw them (PARAM_VALUE
 # param_index); a vehicle parameter not listed follows, in DECLS order.
+# MPC_XY_VEL_P and MPC_Z_VEL_P took PX4's names for them (the _ACC ones of
+# PX4 1.13 on, whose unit, m/s^2 per m/s, they always had) at their indices.
 VEHICLE_ORDER = (
     "COM_OF_LOSS_T", "COM_OBL_RC_ACT", "COM_DISARM_LAND", "COM_DISARM_PRFLT", "MIS_TAKEOFF_ALT", "MPC_LAND_SPEED",
-    "MPC_TKO_SPEED", "MPC_XY_P", "MPC_Z_P", "MPC_XY_VEL_P", "MPC_Z_VEL_P", "MPC_TILTMAX_AIR", "SIM_GPS_DLY_MODE",
-    "SIM_GPS_DLY_MIN", "SIM_GPS_DLY_MAX", "SIM_GPS_NOISE", "SIM_GPS_DROP", "SIM_VEL_NOISE", "SIM_VEL_BIAS",
+    "MPC_TKO_SPEED", "MPC_XY_P", "MPC_Z_P", "MPC_XY_VEL_P_ACC", "MPC_Z_VEL_P_ACC", "MPC_TILTMAX_AIR",
+    "SIM_GPS_DLY_MODE", "SIM_GPS_DLY_MIN", "SIM_GPS_DLY_MAX", "SIM_GPS_NOISE", "SIM_GPS_DROP", "SIM_VEL_NOISE", "SIM_VEL_BIAS",
     "SIM_VEL_BIAS_T", "SIM_ATT_NOISE", "SIM_RATE_NOISE", "SIM_LINK_LAT", "SIM_LINK_JIT", "SIM_DIST_ATT",
     "SIM_DIST_POS", "SIM_INNER_LOOP", "SIM_INNER_DIV", "MC_ROLL_P", "MC_PITCH_P", "MC_YAW_P", "MC_ROLLRATE_P",
     "MC_ROLLRATE_I", "MC_ROLLRATE_D", "MC_PITCHRATE_P", "MC_PITCHRATE_I", "MC_PITCHRATE_D", "MC_YAWRATE_P",

@@ -564,10 +564,10 @@ class Vehicle:
         p = self.p
         return Px4PositionGains(
             xy_p=p["MPC_XY_P"], z_p=p["MPC_Z_P"],
-            xy_vel_p=p["MPC_XY_VEL_P"], xy_vel_i=PX4_POS.xy_vel_i, xy_vel_d=PX4_POS.xy_vel_d,
-            z_vel_p=p["MPC_Z_VEL_P"], z_vel_i=PX4_POS.z_vel_i, z_vel_d=PX4_POS.z_vel_d,
+            xy_vel_p=p["MPC_XY_VEL_P_ACC"], xy_vel_i=PX4_POS.xy_vel_i, xy_vel_d=PX4_POS.xy_vel_d,
+            z_vel_p=p["MPC_Z_VEL_P_ACC"], z_vel_i=PX4_POS.z_vel_i, z_vel_d=PX4_POS.z_vel_d,
             xy_vel_max=PX4_POS.xy_vel_max, z_vel_max_up=PX4_POS.z_vel_max_up, z_vel_max_dn=PX4_POS.z_vel_max_dn,
-            tilt_max=p["MPC_TILTMAX_AIR"], thr_xy_margin=PX4_POS.thr_xy_margin, veld_lp_hz=PX4_POS.veld_lp_hz)
+            tilt_max=math.radians(p["MPC_TILTMAX_AIR"]), thr_xy_margin=PX4_POS.thr_xy_margin, veld_lp_hz=PX4_POS.veld_lp_hz)
 
     def _inner_values(self, name: str | None = None, value: float | None = None) -> dict:
         """The params file's checked values with the inner loop's keys as the

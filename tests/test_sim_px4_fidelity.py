@@ -451,7 +451,8 @@ def test_mavsdk_offboard_position_ned(mavsdk_seen):
           f"then {e.mean():.3f} m (max {e.max():.3f})")
     assert mavsdk_seen["mode_offboard"].name == "OFFBOARD"
     assert mavsdk_seen["position_s"] < 15.0
-    # 8 s after: the paper's disturbance (0.1 m/s^2 cos t on each axis) keeps it moving by about 0.15 m
+    # 8 s after: the paper's disturbance (0.1 m/s^2 cos t on each axis) keeps it moving (measured: 0.034 m,
+    # max 0.063 m, with PX4's gains; about 0.15 m with the softer ones [autopilot] replaced)
     assert e.mean() < 0.2 and e.max() < 0.3
 
 
@@ -460,8 +461,8 @@ def test_mavsdk_offboard_velocity_ned_and_body(mavsdk_seen):
     vn, vb = mavsdk_seen["vel_ned"], mavsdk_seen["vel_body"]
     print(f"\nMAVSDK velocity NED (1, 0, 0): {vn.round(3)}; body forward 1 m/s at yaw 90 deg: {vb.round(3)}; "
           f"30 deg/s for 3 s turned {math.degrees(mavsdk_seen['yaw_turned']):.1f} deg")
-    # 7..8 s after the step: PX4's velocity PI with the PARAM table's MPC_XY_VEL_P (1.0; PX4's
-    # default is 1.8) overshoots by 20-35 % and settles over some 10 s; the disturbance adds +-0.08 m/s
+    # 7..8 s after the step: PX4's velocity PI (MPC_XY_VEL_P_ACC 1.8, PX4's) on the paper's slow airframe
+    # is still 9-12 % over (measured 1.09 and 1.12 m/s); the disturbance adds +-0.08 m/s
     for v, want in ((vn, [1.0, 0.0, 0.0]), (vb, [0.0, 1.0, 0.0])):
         np.testing.assert_allclose(v, want, atol=0.25)
         assert np.linalg.norm(v - np.dot(v, want) * np.asarray(want)) < 0.15       # in the right direction

@@ -258,3 +258,19 @@ def test_a_command_filter_given_new_gains_steps_as_a_new_one_would():
     for _ in range(20):
         a, b = f.update(0.01, np.ones(3)), g.update(0.01, np.ones(3))
     np.testing.assert_allclose(np.concatenate(a), np.concatenate(b), rtol=0, atol=1e-15)
+
+
+def test_the_position_controller_takes_px4s_names_units_and_the_airframes_values():
+    """[autopilot] of the params file is the vehicle's MPC_* defaults (PX4's
+    names, MPC_TILTMAX_AIR in degrees as PX4 has it); a PARAM_SET reaches
+    the controller at once, and --param wins over the file."""
+    x500 = mparams.load("params/x500.toml")
+    v = Vehicle(x500, ParamTable({}), 1)
+    assert (v.p["MPC_XY_P"], v.p["MPC_XY_VEL_P_ACC"], v.p["MPC_Z_VEL_P_ACC"], v.p["MPC_TILTMAX_AIR"],
+            v.p["MPC_ACC_HOR"], v.p["MPC_JERK_AUTO"]) == (0.95, 1.8, 4.0, 45.0, 3.0, 4.0)
+    assert v.pos_ctrl.gains.tilt_max == pytest.approx(math.radians(45.0))
+    v.p.set("MPC_TILTMAX_AIR", 30.0)
+    assert v.pos_ctrl.gains.tilt_max == pytest.approx(math.radians(30.0))
+    with pytest.raises(ParamRefused):
+        v.p.set("MPC_TILTMAX_AIR", 0.6)                    # radians: below PX4's 20 deg
+    assert Vehicle(x500, ParamTable({"MPC_XY_P": 0.5}), 1).pos_ctrl.gains.xy_p == 0.5
