@@ -88,7 +88,7 @@ FRAME_LOCAL_NED, FRAME_BODY_NED = 1, 8       # MAV_FRAME: the two PX4 takes for 
 # bounds of a position-target field (garbage beyond: PX4 would fly it, we refuse it)
 POS_MAX_M, VEL_MAX_M_S, ACC_MAX_M_S2 = 100_000.0, 100.0, 100.0
 # PX4 position-control figures the PARAM table does not have (yet): PX4's defaults
-PX4_POS = Px4PositionGains.px4_defaults()   # MPC_*_VEL_I/D_ACC, MPC_XY_VEL_MAX, MPC_Z_VEL_MAX_UP/DN, margin, VELD_LP
+PX4_POS = Px4PositionGains.px4_defaults()   # MPC_XY_VEL_MAX, MPC_Z_VEL_MAX_UP/DN, margin, VELD_LP
 MPC_THR_MIN = 0.12          # lowest collective thrust, fraction of the maximum
 
 
@@ -564,8 +564,8 @@ class Vehicle:
         p = self.p
         return Px4PositionGains(
             xy_p=p["MPC_XY_P"], z_p=p["MPC_Z_P"],
-            xy_vel_p=p["MPC_XY_VEL_P_ACC"], xy_vel_i=PX4_POS.xy_vel_i, xy_vel_d=PX4_POS.xy_vel_d,
-            z_vel_p=p["MPC_Z_VEL_P_ACC"], z_vel_i=PX4_POS.z_vel_i, z_vel_d=PX4_POS.z_vel_d,
+            xy_vel_p=p["MPC_XY_VEL_P_ACC"], xy_vel_i=p["MPC_XY_VEL_I_ACC"], xy_vel_d=p["MPC_XY_VEL_D_ACC"],
+            z_vel_p=p["MPC_Z_VEL_P_ACC"], z_vel_i=p["MPC_Z_VEL_I_ACC"], z_vel_d=p["MPC_Z_VEL_D_ACC"],
             xy_vel_max=PX4_POS.xy_vel_max, z_vel_max_up=PX4_POS.z_vel_max_up, z_vel_max_dn=PX4_POS.z_vel_max_dn,
             tilt_max=math.radians(p["MPC_TILTMAX_AIR"]), thr_xy_margin=PX4_POS.thr_xy_margin, veld_lp_hz=PX4_POS.veld_lp_hz)
 

@@ -271,6 +271,8 @@ def test_the_position_controller_takes_px4s_names_units_and_the_airframes_values
     assert v.pos_ctrl.gains.tilt_max == pytest.approx(math.radians(45.0))
     v.p.set("MPC_TILTMAX_AIR", 30.0)
     assert v.pos_ctrl.gains.tilt_max == pytest.approx(math.radians(30.0))
+    v.p.set("MPC_XY_VEL_I_ACC", 0.1)
+    assert v.pos_ctrl.gains.xy_vel_i == 0.1 and v.pos_ctrl.gains.z_vel_i == 2.0      # PX4's MPC_Z_VEL_I_ACC
     with pytest.raises(ParamRefused):
         v.p.set("MPC_TILTMAX_AIR", 0.6)                    # radians: below PX4's 20 deg
     assert Vehicle(x500, ParamTable({"MPC_XY_P": 0.5}), 1).pos_ctrl.gains.xy_p == 0.5
