@@ -171,8 +171,8 @@ def test_hold_entered_at_speed_on_its_own_target_comes_back_to_it():
 def test_goto_on_the_x500_settles_as_px4s_does(x500):
     """x500.toml's [autopilot] is PX4's defaults: a 4.5 m goto at the cruise
     speed with a 90 deg yaw turn, within 0.3 m in 3 s, 0.1 m three seconds
-    later (the paper airframe's softer gains left 0.55 m; d4..d6 = 0.1 cos t
-    remain, which real PX4 SITL does not have)."""
+    later (with the softer gains and unlimited jerk it had before: 0.55 m,
+    without the turn; d4..d6 = 0.1 cos t remain, which PX4 SITL lacks)."""
     v = airborne(x500)
     lat, lon = S.ned_to_global(-4.0, 2.0)
     m = M.MAVLink_command_int_message(1, 1, 5, 192, 0, 0, -1, 1, 0, 90.0, int(lat * 1e7), int(lon * 1e7),
