@@ -64,7 +64,7 @@ def _defs(spec: paramdecl.Spec) -> tuple[ParamDef, ...]:
     """The PARAM entries of one declaration: one, or one per axis of a vec3
     (NAME_R/_P/_Y).  A mirrored key without a numeric default (a params file
     must give it) has NaN until the vehicle's params file gives it
-    (overrides_from_params; the Vehicle for its inner loop's)."""
+    (overrides_from_params, which the Vehicle applies too)."""
     if spec.kind == "vec3":
         if not spec.key:
             raise ValueError(f"{spec.vehicle}: a vec3 vehicle parameter must mirror a params file key")

@@ -29,7 +29,7 @@ from mavctl.control.cascade import InnerLoop, kind as controller_kind
 from mavctl.control.mixer import Mixer
 from mavctl.control.px4 import Px4PositionControl, Px4PositionGains, lowpass_derivative
 from mavctl.control.util import wrap_pi
-from mavctl.paramdecl import file_specs, floats3
+from mavctl.paramdecl import floats3
 from mavctl.params import rule_problems
 from mavctl.sim.model import PSI, X, Y
 from mavctl.sim.sensors import DelayKind, DelayModel, EstimatorKind, PositionEstimate
@@ -38,7 +38,7 @@ from mavctl.sim.world import World
 from . import mission as MS
 from .manual import RC_IN_JOYSTICK, ManualModes, Sticks
 from .navigator import RTL_LAND, Home, MissionRun, Rtl, Smoother, Target, to_global, to_local
-from .params import INNER_PX4, OBL_HOLD, OBL_LAND, OBL_POSCTL, ParamRefused, ParamTable
+from .params import INNER_PX4, OBL_HOLD, OBL_LAND, OBL_POSCTL, ParamRefused, ParamTable, overrides_from_params
 
 log = logging.getLogger("sim_bridge.vehicle")
 
@@ -66,9 +66,6 @@ Q_NORM_TOL = 0.1
 # the params file keys of the NFTSMC inner loop that the PARAM table tunes in flight (SIM_ATT_*, ...)
 INNER_KEYS = frozenset(("attitude.lambda", "attitude.K", "attitude.eta", "attitude_dob.L", "command_filter.omega",
                         "command_filter.zeta", "command_filter.noise_budget", "command_filter.omega_min"))
-# the vehicle parameters that take the params file's value where the table holds its default: the
-# inner loop's gains and the airframe's position-controller gains ([autopilot], MPC_*)
-FILE_SEEDED_KEYS = INNER_KEYS | frozenset(s.key for s in file_specs() if s.key.startswith("autopilot."))
 # bounds of a NAV_TAKEOFF / NAV_LAND position (AMSL; nothing flies below the Dead Sea shore)
 ALT_MIN_AMSL_M = -1000.0
 TAKEOFF_MAX_ABOVE_HOME_M = 1000.0
@@ -458,12 +455,12 @@ class Vehicle:
         self._pos_cmd = (np.zeros(3), 0.0)      # internal controller: angles (paper), thrust norm
         self._rate_ref = None                   # rate mode through an angle law: integrated reference
         self._inner_wanted = np.zeros(3)
-        # the NFTSMC inner loop's gains (SIM_ATT_*, SIM_ADOB_L_*, SIM_ACF_*) and the position
-        # controller's (MPC_*): the params file's where the table holds its defaults (sim-bridge
-        # --params sets them all; --param NAME=VALUE wins)
-        for d in self.p.defs.values():
-            if d.key in FILE_SEEDED_KEYS and d.name not in self.p.explicit:
-                self.p.set(d.name, d.encode(params.values[d.key]))
+        # every PARAM that mirrors a params file key (the inner loop's gains, [autopilot]'s MPC_*,
+        # the sensors, ...) starts at the file's value, where the table holds its default
+        # (sim-bridge --params has set them all; --param NAME=VALUE wins)
+        for name, value in overrides_from_params(params).items():
+            if name not in self.p.explicit:
+                self.p.set(name, value)
         # PX4's position controller (mavctl.control.px4), its derivative filter and state
         self.pos_ctrl = Px4PositionControl(self._pos_gains(), self.m, self.g, self.thrust_max,
                                            MPC_THR_MIN * self.thrust_max / self.m)
