@@ -62,13 +62,22 @@ def make_world(params: Params, seed: int, ground: bool = False) -> World:
                  scn.dist_att, scn.dist_pos, ground=ground)
 
 
+TRUTHS = ("position", "velocity")
+
+
 def fly(params: Params, controller: str = "c4", trajectory: str | Reference | None = None,
         duration: float | None = None, seed: int = 1, delay_observer: bool = True,
-        current_velocity: bool = True) -> FlightLog:
+        current_velocity: bool = True, truth=()) -> FlightLog:
     """One flight.  delay_observer=False feeds the raw delayed positions to the
     law; current_velocity=False leaves the controller with the delayed
     positions alone (no IMU-aided velocity: the position disturbance observer,
-    which needs it, is then bypassed; SPEC.md section 5)."""
+    which needs it, is then bypassed; SPEC.md section 5).  truth: some of
+    TRUTHS, which the position law then gets from the plant instead of the
+    estimates (a diagnostic: what a perfect estimate of each would buy;
+    study.oracle_study)."""
+    bad = set(truth) - set(TRUTHS)
+    if bad:
+        raise ValueError(f"truth {sorted(bad)}: choose from {', '.join(TRUTHS)}")
     scn = params.scenario
     ref = trajectory if isinstance(trajectory, Reference) else \
         make_reference(trajectory or scn.trajectory, scn.yaw)
@@ -101,7 +110,9 @@ def fly(params: Params, controller: str = "c4", trajectory: str | Reference | No
         att, rates = world.attitude_estimate()
         vel = world.velocity_estimate() if current_velocity else None
         rp = ref.at(t)
-        U, o, i = ctl.update(t, rp, att, rates, velocity=vel)
+        tr = None if not truth else (
+            (s[6], s[8], s[10]) if "position" in truth else None, (s[7], s[9], s[11]) if "velocity" in truth else None)
+        U, o, i = ctl.update(t, rp, att, rates, velocity=vel, truth=tr)
         d = world.disturbance()
         sig_now = o.observer.sigma_s if kd.delay_observer else math.nan
         # the vectors as lists of floats: unpacking them element by element

@@ -222,3 +222,93 @@ def robustness_table(doc: dict) -> str:
         lines.append(f"| {r['condition']} | {r['value']} | {where} | {r['diverged']}/{r['flights']}{why} | "
                      + " / ".join(f"{v:.4f}" for v in r["mean_max"]) + f" | {r['worst']:.3f} |")
     return "\n".join(lines)
+
+
+# ------------------------------------------------------------ oracle
+ORACLE_CASES = (("the estimates (as flown)", ()), ("the true velocity", ("velocity",)),
+                ("the true position", ("position",)), ("the true position and velocity", ("position", "velocity")))
+
+
+def _band_rms(e, dt: float, hz: float) -> tuple:
+    """(RMS, RMS below hz, RMS above hz) of e, split on its periodogram."""
+    e = np.asarray(e, dtype=float) - np.mean(e)
+    power = np.abs(np.fft.rfft(e)) ** 2
+    power[1:] *= 2.0                                    # one-sided
+    if e.size % 2 == 0:
+        power[-1] /= 2.0
+    power *= np.mean(e ** 2) / power.sum() if power.sum() > 0.0 else 0.0
+    low = np.fft.rfftfreq(e.size, dt) < hz
+    return float(math.sqrt(power.sum())), float(math.sqrt(power[low].sum())), float(math.sqrt(power[~low].sum()))
+
+
+def fly_truth(job) -> dict:
+    """One in-process flight whose position law flies on `truth` (inprocess.fly):
+    its summary and, per axis, the velocity estimate's error split at 1 Hz
+    and the settled max that Rice's formula expects from the error's RMS and
+    rate (floor.expected_max)."""
+    path, controller, trajectory, seed, duration, truth = job
+    from . import floor, inprocess
+    p = params_mod.load(path)
+    try:
+        log = inprocess.fly(p, controller, trajectory, duration, seed, truth=truth)
+    except (FloatingPointError, ValueError, ArithmeticError) as e:
+        return {"summary": FlightSummary(controller, trajectory, seed, (math.nan,) * 3, (math.nan,) * 3, True,
+                                         str(e))}
+    s = summarize(log, p.scenario.settle, p.guard.max_error, controller, trajectory, seed)
+    t = np.asarray(log["t"], dtype=float)
+    m = t >= t[0] + p.scenario.settle
+    dt = float(t[1] - t[0])
+    vel_err, rice = [], []
+    for a in "xyz":
+        vel_err.append(_band_rms((log["v" + a + "_hat"] - log["v" + a])[m], dt, 1.0))
+        e = (log[a] - log[a + "_ref"])[m]
+        rice.append(floor.expected_max(float(np.std(e)), float(np.std(np.gradient(e, dt))), float(t[m][-1] - t[m][0])))
+    return {"summary": s, "vel_err": vel_err, "rice": rice}
+
+
+def oracle_study(params_path: str, controller: str = "c4", trajectory: str = "infinity", seeds=range(1, 11),
+                 duration: float | None = None, workers: int = 2) -> dict:
+    """What limits a controller in a params file's world: the same flights
+    (in process, the same seeds) with the position law given the plant's
+    true velocity, position or both instead of the estimates (ORACLE_CASES);
+    the observers run as they would.  For the flights as flown, the
+    velocity estimate's error below and above 1 Hz and the settled max
+    Rice's formula expects from each flight's error (is it Gaussian, or do
+    rare events carry the max?)."""
+    p = params_mod.load(params_path)
+    duration = p.scenario.duration if duration is None else duration
+    jobs = [(params_path, controller, trajectory, s, duration, truth) for _, truth in ORACLE_CASES for s in seeds]
+    out = run_jobs(fly_truth, jobs, workers)
+    n = len(seeds)
+    rows = []
+    for k, (label, truth) in enumerate(ORACLE_CASES):
+        rs = out[k * n:(k + 1) * n]
+        row = _aggregate({"law_flies_on": label, "truth": list(truth)}, [r["summary"] for r in rs])
+        flown = [r for r in rs if "vel_err" in r and not r["summary"].diverged]
+        if not truth and flown:
+            row["vel_err"] = np.mean([r["vel_err"] for r in flown], axis=0).tolist()    # per axis: total, low, high
+            row["rice_max"] = np.mean([r["rice"] for r in flown], axis=0).tolist()
+        rows.append(row)
+    return {"params": params_path, "controller": controller, "trajectory": trajectory, "seeds": list(seeds),
+            "duration_s": duration, "rows": rows}
+
+
+def oracle_table(doc: dict) -> str:
+    lines = ["| the position law flies on | diverged | mean settled max abs x / y / z (m) | "
+             "mean settled RMS x / y / z (m) |", "|---|---|---|---|"]
+    for r in doc["rows"]:
+        lines.append(f"| {r['law_flies_on']} | {r['diverged']}/{r['flights']} | "
+                     + " / ".join(f"{v:.4f}" for v in r["mean_max"]) + " | "
+                     + " / ".join(f"{v:.4f}" for v in r["mean_rms"]) + " |")
+    flown = doc["rows"][0]
+    if "vel_err" in flown:
+        ve = flown["vel_err"]
+        lines.append("")
+        lines.append("As flown, the velocity estimate's error (m/s RMS, x / y / z): "
+                     + " / ".join(f"{a[0]:.4f}" for a in ve) + "; below 1 Hz "
+                     + " / ".join(f"{a[1]:.4f}" for a in ve) + ", above 1 Hz "
+                     + " / ".join(f"{a[2]:.4f}" for a in ve) + ".")
+        lines.append("Rice's formula from each flight's error RMS and rate (a Gaussian error): expected settled "
+                     "max " + " / ".join(f"{v:.4f}" for v in flown["rice_max"]) + " m, against "
+                     + " / ".join(f"{v:.4f}" for v in flown["mean_max"]) + " m flown.")
+    return "\n".join(lines)

@@ -1,5 +1,6 @@
-"""`mavctl seeds`, `mavctl robustness` and `mavctl floor`: the long studies
-(mavctl.study, mavctl.floor) as commands whose tables the README quotes."""
+"""`mavctl seeds`, `mavctl robustness`, `mavctl floor` and `mavctl oracle`:
+the long studies (mavctl.study, mavctl.floor) as commands whose tables the
+README quotes."""
 
 from __future__ import annotations
 
@@ -30,6 +31,13 @@ def _names(text: str, allowed, what: str) -> list[str]:
     if bad or not names:
         raise UsageError(f"--{what} {text!r}: choose from {', '.join(allowed)}")
     return names
+
+
+def _one(text: str, allowed, what: str) -> str:
+    from .cli import UsageError
+    if text not in allowed:
+        raise UsageError(f"--{what} {text!r}: choose one of {', '.join(allowed)}")
+    return text
 
 
 def _write(out: str | None, name: str, doc: dict, table: str) -> None:
@@ -68,6 +76,23 @@ def _floor(args) -> int:
     return 0
 
 
+def _oracle(args) -> int:
+    from . import study
+    from .cli import UsageError
+    from .control.cascade import KINDS
+    from .params import load
+    controller = _one(args.controller, tuple(KINDS), "controller")
+    trajectory = _one(args.trajectory, ("circle", "infinity", "hover", "step"), "trajectory")
+    settle = load(args.params).scenario.settle
+    if args.duration is not None and not args.duration > settle + 1.0:
+        raise UsageError(f"--duration {args.duration:g}: give more than {settle + 1.0:g} s (the params file's "
+                         f"scenario.settle of {settle:g} s, and a second of settled flight)")
+    doc = study.oracle_study(args.params, controller, trajectory, parse_seeds(args.seeds), args.duration,
+                             args.workers)
+    _write(args.out, "oracle", doc, study.oracle_table(doc))
+    return 0
+
+
 def add_commands(sub) -> None:
     s = sub.add_parser("seeds", help="controllers x trajectories x seeds in process: mean settled errors")
     s.add_argument("--params", default="params/sitl.toml")
@@ -100,3 +125,14 @@ def add_commands(sub) -> None:
                         "as it arrives (about 1.5 s per flight and row)")
     f.add_argument("--out", default=None)
     f.set_defaults(func=_floor)
+
+    o = sub.add_parser("oracle", help="what limits a controller: the same flights with the position law given "
+                                      "the true velocity, position or both instead of the estimates")
+    o.add_argument("--params", default="params/sitl.toml")
+    o.add_argument("--controller", default="c4")
+    o.add_argument("--trajectory", default="infinity")
+    o.add_argument("--seeds", default="1-10")
+    o.add_argument("--duration", type=float, default=None, help="s (default: the params file's)")
+    o.add_argument("--workers", type=int, default=2)
+    o.add_argument("--out", default=None)
+    o.set_defaults(func=_oracle)

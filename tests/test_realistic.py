@@ -213,3 +213,40 @@ def test_over_a_100_ms_link_the_light_gains_fly_what_the_others_lose(tmp_path):
         out[name] = study.fly_mavlink((path, "c4", "infinity", 1, 20.0, "attitude"))
     assert not out["lead"].diverged and max(out["lead"].max_abs) < 0.1, out["lead"]
     assert out["off"].diverged, out["off"]
+
+
+def test_the_law_given_the_truth_flies_on_it():
+    """OuterLoop.update's truth: eq. 41's errors are then those of the truth,
+    whatever the estimates say (the observers still run)."""
+    from mavctl.control.cascade import Cascade, kind
+    from mavctl.control.reference import make
+    p = P.load(SITL)
+    ctl = Cascade(p.controller, p.vehicle, kind("c4"))
+    ref = make("infinity").at(1.0)
+    ctl.reset(0.0, ref.pos, (0.0, 0.0, 0.0), vel=np.zeros(3), rates=np.zeros(3))
+    pos, vel = ref.pos + (0.02, -0.03, 0.01), ref.vel + (0.1, 0.0, -0.05)
+    _, o, _ = ctl.update(0.01, ref, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), velocity=np.zeros(3), truth=(pos, vel))
+    assert np.allclose(o.law.e_hat, pos - ref.pos) and np.allclose(o.law.e_hat_dot, vel - ref.vel)
+    _, o, _ = ctl.update(0.02, ref, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), velocity=np.zeros(3), truth=(None, vel))
+    assert np.allclose(o.law.e_hat, o.observer.pos - ref.pos) and np.allclose(o.law.e_hat_dot, vel - ref.vel)
+    with pytest.raises(ValueError, match="truth"):
+        inprocess.fly(p, "c4", "hover", 1.0, 1, truth=("attitude",))
+
+
+def test_oracle_study_short_version_shows_what_a_perfect_estimate_buys():
+    """`mavctl oracle`, one seed: the law on the true velocity, position or
+    both flies closer than on the estimates; the velocity error's split at
+    1 Hz adds up; the table has a row per case and the two summary lines."""
+    doc = study.oracle_study(SITL, seeds=[1], duration=25.0)
+    table = study.oracle_table(doc)
+    print("\n" + table)
+    rows = {tuple(r["truth"]): r for r in doc["rows"]}
+    assert set(rows) == {(), ("velocity",), ("position",), ("position", "velocity")}
+    assert all(r["diverged"] == 0 for r in rows.values())
+    flown, both = rows[()]["mean_rms"], rows[("position", "velocity")]["mean_rms"]
+    assert all(b < 0.7 * f for b, f in zip(both, flown))
+    assert all(v < f for v, f in zip(rows[("velocity",)]["mean_rms"], flown))
+    for total, low, high in rows[()]["vel_err"]:
+        assert 0.0 < low < total and 0.0 < high < total and math.isclose(total ** 2, low ** 2 + high ** 2, rel_tol=1e-6)
+    assert len(rows[()]["rice_max"]) == 3 and all(r > 0.0 for r in rows[()]["rice_max"])
+    assert len(table.splitlines()) == 2 + 4 + 3

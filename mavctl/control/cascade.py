@@ -112,6 +112,13 @@ class ThrustHistory:
         return total / n if n else self._h[-1][1]
 
 
+def substitute_truth(truth, pos, vel):
+    """(position, velocity) for the law: truth's where it gives them (not
+    None), else the estimates; as lists of floats."""
+    tp, tv = truth
+    return (pos if tp is None else floats3(tp)), (vel if tv is None else floats3(tv))
+
+
 def predict(pos, vel, accel, lead_s: float):
     """Constant-acceleration prediction over the lead, on 3 floats each
     (lists or tuples); returns (pos, vel) as lists."""
@@ -213,11 +220,14 @@ class OuterLoop:
     v_prev = property(lambda self: np.array(self._v_prev),
                       lambda self, v: setattr(self, "_v_prev", floats3(np.asarray(v, dtype=float))))
 
-    def update(self, t: float, ref: RefPoint, attitude, velocity=None, lead_s: float = 0.0) -> OuterOutput:
+    def update(self, t: float, ref: RefPoint, attitude, velocity=None, lead_s: float = 0.0,
+               truth=None) -> OuterOutput:
         """attitude: measured phi, theta, psi (rad) and velocity: current
         velocity (m/s) or None, both measured at t; lead_s: how long after t
         the setpoint returned will take effect (the link's round trip; ref is
-        the reference at t + lead_s)."""
+        the reference at t + lead_s).  truth: (position, velocity) to give
+        eq. 41 instead of the estimates, either None (a simulation's
+        diagnostic, study.oracle_study; the observers run as they would)."""
         if self.t is None:
             raise RuntimeError("OuterLoop.update before reset")
         # each axis on Python floats: numpy's per-call overhead is most of the cost of 3-vectors
@@ -258,6 +268,8 @@ class OuterLoop:
         else:
             pos_hat = self.raw_pos.tolist()
             vel_hat = vel_f if vel_f is not None else st.floats("vel")
+        if truth is not None:
+            pos_hat, vel_hat = substitute_truth(truth, pos_hat, vel_hat)
         if lead_s > 0.0:
             # link latency: the state when this setpoint takes effect, with the
             # thrusts already sent but not yet applied, and the share w of
@@ -472,9 +484,10 @@ class Cascade:
         self.outer.reset(t, pos, vel, attitude)
         self.inner.reset(t, attitude, rates)
 
-    def update(self, t: float, ref: RefPoint, attitude, rates, velocity=None, lead_s: float = 0.0):
-        """Returns (U1..U4 that the rotors can deliver, OuterOutput, InnerOutput)."""
-        o = self.outer.update(t, ref, attitude, velocity, lead_s)
+    def update(self, t: float, ref: RefPoint, attitude, rates, velocity=None, lead_s: float = 0.0, truth=None):
+        """Returns (U1..U4 that the rotors can deliver, OuterOutput,
+        InnerOutput); truth: as OuterLoop.update."""
+        o = self.outer.update(t, ref, attitude, velocity, lead_s, truth)
         i = self.inner.update(t, attitude, rates, o._attitude_sp)
         tq = i.law.floats("torque_nm")
         U = self.mixer.feasible_floats([tq[0], tq[1], tq[2], o.thrust_n])   # eq. 2

@@ -38,7 +38,7 @@ import numpy as np
 
 from dataclasses import replace
 
-from .cascade import ControllerConfig, ControllerKind, OuterOutput, ThrustHistory, predict
+from .cascade import ControllerConfig, ControllerKind, OuterOutput, ThrustHistory, predict, substitute_truth
 from .observers import DelayObserver, DelayObserverState
 from .position import PositionOutput, attitude_to_virtual, virtual_to_attitude
 from .reference import RefPoint
@@ -291,8 +291,10 @@ class Px4PositionLoop:
             return True
         return self.obs.add_sample(t_sample, pos)
 
-    def update(self, t: float, ref: RefPoint, attitude, velocity=None, lead_s: float = 0.0) -> OuterOutput:
-        """attitude: measured phi, theta, psi (rad); velocity: current velocity (m/s) or None."""
+    def update(self, t: float, ref: RefPoint, attitude, velocity=None, lead_s: float = 0.0,
+               truth=None) -> OuterOutput:
+        """attitude: measured phi, theta, psi (rad); velocity: current velocity
+        (m/s) or None; truth: as OuterLoop.update."""
         if self.t is None:
             raise RuntimeError("Px4PositionLoop.update before reset")
         t = float(_finite("t", t))
@@ -311,6 +313,8 @@ class Px4PositionLoop:
             self.t, dt = t, min(gap, self.cfg.max_dt_s)
         pos = self._state.pos if self.kind.delay_observer else self.raw_pos
         vel = vel_meas if vel_meas is not None else self._state.vel
+        if truth is not None:
+            pos, vel = (np.array(x) for x in substitute_truth(truth, floats3(pos), floats3(vel)))
         if lead_s > 0.0:                      # link latency, as OuterLoop
             a = attitude_to_virtual(*att, self.history.mean_after(t - lead_s), self.m) - self.gvec
             pos, vel = (np.array(x) for x in predict(floats3(pos), floats3(vel), floats3(a), lead_s))
