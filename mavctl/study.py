@@ -248,6 +248,7 @@ def fly_truth(job) -> dict:
     rate (floor.expected_max)."""
     path, controller, trajectory, seed, duration, truth = job
     from . import floor, inprocess
+    from .control.cascade import kind as controller_kind
     p = params_mod.load(path)
     try:
         log = inprocess.fly(p, controller, trajectory, duration, seed, truth=truth)
@@ -258,12 +259,14 @@ def fly_truth(job) -> dict:
     t = np.asarray(log["t"], dtype=float)
     m = t >= t[0] + p.scenario.settle
     dt = float(t[1] - t[0])
-    vel_err, rice = [], []
+    rice = []
     for a in "xyz":
-        vel_err.append(_band_rms((log["v" + a + "_hat"] - log["v" + a])[m], dt, 1.0))
         e = (log[a] - log[a + "_ref"])[m]
         rice.append(floor.expected_max(float(np.std(e)), float(np.std(np.gradient(e, dt))), float(t[m][-1] - t[m][0])))
-    return {"summary": s, "vel_err": vel_err, "rice": rice}
+    out = {"summary": s, "rice": rice}
+    if controller_kind(controller).outer != "px4":        # eq. 41 flies on the delay observer's velocity (logged)
+        out["vel_err"] = [_band_rms((log["v" + a + "_hat"] - log["v" + a])[m], dt, 1.0) for a in "xyz"]
+    return out
 
 
 def oracle_study(params_path: str, controller: str = "c4", trajectory: str = "infinity", seeds=range(1, 11),
@@ -284,10 +287,11 @@ def oracle_study(params_path: str, controller: str = "c4", trajectory: str = "in
     for k, (label, truth) in enumerate(ORACLE_CASES):
         rs = out[k * n:(k + 1) * n]
         row = _aggregate({"law_flies_on": label, "truth": list(truth)}, [r["summary"] for r in rs])
-        flown = [r for r in rs if "vel_err" in r and not r["summary"].diverged]
+        flown = [r for r in rs if "rice" in r and not r["summary"].diverged]
         if not truth and flown:
-            row["vel_err"] = np.mean([r["vel_err"] for r in flown], axis=0).tolist()    # per axis: total, low, high
             row["rice_max"] = np.mean([r["rice"] for r in flown], axis=0).tolist()
+            if "vel_err" in flown[0]:
+                row["vel_err"] = np.mean([r["vel_err"] for r in flown], axis=0).tolist()   # per axis: total, low, high
         rows.append(row)
     return {"params": params_path, "controller": controller, "trajectory": trajectory, "seeds": list(seeds),
             "duration_s": duration, "rows": rows}
@@ -300,15 +304,17 @@ def oracle_table(doc: dict) -> str:
         lines.append(f"| {r['law_flies_on']} | {r['diverged']}/{r['flights']} | "
                      + " / ".join(f"{v:.4f}" for v in r["mean_max"]) + " | "
                      + " / ".join(f"{v:.4f}" for v in r["mean_rms"]) + " |")
-    flown = doc["rows"][0]
+    flown, notes = doc["rows"][0], []
     if "vel_err" in flown:
         ve = flown["vel_err"]
-        lines.append("")
-        lines.append("As flown, the velocity estimate's error (m/s RMS, x / y / z): "
+        notes.append("As flown, the error of the velocity eq. 41 flies on (m/s RMS, x / y / z): "
                      + " / ".join(f"{a[0]:.4f}" for a in ve) + "; below 1 Hz "
                      + " / ".join(f"{a[1]:.4f}" for a in ve) + ", above 1 Hz "
                      + " / ".join(f"{a[2]:.4f}" for a in ve) + ".")
-        lines.append("Rice's formula from each flight's error RMS and rate (a Gaussian error): expected settled "
+    if "rice_max" in flown:
+        notes.append("Rice's formula from each flight's error RMS and rate (a Gaussian error): expected settled "
                      "max " + " / ".join(f"{v:.4f}" for v in flown["rice_max"]) + " m, against "
                      + " / ".join(f"{v:.4f}" for v in flown["mean_max"]) + " m flown.")
+    if notes:
+        lines += ["", *notes]
     return "\n".join(lines)
