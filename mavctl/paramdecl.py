@@ -380,7 +380,14 @@ VEHICLE_DECLS: tuple[Spec, ...] = (
                   "return mode: over home, descend to this height, wait RTL_LAND_DELAY, land"),
     vehicle_param("RTL_LAND_DELAY", "float", 0.0, -1.0, 300.0, "s",
                   "return mode: wait at RTL_DESCEND_ALT this long before landing (-1: hold there)"),
-    vehicle_param("MPC_XY_CRUISE", "float", 5.0, 0.5, 20.0, "m/s", "horizontal speed in the auto modes"),
+    vehicle_param("MPC_XY_CRUISE", "float", 5.0, 0.5, 20.0, "m/s",
+                  "horizontal speed in the auto modes (at most MPC_XY_VEL_MAX)"),
+    # PX4's speed limits (multicopter_position_control_limits_params.yaml; PX4 takes 0 too, which would hold
+    # the vehicle still: refused here, as MPC_XY_CRUISE under 0.5 is)
+    vehicle_param("MPC_XY_VEL_MAX", "float", 12.0, 0.5, 20.0, "m/s",
+                  "largest horizontal speed of the vehicle's position control (offboard, altitude mode)"),
+    vehicle_param("MPC_Z_VEL_MAX_UP", "float", 3.0, 0.5, 8.0, "m/s", "largest climb rate of its position control"),
+    vehicle_param("MPC_Z_VEL_MAX_DN", "float", 1.5, 0.5, 4.0, "m/s", "largest descent rate of its position control"),
     vehicle_param("NAV_ACC_RAD", "float", 2.0, 0.05, 200.0, "m",
                   "mission: horizontal acceptance radius of a waypoint without its own (param2)"),
     vehicle_param("NAV_MC_ALT_RAD", "float", 0.8, 0.05, 200.0, "m", "mission: altitude acceptance radius"),

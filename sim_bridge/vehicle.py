@@ -85,7 +85,7 @@ FRAME_LOCAL_NED, FRAME_BODY_NED = 1, 8       # MAV_FRAME: the two PX4 takes for 
 # bounds of a position-target field (garbage beyond: PX4 would fly it, we refuse it)
 POS_MAX_M, VEL_MAX_M_S, ACC_MAX_M_S2 = 100_000.0, 100.0, 100.0
 # PX4 position-control figures the PARAM table does not have (yet): PX4's defaults
-PX4_POS = Px4PositionGains.px4_defaults()   # MPC_XY_VEL_MAX, MPC_Z_VEL_MAX_UP/DN, margin, VELD_LP
+PX4_POS = Px4PositionGains.px4_defaults()   # the tilt margin and the derivative filter (no PARAM)
 MPC_THR_MIN = 0.12          # lowest collective thrust, fraction of the maximum
 
 
@@ -563,7 +563,7 @@ class Vehicle:
             xy_p=p["MPC_XY_P"], z_p=p["MPC_Z_P"],
             xy_vel_p=p["MPC_XY_VEL_P_ACC"], xy_vel_i=p["MPC_XY_VEL_I_ACC"], xy_vel_d=p["MPC_XY_VEL_D_ACC"],
             z_vel_p=p["MPC_Z_VEL_P_ACC"], z_vel_i=p["MPC_Z_VEL_I_ACC"], z_vel_d=p["MPC_Z_VEL_D_ACC"],
-            xy_vel_max=PX4_POS.xy_vel_max, z_vel_max_up=PX4_POS.z_vel_max_up, z_vel_max_dn=PX4_POS.z_vel_max_dn,
+            xy_vel_max=p["MPC_XY_VEL_MAX"], z_vel_max_up=p["MPC_Z_VEL_MAX_UP"], z_vel_max_dn=p["MPC_Z_VEL_MAX_DN"],
             tilt_max=math.radians(p["MPC_TILTMAX_AIR"]), thr_xy_margin=PX4_POS.thr_xy_margin, veld_lp_hz=PX4_POS.veld_lp_hz)
 
     def _inner_values(self, name: str | None = None, value: float | None = None) -> dict:
@@ -811,8 +811,16 @@ class Vehicle:
 
     # ------------------------------------------------------------ navigator and manual modes
     def cruise_speed(self) -> float:
-        """The auto modes' horizontal speed: DO_CHANGE_SPEED's, else MPC_XY_CRUISE."""
-        return self.mrun.cruise if self.mrun.cruise is not None else self.p["MPC_XY_CRUISE"]
+        """The auto modes' horizontal speed: DO_CHANGE_SPEED's, else
+        MPC_XY_CRUISE; at most MPC_XY_VEL_MAX (PX4's FlightTaskAuto)."""
+        v = self.mrun.cruise if self.mrun.cruise is not None else self.p["MPC_XY_CRUISE"]
+        return min(v, self.p["MPC_XY_VEL_MAX"])
+
+    def speed_limits(self, xy: float | None = None) -> tuple:
+        """(horizontal, up, down) speed limits of the position control: xy
+        (default MPC_XY_VEL_MAX), MPC_Z_VEL_MAX_UP, MPC_Z_VEL_MAX_DN."""
+        p = self.p
+        return (p["MPC_XY_VEL_MAX"] if xy is None else xy), p["MPC_Z_VEL_MAX_UP"], p["MPC_Z_VEL_MAX_DN"]
 
     def sticks_fresh(self) -> bool:
         """MANUAL_CONTROL younger than COM_RC_LOSS_T (PX4's manual control present)."""
@@ -852,7 +860,7 @@ class Vehicle:
         """Return and mission mode: the navigator's setpoint for this turn
         (sim_bridge.navigator), MISSION_ITEM_REACHED / MISSION_CURRENT for the bridge."""
         p, t_us = self.p, self.t_us
-        lim = (self.cruise_speed(), PX4_POS.z_vel_max_up, PX4_POS.z_vel_max_dn)
+        lim = self.speed_limits(self.cruise_speed())
         if self.mode is Mode.AUTO_RTL:
             self.nav_target = self.rtl.step(self.pos, self.contact, self.home, p, t_us, self.cruise_speed(), lim,
                                             self.vel)
@@ -972,7 +980,7 @@ class Vehicle:
         descending at MPC_LAND_SPEED."""
         p = self.p
         nan = math.nan
-        auto = (self.cruise_speed(), PX4_POS.z_vel_max_up, PX4_POS.z_vel_max_dn)
+        auto = self.speed_limits(self.cruise_speed())
         if self.mode is Mode.OFFBOARD:
             sp = self.setpoint
             if math.isfinite(sp.yaw):
@@ -982,17 +990,16 @@ class Vehicle:
             climb = ((math.isfinite(sp.pos[2]) and sp.pos[2] > self.pos[2])
                      or (math.isfinite(sp.vel[2]) and sp.vel[2] > 0.0)
                      or (math.isfinite(sp.acc[2]) and sp.acc[2] > 0.0))
-            lim = (PX4_POS.xy_vel_max, PX4_POS.z_vel_max_up, PX4_POS.z_vel_max_dn)
-            return sp.pos, sp.vel, sp.acc, self._traj_yaw, lim, climb
+            return sp.pos, sp.vel, sp.acc, self._traj_yaw, self.speed_limits(), climb
         none = np.full(3, nan)
         if self.mode in (Mode.AUTO_RTL, Mode.AUTO_MISSION) and self.nav_target is not None:
             t = self.nav_target                    # sim_bridge.navigator
             return t.pos, t.vel, none, t.yaw, t.limits, t.leave_ground
         if self.mode in (Mode.ALTCTL, Mode.POSCTL) and self.sticks is not None and self.sticks_fresh():
-            up, dn = PX4_POS.z_vel_max_up, PX4_POS.z_vel_max_dn
+            lim = self.speed_limits()
+            up, dn = lim[1], lim[2]
             if self.mode is Mode.ALTCTL:
                 ps, vs, acs, yaw, climb = self.manual.altitude(self.sticks, self.pos, dt, p, self.g, up, dn)
-                lim = (PX4_POS.xy_vel_max, up, dn)
             else:
                 ps, vs, acs, yaw, climb = self.manual.position(self.sticks, self.pos, self.vel, dt, p, up, dn)
                 lim = (p["MPC_VEL_MANUAL"], up, dn)
@@ -1000,7 +1007,7 @@ class Vehicle:
             self.hold_yaw = yaw
             return ps, vs, acs, yaw, lim, climb
         if self.mode is Mode.AUTO_LOITER and self.goto_speed is not None:
-            auto = (self.goto_speed, auto[1], auto[2])
+            auto = self.speed_limits(min(self.goto_speed, self.p["MPC_XY_VEL_MAX"]))
         if self.mode is Mode.AUTO_LAND:
             return (np.array([self.hold_pos[0], self.hold_pos[1], nan]), np.array([nan, nan, -p["MPC_LAND_SPEED"]]),
                     none, self.hold_yaw, auto, False)
@@ -1056,7 +1063,7 @@ class Vehicle:
                 log.warning("%.3f s: invalid setpoints, Failsafe: stop and wait", self.t)
             none = np.full(3, math.nan)
             out = self.pos_ctrl.update(dt, pos, vel, self._pc_vel_dot, psi, none, np.zeros(3), none,
-                                       (PX4_POS.xy_vel_max, PX4_POS.z_vel_max_up, PX4_POS.z_vel_max_dn))
+                                       self.speed_limits())
         return np.array([out.phi, out.theta, yaw_sp]), min(out.thrust_n / self.thrust_max, 1.0)
 
     # ------------------------------------------------------------ inputs

@@ -236,6 +236,26 @@ def test_change_speed_sets_the_auto_modes_speed(x500):
     assert v.command(178, [7, 1.0, -1]) == DENIED
 
 
+def test_speed_limits_are_px4s_params_and_cap_the_auto_modes(x500):
+    """MPC_XY_VEL_MAX caps the cruise (PX4's FlightTaskAuto) and a goto's
+    speed, and is the position control's limit; MPC_Z_VEL_MAX_UP its climb
+    rate; a PARAM_SET takes effect in flight."""
+    v = airborne(x500, MPC_XY_CRUISE=5.0, MPC_XY_VEL_MAX=1.0, MPC_Z_VEL_MAX_UP=0.8)
+    assert v.cruise_speed() == 1.0 and v.pos_ctrl.gains.xy_vel_max == 1.0 and v.pos_ctrl.gains.z_vel_max_up == 0.8
+    lat, lon = S.ned_to_global(12.0, 0.0)
+    assert v.command(192, [3.0, 1, 0, NAN, lat, lon, v.home_alt_amsl + 7.0]) == ACCEPTED    # asks 3 m/s, 4 m up
+    hor, up = [], []
+    run(v, 6.0, each=lambda v, k: (hor.append(math.hypot(*v.vel[:2])), up.append(v.vel[2])) if k % 20 == 0 else None)
+    print(f"\nMPC_XY_VEL_MAX 1, MPC_Z_VEL_MAX_UP 0.8: top {max(hor):.2f} m/s, climb {max(up):.2f} m/s")
+    assert 0.8 < max(hor) < 1.15 and 0.6 < max(up) < 0.95
+    v.p.set("MPC_XY_VEL_MAX", 12.0)
+    assert v.cruise_speed() == 5.0 and v.pos_ctrl.gains.xy_vel_max == 12.0
+    v.command(192, [NAN, 1, 0, NAN, *S.ned_to_global(-8.0, 0.0), NAN])
+    hor = []
+    run(v, 8.0, each=lambda v, k: hor.append(math.hypot(*v.vel[:2])) if k % 20 == 0 else None)
+    assert max(hor) > 2.0
+
+
 def test_set_home_moves_home_position_global_position_int_and_rtl(params):
     v = airborne(params, RTL_RETURN_ALT=3.0, RTL_DESCEND_ALT=2.0)
     h0 = S.home_position(v)
