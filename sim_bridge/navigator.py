@@ -374,7 +374,7 @@ class Smoother:
     way to the target the jerk is +-MPC_JERK_AUTO: braking once the braking
     curve (stop_distance) one step on reaches the target, else towards the
     speed limit; moving away from it (past it, or Hold entered at speed), it
-    stops first.  A velocity across the way is taken out at MPC_ACC_HOR.
+    stops first; a velocity across the way is stopped the same way.
     Within 1 cm and 5 cm/s, the acceleration ramped out, it is on the target.
     Without it a far target is a position step, which PX4's velocity loop
     tracks with a large overshoot; without the jerk limit the acceleration
@@ -436,10 +436,21 @@ class Smoother:
         else:
             jerk = self._towards(v_al, a_al, dist, dt, v_max, a_max, j_max)
         a_al = min(max(a_al + jerk * dt, -a_max), a_max)
-        v_cross = self.v - v_al * u
-        n = float(math.hypot(*v_cross))
-        a_cross = np.zeros(2) if n < 1e-9 else -v_cross / n * min(a_max, n / dt)
-        self.a = a_al * u + a_cross
-        self.v = self.v + self.a * dt
+        # across the way (2-D: one direction, w): stopped the same way, the
+        # acceleration ramped out at rest; the acceleration is split on (u, w)
+        # as it was, so a new way (a mission's corner) turns it without a jump
+        w = np.array((-u[1], u[0]))
+        v_c, a_c = float(self.v @ w), float(self.a @ w)
+        if abs(v_c) <= j_max * dt * dt and abs(a_c) <= j_max * dt:
+            v = v_al * u                                   # at rest across: the last crumbs taken out
+            a_c = 0.0
+        else:
+            sgn = 1.0 if v_c > 0.0 or (v_c == 0.0 and a_c < 0.0) else -1.0
+            vs, as_ = sgn * v_c, sgn * a_c
+            jerk_c = j_max if as_ < 0.0 and vs <= 0.5 * as_ * as_ / j_max else -j_max
+            a_c = sgn * min(max(as_ + jerk_c * dt, -a_max), a_max)
+            v = self.v
+        self.a = a_al * u + a_c * w
+        self.v = v + self.a * dt
         self.p = self.p + self.v * dt
         return self._out()

@@ -157,6 +157,31 @@ def test_the_auto_trajectory_keeps_its_limits_and_ends_on_the_target(a_max, j_ma
     assert np.array_equal(p, target) and not v.any() and not a.any()
 
 
+def test_a_corner_turns_the_trajectory_within_its_jerk_limit():
+    """A new target across the way at full speed (a mission's corner): the
+    velocity across is stopped with the jerk limited too, each component of
+    the acceleration (along and across) within MPC_ACC_HOR and changing at
+    most at MPC_JERK_AUTO, and the setpoint ends on the new target at rest.
+    (Before, the velocity across was taken out at MPC_ACC_HOR at once: the
+    acceleration jumped by 1.5 m/s^2 in one step.)"""
+    s, dt, a_max, j_max = Smoother(), 0.01, 1.5, 1.5
+    s.reset([0.0, 0.0], [0.0, 0.0])
+    a_prev, jumps, speeds, target = np.zeros(2), [], [], np.array([20.0, 0.0])
+    for k in range(2500):
+        if k == 500:
+            target = np.array([12.0, 8.0])              # at 2 m/s along x: turn left
+        p, v, a = s.step(target, dt, 2.0, a_max, j_max)
+        assert np.linalg.norm(a) <= math.sqrt(2.0) * a_max + 1e-9
+        jumps.append(float(np.linalg.norm(a - a_prev)))
+        speeds.append(float(np.linalg.norm(v)))
+        a_prev = a
+    print(f"\ncorner: largest change of the acceleration in a step {max(jumps):.4f} m/s^2 "
+          f"(jerk limit x dt = {j_max * dt:.4f}); top speed {max(speeds):.3f} m/s")
+    assert max(speeds) < 2.0 * 1.05           # the new way's speed up while the old one's is taken out
+    assert max(jumps) <= math.sqrt(2.0) * j_max * dt + 1e-9
+    assert np.array_equal(p, target) and not v.any() and not a.any()
+
+
 def test_hold_entered_at_speed_on_its_own_target_comes_back_to_it():
     """Hold after offboard at 1 m/s: the target is where the vehicle was, the
     setpoint starts there with the vehicle's velocity (no 0/0 for the way)."""
