@@ -399,6 +399,16 @@ class Smoother:
         return self.p.copy(), self.v.copy(), self.a.copy()
 
     @staticmethod
+    def _stop(v: float, a: float, j_max: float) -> float:
+        """The jerk that stops a motion at speed v (either sign) with
+        acceleration a as fast as the limits let it, the acceleration ramped
+        out so that it is 0 at rest: against the motion until the speed left
+        is what ramping the deceleration out takes away, then back."""
+        s = 1.0 if v > 0.0 or (v == 0.0 and a < 0.0) else -1.0
+        vs, as_ = s * v, s * a
+        return s * (j_max if as_ < 0.0 and vs <= 0.5 * as_ * as_ / j_max else -j_max)
+
+    @staticmethod
     def _towards(v: float, a: float, dist: float, dt: float, v_max: float, a_max: float, j_max: float) -> float:
         """The jerk along the way for speed v >= 0 and acceleration a, dist
         from the target: towards the speed limit while the braking curve
@@ -430,9 +440,8 @@ class Smoother:
         u = d / dist if dist > 1e-6 else -self.v / speed
         v_al, a_al = float(self.v @ u), float(self.a @ u)
         if v_al < 0.0:
-            # moving away (past the target, or Hold entered at speed): stop as fast as the limits let
-            # it, the acceleration ramped out so that it is 0 at rest; then from rest as below
-            jerk = -j_max if a_al > 0.0 and -v_al <= 0.5 * a_al * a_al / j_max else j_max
+            # moving away (past the target, or Hold entered at speed): stop first; then from rest as below
+            jerk = self._stop(v_al, a_al, j_max)
         else:
             jerk = self._towards(v_al, a_al, dist, dt, v_max, a_max, j_max)
         a_al = min(max(a_al + jerk * dt, -a_max), a_max)
@@ -445,10 +454,7 @@ class Smoother:
             v = v_al * u                                   # at rest across: the last crumbs taken out
             a_c = 0.0
         else:
-            sgn = 1.0 if v_c > 0.0 or (v_c == 0.0 and a_c < 0.0) else -1.0
-            vs, as_ = sgn * v_c, sgn * a_c
-            jerk_c = j_max if as_ < 0.0 and vs <= 0.5 * as_ * as_ / j_max else -j_max
-            a_c = sgn * min(max(as_ + jerk_c * dt, -a_max), a_max)
+            a_c = min(max(a_c + self._stop(v_c, a_c, j_max) * dt, -a_max), a_max)
             v = self.v
         self.a = a_al * u + a_c * w
         self.v = v + self.a * dt
