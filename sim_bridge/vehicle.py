@@ -818,9 +818,10 @@ class Vehicle:
 
     def speed_limits(self, xy: float | None = None) -> tuple:
         """(horizontal, up, down) speed limits of the position control: xy
-        (default MPC_XY_VEL_MAX), MPC_Z_VEL_MAX_UP, MPC_Z_VEL_MAX_DN."""
+        capped at MPC_XY_VEL_MAX (default that), MPC_Z_VEL_MAX_UP, MPC_Z_VEL_MAX_DN."""
         p = self.p
-        return (p["MPC_XY_VEL_MAX"] if xy is None else xy), p["MPC_Z_VEL_MAX_UP"], p["MPC_Z_VEL_MAX_DN"]
+        xy_max = p["MPC_XY_VEL_MAX"]
+        return (xy_max if xy is None else min(xy, xy_max)), p["MPC_Z_VEL_MAX_UP"], p["MPC_Z_VEL_MAX_DN"]
 
     def sticks_fresh(self) -> bool:
         """MANUAL_CONTROL younger than COM_RC_LOSS_T (PX4's manual control present)."""
@@ -996,8 +997,7 @@ class Vehicle:
             t = self.nav_target                    # sim_bridge.navigator
             return t.pos, t.vel, none, t.yaw, t.limits, t.leave_ground
         if self.mode in (Mode.ALTCTL, Mode.POSCTL) and self.sticks is not None and self.sticks_fresh():
-            lim = self.speed_limits()
-            up, dn = lim[1], lim[2]
+            lim = _, up, dn = self.speed_limits()
             if self.mode is Mode.ALTCTL:
                 ps, vs, acs, yaw, climb = self.manual.altitude(self.sticks, self.pos, dt, p, self.g, up, dn)
             else:
@@ -1007,7 +1007,7 @@ class Vehicle:
             self.hold_yaw = yaw
             return ps, vs, acs, yaw, lim, climb
         if self.mode is Mode.AUTO_LOITER and self.goto_speed is not None:
-            auto = self.speed_limits(min(self.goto_speed, self.p["MPC_XY_VEL_MAX"]))
+            auto = self.speed_limits(self.goto_speed)
         if self.mode is Mode.AUTO_LAND:
             return (np.array([self.hold_pos[0], self.hold_pos[1], nan]), np.array([nan, nan, -p["MPC_LAND_SPEED"]]),
                     none, self.hold_yaw, auto, False)
