@@ -85,15 +85,20 @@ def summarize(log, settle: float, bound: float, controller: str, trajectory: str
     return FlightSummary(controller, trajectory, seed, tuple(mx), tuple(rm), diverged, detail)
 
 
-def fly_inprocess(job) -> FlightSummary:
-    path, controller, trajectory, seed, duration = job
+def _fly(path, controller, trajectory, seed, duration, truth=()) -> tuple:
+    """One in-process flight of a params file: (params, log, summary); the
+    log is None when the simulation blew up (the summary says so)."""
     from . import inprocess
     p = params_mod.load(path)
     try:
-        log = inprocess.fly(p, controller, trajectory, duration, seed)
+        log = inprocess.fly(p, controller, trajectory, duration, seed, truth=truth)
     except (FloatingPointError, ValueError, ArithmeticError) as e:
-        return FlightSummary(controller, trajectory, seed, (math.nan,) * 3, (math.nan,) * 3, True, str(e))
-    return summarize(log, p.scenario.settle, p.guard.max_error, controller, trajectory, seed)
+        return p, None, FlightSummary(controller, trajectory, seed, (math.nan,) * 3, (math.nan,) * 3, True, str(e))
+    return p, log, summarize(log, p.scenario.settle, p.guard.max_error, controller, trajectory, seed)
+
+
+def fly_inprocess(job) -> FlightSummary:
+    return _fly(*job)[2]
 
 
 def fly_mavlink(job) -> FlightSummary:
@@ -246,16 +251,11 @@ def fly_truth(job) -> dict:
     its summary and, per axis, the velocity estimate's error split at 1 Hz
     and the settled max that Rice's formula expects from the error's RMS and
     rate (floor.expected_max)."""
-    path, controller, trajectory, seed, duration, truth = job
-    from . import floor, inprocess
+    from . import floor
     from .control.cascade import kind as controller_kind
-    p = params_mod.load(path)
-    try:
-        log = inprocess.fly(p, controller, trajectory, duration, seed, truth=truth)
-    except (FloatingPointError, ValueError, ArithmeticError) as e:
-        return {"summary": FlightSummary(controller, trajectory, seed, (math.nan,) * 3, (math.nan,) * 3, True,
-                                         str(e))}
-    s = summarize(log, p.scenario.settle, p.guard.max_error, controller, trajectory, seed)
+    p, log, s = _fly(*job)
+    if log is None:
+        return {"summary": s}
     t = np.asarray(log["t"], dtype=float)
     m = t >= t[0] + p.scenario.settle
     dt = float(t[1] - t[0])
@@ -264,7 +264,7 @@ def fly_truth(job) -> dict:
         e = (log[a] - log[a + "_ref"])[m]
         rice.append(floor.expected_max(float(np.std(e)), float(np.std(np.gradient(e, dt))), float(t[m][-1] - t[m][0])))
     out = {"summary": s, "rice": rice}
-    if controller_kind(controller).outer != "px4":        # eq. 41 flies on the delay observer's velocity (logged)
+    if controller_kind(s.controller).outer != "px4":      # eq. 41 flies on the delay observer's velocity (logged)
         out["vel_err"] = [_band_rms((log["v" + a + "_hat"] - log["v" + a])[m], dt, 1.0) for a in "xyz"]
     return out
 
