@@ -14,7 +14,9 @@ import math
 
 import numpy as np
 
-from .control.cascade import Cascade, make_outer
+from types import SimpleNamespace
+
+from .control.cascade import KINDS, Cascade, ControllerKind, Surface, make_outer
 from .control.observers import RampDisturbanceObserver, make_position_dob
 from .control.reference import RefPoint
 from .mavlink import codec
@@ -26,9 +28,53 @@ class SetpointKind(enum.Enum):
     TORQUE = "torque"
 
 
+# The vehicle's own position controller flies the trajectory (mavctl fly
+# --controller autopilot): position, velocity, acceleration and yaw go out in
+# SET_POSITION_TARGET_LOCAL_NED; no law of ours runs.
+AUTOPILOT = ControllerKind("autopilot", Surface.SMC, False, delay_observer=False, outer="autopilot")
+CONTROLLERS = (*KINDS, AUTOPILOT.name)
+_NAN3 = (math.nan,) * 3
+
+
+def controller_kind(name: str) -> ControllerKind:
+    """c1-c4 and px4 (control.cascade.KINDS), or the vehicle's own (AUTOPILOT)."""
+    if name == AUTOPILOT.name:
+        return AUTOPILOT
+    try:
+        return KINDS[name]
+    except KeyError:
+        raise ValueError(f"unknown controller {name!r}; choose one of {', '.join(CONTROLLERS)}") from None
+
+
+class Follower:
+    """What the client knows of the position when the vehicle flies itself:
+    the newest sample carried along the measured velocity.  The outer-loop
+    interface the flight logs and guards (raw_pos, obs, t)."""
+
+    def __init__(self, t: float, pos, vel):
+        self.t = t
+        self.sample_t, self.sample_pos = t, np.asarray(pos, dtype=float)
+        self.vel = np.asarray(vel, dtype=float)
+        self.raw_pos = self.sample_pos.copy()
+
+    def add_position_sample(self, t_s: float, pos) -> bool:
+        self.sample_t, self.sample_pos = t_s, np.asarray(pos, dtype=float)
+        return True
+
+    def update(self, t: float, vel) -> SimpleNamespace:
+        self.t = t
+        if vel is not None:
+            self.vel = np.asarray(vel, dtype=float)
+        self.raw_pos = self.sample_pos + self.vel * min(max(t - self.sample_t, 0.0), 0.1)
+        obs = SimpleNamespace(pos=self.raw_pos, vel=self.vel, sigma_s=t - self.sample_t, innovation=None)
+        return SimpleNamespace(attitude_sp=_NAN3, thrust_n=math.nan, observer=obs, d_hat=_NAN3,
+                               law=SimpleNamespace(S_hat=_NAN3))
+
+
 class ControlStep:
     def __init__(self, params, kind, setpoint: SetpointKind):
         self.params, self.kind, self.setpoint = params, kind, setpoint
+        self.autopilot = kind.outer == AUTOPILOT.outer
         self.veh = params.vehicle
         self.cascade = self.outer = None
         self.newest_sample_t = -math.inf
@@ -42,7 +88,10 @@ class ControlStep:
         pos = tel.latest_sample.pos
         vel = tel.vel if tel.vel is not None else np.zeros(3)
         cfg = self.params.controller
-        if self.setpoint is SetpointKind.TORQUE:
+        if self.autopilot:
+            self.cascade = None
+            self.outer = Follower(t, pos, vel)
+        elif self.setpoint is SetpointKind.TORQUE:
             self.cascade = Cascade(cfg, self.veh, self.kind)
             self.outer = self.cascade.outer
             self.cascade.reset(t, pos, tel.att.euler, vel, tel.att.euler_rates)
@@ -72,6 +121,11 @@ class ControlStep:
         att = tel.att
         vel = tel.vel_track.at(t)
         try:
+            if self.autopilot:
+                o = self.outer.update(t, vel)
+                ref = ref_at(t)
+                sp = codec.position_target(ref.pos, ref.vel, ref.acc, ref.yaw, int(round(t * 1000)), *target)
+                return sp, o, None
             if self.cascade is None:
                 o = self.outer.update(t, ref, att.euler, vel, lead)
                 sp = codec.attitude_target(o.attitude_sp, o.thrust_n, self.veh.thrust_max_n,
@@ -89,13 +143,17 @@ class ControlStep:
         except (ValueError, FloatingPointError, ArithmeticError) as e:
             raise ControllerFault(f"{type(e).__name__}: {e}") from None
 
-    def neutral(self, t: float, att, target, thrust_norm: float = 0.0):
-        """Level attitude at the measured yaw (or zero torques) and a fixed thrust."""
+    def neutral(self, t: float, att, target, thrust_norm: float = 0.0, pos=None):
+        """Level attitude at the measured yaw (or zero torques) and a fixed
+        thrust; for the vehicle's own controller, the position `pos` held
+        (MAVSDK's offboard start), when it is known."""
+        yaw = float(att.euler[2]) if att is not None else 0.0
+        if self.autopilot and pos is not None:
+            return codec.position_target(pos, np.zeros(3), np.zeros(3), yaw, int(round(t * 1000)), *target)
         thrust = thrust_norm * self.veh.thrust_max_n
         if self.setpoint is SetpointKind.TORQUE:
             return codec.actuator_target(np.zeros(3), thrust, self.veh.torque_max_nm, self.veh.thrust_max_n,
                                          int(round(t * 1e6)), *target)
-        yaw = float(att.euler[2]) if att is not None else 0.0
         return codec.attitude_target((0.0, 0.0, yaw), thrust, self.veh.thrust_max_n, int(round(t * 1000)), *target)
 
     def hold_ref(self, att) -> RefPoint | None:
@@ -113,7 +171,7 @@ class ControlStep:
         eq. 18's gains; the estimates and observer states carry over."""
         self.params = params
         cfg, o = params.controller, self.outer
-        if o is None:
+        if o is None or self.autopilot:
             return
         o.cfg = cfg
         if hasattr(o, "law"):                     # eq. 39-41 (c1-c4)

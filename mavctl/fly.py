@@ -31,16 +31,17 @@ from pathlib import Path
 
 import numpy as np
 
-from .control.cascade import kind as controller_kind
 from .control.guard import Breach, Guard, tilt_of
 from .control.reference import BUILTIN, RefPoint, Reference, Table, make as make_reference
-from .control_step import ControlStep, SetpointKind
+from .control_step import AUTOPILOT, ControlStep, SetpointKind, controller_kind
 from .flight_log import LOG_FILES, FlightLogger, nan3
 from .mavlink import codec, connstr, keyfile
 from .mavlink.errors import ControllerFault, LinkLost, SessionError
 from .mavlink.session import Command, Session
 from .mavlink.tlog import TlogWriter
+from .mavlink.truth import TruthLink
 from .params import Params, load as load_params
+from .running import RunningStats, TrackingErrors
 from .telemetry import POSITION_SOURCES, Telemetry, VelocityTrack
 
 __all__ = ["Flight", "FlightConfig", "FlightConfigError", "FlightResult", "Phase", "SetpointKind",
@@ -50,9 +51,14 @@ log = logging.getLogger("mavctl.fly")
 
 MSG_ATTITUDE = 30
 MSG_ODOMETRY = 331
+MSG_GPS_GLOBAL_ORIGIN = 49
+MSG_AUTOPILOT_VERSION = 148
 LANDED_ON_GROUND = 1
 FAILSAFE_STATUS = 5            # MAV_STATE_CRITICAL: PX4 in a failsafe
 LEAD_REQUEST_EVERY = 10         # control steps between two lead (TIMESYNC) requests
+TEMPORARILY_REJECTED = 1        # MAV_RESULT: try again later (PX4 before EKF2 has converged)
+ATT_OVERSAMPLE = 2.5            # a free-running vehicle's ATTITUDE rate over the control rate (_rates)
+CAP_SET_ACTUATOR_TARGET = 1024  # MAV_PROTOCOL_CAPABILITY_SET_ACTUATOR_TARGET: torque setpoints taken
 
 
 class Phase(enum.IntEnum):          # the "phase" column of flight.csv
@@ -110,34 +116,47 @@ class FlightConfig:
     save_params: str | None = None        # write the final values as a params file extending the one flown
     position_source: str = "local"        # where the late positions come from: telemetry.POSITION_SOURCES
     param_timeout_s: float = 1.5          # wall: how long the vehicle has to answer a PARAM_REQUEST_READ
+    ready_timeout_s: float = 60.0         # vehicle time: how long a TEMPORARILY_REJECTED mode change or
+                                          # arming is retried (PX4 refuses both until EKF2 has converged)
+    ready_retry_s: float = 0.5            # vehicle time between two tries
+    truth: str | None = None              # a ground-truth link (PX4 SIH: udpin:127.0.0.1:19410)
 
 
-@dataclass
 class LoopStats:
-    steps: int = 0
-    overruns: int = 0              # scheduled steps that had no step of their own
-    late: list = field(default_factory=list)          # ATTITUDE time - scheduled time (s)
-    compute: list = field(default_factory=list)       # wall s from the ATTITUDE to our setpoint
-    send_wall: list = field(default_factory=list)     # wall time of each setpoint
-    kicks: int = 0                 # setpoints resent because nothing came back
+    """The control loop's timing, in constant memory (running.RunningStats):
+    a flight of any length keeps the same few kilobytes."""
+
+    def __init__(self):
+        self.steps = 0
+        self.overruns = 0                 # scheduled steps that had no step of their own
+        self.late = RunningStats(-0.05, 0.1, 3000)       # ATTITUDE time - scheduled time (s, vehicle)
+        self.compute = RunningStats(0.0, 0.1, 10000)     # wall s from the ATTITUDE to our setpoint
+        self.interval = RunningStats(0.0, 0.2, 4000)     # wall s between two setpoints
+        self.kicks = 0                    # setpoints resent because nothing came back
+        self._t_send = None
+
+    def sent(self, wall: float, compute_s: float) -> None:
+        self.steps += 1
+        self.compute.add(compute_s)
+        if self._t_send is not None:
+            self.interval.add(wall - self._t_send)
+        self._t_send = wall
 
     def summary(self, rate_hz: float) -> dict:
-        def st(a):
-            a = np.asarray(a, dtype=float)
-            if a.size == 0:
-                return {"mean": math.nan, "p99": math.nan, "max": math.nan}
-            return {"mean": float(a.mean()), "p99": float(np.percentile(a, 99)), "max": float(a.max())}
-        w = np.diff(np.asarray(self.send_wall, dtype=float))
         period = 1.0 / rate_hz
+        w = self.interval
+        late_ms = (-5, -2, -1, 0, 1, 2, 5, 7.5, 10, 20, 100)
         return {
             "rate_hz": rate_hz, "steps": self.steps,
             "overruns": self.overruns,
             "overrun_pct": 100.0 * self.overruns / max(1, self.steps + self.overruns),
-            "late_s": st(self.late),
-            "compute_s": st(self.compute),
-            "compute_over_period": int(np.sum(np.asarray(self.compute) > period)),
-            "wall_interval_s": {**st(w), "std": float(w.std()) if w.size else math.nan},
-            "wall_rate_hz": float(1.0 / w.mean()) if w.size and w.mean() > 0 else math.nan,
+            "late_s": self.late.summary((50, 99, 99.9)),
+            "late_hist_ms": {"edges": list(late_ms),
+                             "counts": self.late.histogram([e * 1e-3 for e in late_ms])},
+            "compute_s": self.compute.summary((50, 99, 99.9)),
+            "compute_over_period": self.compute.count_above(period),
+            "wall_interval_s": {**w.summary((50, 99)), "std": w.std},
+            "wall_rate_hz": float(1.0 / w.mean) if w.n and w.mean > 0 else math.nan,
             "kicks": self.kicks,
         }
 
@@ -258,6 +277,9 @@ class Flight:
             raise FlightConfigError(f"--controller: {e}") from None
         if not cfg.delay_observer:
             kd = replace(kd, delay_observer=False)
+        if kd.outer == AUTOPILOT.outer and cfg.setpoint is SetpointKind.TORQUE:
+            raise FlightConfigError("--controller autopilot flies on the vehicle's own controller: it takes "
+                                    "position setpoints, not --setpoint torque")
         self.kind = kd
         self.traj = load_trajectory(cfg.trajectory, self.params.scenario.yaw)
         self.settle = self.params.scenario.settle if cfg.settle_s is None else cfg.settle_s
@@ -270,8 +292,8 @@ class Flight:
                                     f"{', '.join(POSITION_SOURCES)}")
         self.tel = Telemetry(lambda: self.session.target, cfg.position_source)
         self.gps_delay_ms: float | None = None   # gps_raw: the vehicle's EKF2_GPS_DELAY
-        self._sigma_fly: list = []               # sigma(t) the observer compensated, trajectory steps
-        self._sigma_true_fly: list = []          # the true delay of the sample in use (simulator), same steps
+        self._sigma_fly = RunningStats(0.0, 10.0, 1000)       # sigma(t) the observer compensated, trajectory steps
+        self._sigma_true_fly = RunningStats(0.0, 10.0, 1000)  # the true delay of the sample in use (simulator)
         self.ctl = ControlStep(self.params, kd, cfg.setpoint)
         self.guard = Guard.from_config(self.params.guard)
         self.logger: FlightLogger | None = None
@@ -280,10 +302,17 @@ class Flight:
         self.ending = Ending()
         self.rows = 0
         self.true_settled_max = 0.0         # from the simulator's ground truth, when it sends it
+        self.track = TrackingErrors()       # against a truth link: true and estimated errors, settled
         self._last_sp = None
         self._t_att_wall = math.inf
         self._land_now = False
         self.phase = Phase.PRESTREAM
+        self.free_running = False           # the vehicle's time goes on without our setpoints
+        self.truth_link: TruthLink | None = None
+        self.ready_retries = 0              # TEMPORARILY_REJECTED answers tried again (_not_ready_yet)
+        self._waiting_for = None
+        self._retry_at = math.inf
+        self.hgt_ref = None                 # gps_raw: the vehicle's EKF2_HGT_REF
 
     @property
     def att(self):
@@ -303,7 +332,9 @@ class Flight:
         return self.ctl.step(t, ref_at, self.tel, self.session.target)
 
     def _neutral(self, t: float, thrust_norm: float = 0.0):
-        return self.ctl.neutral(t, self.tel.att, self.session.target, thrust_norm)
+        smp = self.tel.latest_sample
+        return self.ctl.neutral(t, self.tel.att, self.session.target, thrust_norm,
+                                smp.pos if smp is not None else None)
 
     def _request_lead(self) -> None:
         """A TIMESYNC stamped with the telemetry this setpoint answers."""
@@ -361,8 +392,13 @@ class Flight:
             tgt = self.session.wait_heartbeat(self.cfg.timeout_s)    # NoHeartbeat: exit 2
             log.info("connected to system %d component %d (%s)", tgt[0], tgt[1],
                      self.session.state.status.mode_name)
+            if self.cfg.setpoint is SetpointKind.TORQUE:
+                self._check_torque_path()      # FlightConfigError: exit 2, before anything flies
             if self.cfg.position_source == "gps_raw":
                 self._read_gps_delay()         # FlightConfigError: exit 2, before anything flies
+            self.free_running = self._vehicle_clock_runs()
+            if self.cfg.truth:
+                self._open_truth()
             self._open_logs()                  # only now that the link is up
             if self.cfg.param_link:
                 from .param_server import ParamServer
@@ -385,6 +421,8 @@ class Flight:
                 self.session.tlog.close()
             if self.logger is not None:
                 self.logger.close()
+            if self.truth_link is not None:
+                self.truth_link.close()
             if self.pserver is not None:
                 self.pserver.close()
                 if self.cfg.save_params:
@@ -414,66 +452,161 @@ class Flight:
 
     def _check_truth(self) -> None:
         """A flight whose true settled error (the simulator's ground truth)
-        exceeded the guard's bound did not complete, whatever the estimate said."""
+        exceeded the guard's bound did not complete, whatever the estimate said.
+        Against a truth link (a real autopilot's simulator), the estimator's
+        mean offset is taken out first (running.TrackingErrors): EKF2 sits
+        0.3-0.5 m off in height on the ground, and that is not the controller's."""
         bound = self.params.guard.max_error
+        if self.truth_link is not None and self.track.n:
+            self.true_settled_max = max(self.track.summary()["true"]["max"])
         if self.ending.ok and self.true_settled_max > bound:
             self.ending.reason = "diverged"
             self.ending.detail = (f"true tracking error {self.true_settled_max:.3f} m after {self.settle:g} s "
                                   f"exceeds guard.max_error = {bound:g} m")
             log.warning("ending the flight: %s (%s)", self.ending.reason, self.ending.detail)
 
-    def _read_gps_delay(self) -> None:
-        """--position-source gps_raw: the vehicle's EKF2_GPS_DELAY (ms) over
-        the PARAM protocol (PARAM_REQUEST_READ by name, answered by
-        PARAM_VALUE); GPS_RAW_INT is stamped when the fix arrived, so the
-        fix's own time is the stamp minus it.  A vehicle that does not
-        answer has no such parameter: a FlightConfigError (exit 2)."""
+    def _await(self, request, match, timeout_s: float, tries: int = 3):
+        """Send `request` (a message) and read until a message for which
+        match(m) is true; the request is sent `tries` times within timeout_s.
+        Returns the message, or None.  Before the flight: a lockstep vehicle
+        whose link has latency takes the request only as its time goes on,
+        so the level, zero-thrust tick of _wait_attitude goes out every
+        kick_s (a vehicle that answers at once never gets one)."""
         s = self.session
-        name = "EKF2_GPS_DELAY"
         kick_at = s.wall() + self.cfg.kick_s
-        for _ in range(3):
-            s.send(codec.param_request_read(*s.target, name))
-            t_end = s.wall() + self.cfg.param_timeout_s / 3
+        for _ in range(tries):
+            s.send(request)
+            t_end = s.wall() + timeout_s / tries
             while s.wall() < t_end:
                 if s.wall() >= kick_at:
-                    # a lockstep vehicle whose link has latency takes the request
-                    # only as its time goes on: the level, zero-thrust tick of
-                    # _wait_attitude (a vehicle that answers at once never gets one)
                     kick_at = s.wall() + self.cfg.kick_s
                     self.stats.kicks += 1
                     s.send(self._neutral(0.0).msg)
                 for m in s.recv(0.05):
-                    pid = m.param_id if m.get_type() == "PARAM_VALUE" else None
-                    if isinstance(pid, bytes):
-                        pid = pid.decode("ascii", "replace")
-                    if pid is not None and pid.rstrip("\x00") == name and \
-                            (m.get_srcSystem(), m.get_srcComponent()) == tuple(s.target):
-                        v = float(m.param_value)
-                        if not (math.isfinite(v) and 0.0 <= v <= 5000.0):
-                            raise FlightConfigError(f"--position-source gps_raw: the vehicle's {name} is {v:g} ms "
-                                                    f"(need 0..5000)")
-                        self.gps_delay_ms = v
-                        self.tel.gps_delay_s = v * 1e-3
-                        log.info("%s = %g ms: GPS_RAW_INT fixes are that old when stamped", name, v)
-                        return
+                    self._handle(m)
+                    if (m.get_srcSystem(), m.get_srcComponent()) == tuple(s.target) and match(m):
+                        return m
                 s.service()
-        raise FlightConfigError(f"--position-source gps_raw: the vehicle has no parameter {name} "
-                                f"(no PARAM_VALUE within {self.cfg.param_timeout_s:g} s)")
+        return None
+
+    def _read_param(self, name: str):
+        """A vehicle parameter (PARAM_REQUEST_READ by name, answered by
+        PARAM_VALUE) as a float, or None if the vehicle has none.  PX4 sends
+        an INT32 parameter's bytes in the float field (MAV_PARAM_TYPE 6):
+        those are read back as the integer."""
+        def match(m):
+            if m.get_type() != "PARAM_VALUE":
+                return False
+            pid = m.param_id.decode("ascii", "replace") if isinstance(m.param_id, bytes) else m.param_id
+            return pid.rstrip("\x00") == name
+        m = self._await(codec.param_request_read(*self.session.target, name), match, self.cfg.param_timeout_s)
+        if m is None:
+            return None
+        return codec.param_number(float(m.param_value), int(m.param_type))
+
+    def _read_gps_delay(self) -> None:
+        """--position-source gps_raw: what turns a GPS_RAW_INT into a late
+        position sample in the vehicle's local frame (telemetry.GpsRawSource):
+        - EKF2_GPS_DELAY (ms): GPS_RAW_INT is stamped when the fix arrived,
+          so the fix's own time is the stamp minus it;
+        - the local frame's origin, GPS_GLOBAL_ORIGIN (asked for with
+          MAV_CMD_REQUEST_MESSAGE; HOME_POSITION with its local position if
+          the vehicle has no origin message);
+        - the height: EKF2's local z follows its height reference
+          (EKF2_HGT_REF), not the fix's altitude, so a sample's z is the
+          vehicle's own local z at the fix's time (LOCAL_POSITION_NED,
+          interpolated): the late channel is north and east.
+        A vehicle without EKF2_GPS_DELAY is no PX4: a FlightConfigError (exit 2)."""
+        name = "EKF2_GPS_DELAY"
+        v = self._read_param(name)
+        if v is None:
+            raise FlightConfigError(f"--position-source gps_raw: the vehicle has no parameter {name} "
+                                    f"(no PARAM_VALUE within {self.cfg.param_timeout_s:g} s)")
+        if not (math.isfinite(v) and 0.0 <= v <= 5000.0):
+            raise FlightConfigError(f"--position-source gps_raw: the vehicle's {name} is {v:g} ms (need 0..5000)")
+        self.gps_delay_ms = v
+        self.tel.gps_delay_s = v * 1e-3
+        self.hgt_ref = self._read_param("EKF2_HGT_REF")
+        log.info("%s = %g ms: GPS_RAW_INT fixes are that old when stamped; EKF2_HGT_REF %s", name, v,
+                 "unknown" if self.hgt_ref is None else f"{self.hgt_ref:g}")
+        origin = self._await(codec.command_long(*self.session.target, 512, (MSG_GPS_GLOBAL_ORIGIN,)),
+                             lambda m: m.get_type() == "GPS_GLOBAL_ORIGIN", 1.0)
+        if origin is not None:
+            self.tel.set_origin(codec.decode_gps_global_origin(origin))
+
+    def _vehicle_clock_runs(self, wait_s: float = 0.15) -> bool:
+        """Does the vehicle's time go on without our setpoints?  A real PX4
+        (and sim-bridge in real time) yes; a lockstep simulator waits for
+        them and stays where it is.  A free-running vehicle stamps its
+        messages on its own schedule (PX4 SIH: multiples of its 4 ms step,
+        so ATTITUDE asked for at 100 Hz comes 4 to 16 ms apart), and the
+        loop asks it for ATTITUDE faster than it steps (_rates)."""
+        s = self.session
+        t_end = s.wall() + wait_s
+        first = self.att.t_s if self.att is not None else None
+        while s.wall() < t_end:
+            for m in s.recv(0.02):
+                if self._handle(m):
+                    if first is None:
+                        first = self.att.t_s
+                    elif self.att.t_s > first:
+                        return True
+            s.service()
+        return False
+
+    def _open_truth(self) -> None:
+        """--truth: the simulator's true state, in the frame of the vehicle's
+        LOCAL_POSITION_NED: about its GPS_GLOBAL_ORIGIN (asked for here)."""
+        self.truth_link = TruthLink(self.cfg.truth).open()       # LinkError: exit 2
+        if self.tel.origin is None:
+            m = self._await(codec.command_long(*self.session.target, 512, (MSG_GPS_GLOBAL_ORIGIN,)),
+                            lambda m: m.get_type() == "GPS_GLOBAL_ORIGIN", 1.0)
+            if m is None:
+                raise FlightConfigError(f"--truth {self.cfg.truth}: the vehicle sends no GPS_GLOBAL_ORIGIN, "
+                                        "so its truth cannot be put in its local frame")
+            self.tel.set_origin(codec.decode_gps_global_origin(m))
+
+    def _take_truth(self, tv: float) -> None:
+        """The truth link's newest state, carried to this step (telemetry's GT_*)."""
+        self.truth_link.poll(tv, self.tel.origin)
+        st = self.truth_link.at(tv)
+        if st is not None:
+            tr = self.tel.truth
+            tr["GT_POS"], tr["GT_VEL"], tr["GT_ATT"] = (tuple(v.tolist()) for v in st)
+
+    def _check_torque_path(self) -> None:
+        """--setpoint torque needs a vehicle that takes SET_ACTUATOR_CONTROL_TARGET
+        in offboard: PX4 did up to v1.13; since v1.14 it has no MAVLink path for
+        torque setpoints (and advertises no MAV_PROTOCOL_CAPABILITY_SET_ACTUATOR_TARGET).
+        Refused here, before anything arms (FlightConfigError, exit 2)."""
+        m = self._await(codec.command_long(*self.session.target, 512, (MSG_AUTOPILOT_VERSION,)),
+                        lambda m: m.get_type() == "AUTOPILOT_VERSION", 1.5)
+        if m is None:
+            log.warning("no AUTOPILOT_VERSION from the vehicle: cannot tell whether it takes torque setpoints")
+            return
+        if not m.capabilities & CAP_SET_ACTUATOR_TARGET:
+            ver = codec.version_name(m.flight_sw_version)
+            raise FlightConfigError(
+                f"--setpoint torque: the vehicle ({ver}) takes no SET_ACTUATOR_CONTROL_TARGET (no "
+                f"SET_ACTUATOR_TARGET capability; PX4 has had no MAVLink path for torque setpoints since "
+                f"v1.14): fly --setpoint attitude")
 
     def _rates(self) -> None:
-        """ATTITUDE and ODOMETRY at the control rate; streams the client does not
+        """ATTITUDE and ODOMETRY at the control rate (ATTITUDE faster from a
+        free-running vehicle: _vehicle_clock_runs); streams the client does not
         use (ATTITUDE_QUATERNION, HIGHRES_IMU, GPS_RAW_INT: the same samples as
         LOCAL_POSITION_NED) off, so each step has less to decode.  Sent without
         waiting: setpoints flow meanwhile (a lockstep vehicle with link latency
         needs them to advance), and the answers are checked before OFFBOARD."""
         s = self.session
-        wanted = ((MSG_ATTITUDE, "ATTITUDE", 1e6 / self.cfg.rate_hz), (MSG_ODOMETRY, "ODOMETRY", 1e6 / self.cfg.rate_hz),
+        att_hz = self.cfg.rate_hz * (ATT_OVERSAMPLE if self.free_running else 1.0)
+        wanted = ((MSG_ATTITUDE, "ATTITUDE", 1e6 / att_hz), (MSG_ODOMETRY, "ODOMETRY", 1e6 / self.cfg.rate_hz),
                   (31, "ATTITUDE_QUATERNION", -1), (105, "HIGHRES_IMU", -1))
         # the position message of the other sources off: one of them carries the late positions
         src = self.cfg.position_source
         if src != "gps_raw":
             wanted += ((24, "GPS_RAW_INT", -1),)
-        if src != "local":
+        if src == "external":                 # (gps_raw takes its height from it)
             wanted += ((32, "LOCAL_POSITION_NED", -1),)
         self._rate_cmds = []
         if src == "gps_raw":                  # the origin of the fixes' lat/lon, at once
@@ -499,6 +632,23 @@ class Flight:
             self.ending.reason, self.ending.detail = reason, detail
             (log.info if reason == "completed" else log.warning)("ending the flight: %s%s", reason,
                                                                   f" ({detail})" if detail else "")
+
+    def _not_ready_yet(self, c: Command, tv: float, t_stream0: float) -> bool:
+        """A TEMPORARILY_REJECTED mode change or arming (PX4 for its first
+        seconds: "Arming denied: Resolve system health failures first", until
+        EKF2 has converged) is tried again every ready_retry_s of vehicle
+        time, until ready_timeout_s after the setpoints began; what the
+        vehicle said is logged once."""
+        if c.result != TEMPORARILY_REJECTED or tv - t_stream0 > self.cfg.ready_timeout_s:
+            return False
+        why = c.reason or self.session.recent_statustext(2.0) or "no reason given"
+        if why != self._waiting_for:
+            log.info("%s: the vehicle is not ready (%s); trying again every %g s for up to %g s",
+                     c.label, why, self.cfg.ready_retry_s, self.cfg.ready_timeout_s)
+            self._waiting_for = why
+        self.ready_retries += 1
+        self._retry_at = tv + self.cfg.ready_retry_s
+        return True
 
     def _refused(self, c: Command) -> None:
         r = self.session.refusal(c)
@@ -583,6 +733,8 @@ class Flight:
                 return
             wall_att = s.wall()
             tv = self.att.t_s
+            if self.truth_link is not None:
+                self._take_truth(tv)
             # schedule: one step per period of vehicle time
             gap = tv - t_sched if t_sched is not None else 0.0
             if t_sched is None:
@@ -594,7 +746,7 @@ class Flight:
                     missed = int((late + 0.25 * self.period) // self.period)
                     self.stats.overruns += missed
                     t_sched += missed * self.period
-                self.stats.late.append(tv - t_sched)
+                self.stats.late.add(tv - t_sched)
             if t_stream0 is None:
                 t_stream0 = tv
 
@@ -646,11 +798,17 @@ class Flight:
                         self.phase = Phase.OFFBOARD
                 elif ph in (Phase.OFFBOARD, Phase.ARM):          # waiting for the answer
                     sp = self._neutral(tv)
-                    if cmd.done and not cmd.accepted:
-                        self._refused(cmd)
-                        self._abort_before_flight()
-                        return
-                    if cmd.done and ph is Phase.OFFBOARD:
+                    if cmd is not None and cmd.done and not cmd.accepted:
+                        if self._not_ready_yet(cmd, tv, t_stream0):
+                            cmd = None                    # asked again at the next try (_retry)
+                        else:
+                            self._refused(cmd)
+                            self._abort_before_flight()
+                            return
+                    if cmd is None:
+                        if tv >= self._retry_at:
+                            cmd = s.set_mode_command("offboard") if ph is Phase.OFFBOARD else s.arm_command(True)
+                    elif cmd.done and ph is Phase.OFFBOARD:
                         cmd = s.arm_command(True)
                         self.phase = Phase.ARM
                     elif cmd.done:
@@ -750,9 +908,7 @@ class Flight:
                     self.guard.max_error, self.guard.max_tilt = g.max_error, g.max_tilt
                     self.guard.max_innovation, self.guard.persist = g.max_innovation, g.persist
             now = s.wall()
-            self.stats.steps += 1
-            self.stats.compute.append(now - wall_att)
-            self.stats.send_wall.append(now)
+            self.stats.sent(now, now - wall_att)
             if o is not None:
                 self._row(tv, tv - t0 if t0 is not None else tv - climb.end_t, ph, sp, o, i, now - wall_att)
         self.ending.final_mode = s.state.status.mode_name if s.state.status else ""
@@ -762,16 +918,17 @@ class Flight:
         """Where the late positions came from and the delay sigma(t) the
         observer compensated over the trajectory (the age of the sample in
         use at each step), beside the simulator's true delay of that sample."""
-        def st(a):
-            a = np.asarray(a, dtype=float)
-            a = a[np.isfinite(a)]
-            return ({"mean": float(a.mean()), "max": float(a.max()), "steps": int(a.size)} if a.size
-                    else {"mean": math.nan, "max": math.nan, "steps": 0})
+        def st(a: RunningStats):
+            return {"mean": a.mean, "max": a.max if a.n else math.nan, "steps": a.n}
         src = self.cfg.position_source
         return {"source": src, "message": POSITION_SOURCES[src],
                 "ekf2_gps_delay_ms": self.gps_delay_ms,
                 "samples": self.tel.counts["position_samples"],
                 "sigma_s": st(self._sigma_fly), "true_sigma_s": st(self._sigma_true_fly)}
+
+    def truth_summary(self) -> dict | None:
+        """Against a truth link: running.TrackingErrors' summary of the settled trajectory."""
+        return self.track.summary() if self.truth_link is not None else None
 
     def _stop_reason(self):
         r = self._stop or "stopped"
@@ -847,7 +1004,7 @@ class Flight:
         missing = []
         if self.tel.latest_sample is None:
             what = POSITION_SOURCES[self.cfg.position_source].split(" (")[0]
-            if self.cfg.position_source == "gps_raw" and self.tel.home is None:
+            if self.cfg.position_source == "gps_raw" and self.tel.home is None and self.tel.origin is None:
                 what += " and HOME_POSITION"
             missing.append(f"a position ({what})")
         if st.sensors_present is not None and st.sensors_health is not None:
@@ -881,10 +1038,14 @@ class Flight:
         rp = (*ref.pos, ref.yaw) if ref is not None else (math.nan,) * 4
         gt_pos = g("GT_POS")
         if ph is Phase.FLY and math.isfinite(sig):
-            self._sigma_fly.append(sig)
-            self._sigma_true_fly.append(ctl.sig_true)
+            self._sigma_fly.add(sig)
+            self._sigma_true_fly.add(ctl.sig_true)
         if ref is not None and t >= self.settle and all(map(math.isfinite, gt_pos)):
-            self.true_settled_max = float(max(self.true_settled_max, *(abs(g - r) for g, r in zip(gt_pos, ref.pos))))
+            if self.truth_link is not None:         # judged with the estimator's offset taken out
+                self.track.add(gt_pos, o.observer.pos, ref.pos)
+            else:
+                self.true_settled_max = float(max(self.true_settled_max,
+                                                  *(abs(g - r) for g, r in zip(gt_pos, ref.pos))))
         if self.logger is None:
             self.rows += 1
             return
@@ -895,7 +1056,7 @@ class Flight:
             *o.observer.pos, *o.observer.vel,
             *g("GT_DATT"), *g("GT_DPOS"), *d_att, *o.d_hat,
             *S_att, *o.law.S_hat, *U,
-            tv, int(ph), *att.euler, *vel, float(self.stats.late[-1]) if self.stats.late else 0.0, compute_s,
+            tv, int(ph), *att.euler, *vel, self.stats.late.last if self.stats.late.n else 0.0, compute_s,
             ctl.lead_s))
         self.rows += 1
 
@@ -910,6 +1071,9 @@ class Flight:
             "ending": asdict(self.ending),
             "guard": {"bounds": asdict(self.params.guard), "worst": self.guard.worst,
                       "true_settled_max_m": self.true_settled_max},
+            "truth_link": ({"connect": self.cfg.truth, "samples": self.truth_link.samples,
+                            "settled": self.track.summary()} if self.truth_link is not None else None),
+            "free_running": self.free_running, "ready_retries": self.ready_retries,
             "lead": {"lead_s": self.tel.lead.lead_s, "samples": self.tel.lead.samples,
                      "about": "TIMESYNC tc1 - ts1 with ts1 the stamp of the telemetry a setpoint answers"},
             "position_source": self.position_report(),

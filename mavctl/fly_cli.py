@@ -142,6 +142,12 @@ def check_flight(args, connect: str | None = None) -> None:
     if connect is not None:
         from .mavlink import connstr
         connstr.parse(connect)                   # ConnectionStringError: one line
+    if getattr(args, "truth", None):
+        from .mavlink import connstr
+        try:
+            connstr.parse(args.truth)
+        except ValueError as e:
+            raise UsageError(f"--truth: {e}") from None
     if args.out:
         prepare_out(args.out)
 
@@ -154,11 +160,21 @@ def _flight_args(p: argparse.ArgumentParser, demo: bool = False) -> None:
                             "(default udp:127.0.0.1:14550, where PX4 SITL and sim-bridge send)")
         p.add_argument("--target", type=_target, default=None, help="SYSTEM,COMPONENT (default: from the heartbeat)")
         p.add_argument("--timeout", type=seconds(MAX_WAIT_S), default=10.0, help="s to wait for the first heartbeat")
+        p.add_argument("--truth", default=None, metavar="CONNECT",
+                       help="a simulator's ground-truth link, e.g. PX4 SIH's HIL_STATE_QUATERNION on "
+                            "udpin:127.0.0.1:19410 (instance N: 19410+N); the report then gives the true errors "
+                            "beside those against the estimate, and the estimator's own error")
+        p.add_argument("--ready-timeout", type=seconds(MAX_WAIT_S), default=60.0,
+                       help="s of vehicle time to keep asking while it answers OFFBOARD or arming with "
+                            "TEMPORARILY_REJECTED (PX4 until EKF2 has converged)")
     # the demo flies the realistic vehicle; the paper's ideal world is --params params/paper.toml
     p.add_argument("--params", default="params/sitl.toml" if demo else "params/paper.toml")
     p.add_argument("--trajectory", default="infinity",
                    help=f"{', '.join(BUILTIN)} or a CSV of t, x, y, z, psi (paper frame)")
-    p.add_argument("--controller", default="c4", choices=("c1", "c2", "c3", "c4"))
+    p.add_argument("--controller", default="c4", choices=("c1", "c2", "c3", "c4", "px4", "autopilot"),
+                   help="c1-c4: the paper's controllers; px4: our emulation of PX4's position control; "
+                        "autopilot: the vehicle's own position controller, given position, velocity, "
+                        "acceleration and yaw in SET_POSITION_TARGET_LOCAL_NED")
     p.add_argument("--duration", type=seconds(DAY_S), default=60.0, help="s of trajectory (at most 24 h)")
     p.add_argument("--rate", type=number(*RATE_HZ, "Hz"), default=100.0, help="control rate, Hz (1-1000)")
     p.add_argument("--setpoint", default="attitude", choices=("attitude", "torque"))
@@ -205,7 +221,8 @@ def _config(args, connect: str, seed=None, spin_s: float = 0.0):
         silent_wait_s=args.silent_wait, force=args.force, kick_s=args.kick,
         param_link=args.param_link, save_params=args.save_params,
         seed=seed, report=not args.no_report, signing_key=args.signing_key,
-        position_source=args.position_source, spin_s=spin_s)
+        position_source=args.position_source, spin_s=spin_s,
+        truth=getattr(args, "truth", None), ready_timeout_s=getattr(args, "ready_timeout", 60.0))
 
 
 def _logging(args) -> None:
@@ -279,7 +296,23 @@ def run_flight(cfg) -> int:
             print(f"max |e| after {doc['settle_s']:g} s ({doc['errors_against']}): "
                   f"x {m['x']:.4f} m, y {m['y']:.4f} m, z {m['z']:.4f} m")
             print(f"report: {res.out / 'report.md'}")
+    tl = flight.truth_summary()
+    if tl is not None:
+        print(truth_lines(tl))
     return res.exit_code
+
+
+def truth_lines(tl: dict) -> str:
+    """The errors of a flight flown with --truth, settled, x / y / z (m)."""
+    def f(v):
+        return " / ".join(f"{x:.3f}" for x in v)
+    e, t, r, k = tl["estimate"], tl["true"], tl["true_raw"], tl["estimator"]
+    return (f"against the estimate: max {f(e['max'])}, RMS {f(e['rms'])}\n"
+            f"against the truth (estimator's mean offset {f(k['mean'])} removed): max {f(t['max'])}, "
+            f"RMS {f(t['rms'])}\n"
+            f"against the truth as it is: max {f(r['max'])}, RMS {f(r['rms'])}\n"
+            f"estimator's own error (truth - estimate): RMS {f(k['rms'])}, about its mean {f(k['std'])}\n"
+            f"({tl['samples']} steps after the settle time)")
 
 
 def _fly(args) -> int:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections import deque
 
 import numpy as np
 
@@ -67,7 +68,9 @@ class Telemetry:
             raise ValueError(f"position source {position_source!r}: use one of {', '.join(POSITION_SOURCES)}")
         self.position_source = position_source
         self.gps_delay_s = gps_delay_s               # gps_raw: the vehicle's EKF2_GPS_DELAY (s)
-        self.home: codec.Home | None = None          # gps_raw: HOME_POSITION, the origin of lat/lon
+        self.home: codec.Home | None = None          # gps_raw: HOME_POSITION, the origin of lat/lon ...
+        self.origin: codec.Home | None = None        # ... or the local frame's own (GPS_GLOBAL_ORIGIN)
+        self.local_z = deque(maxlen=64)              # gps_raw: (t, z up) of LOCAL_POSITION_NED, for the height
         self.target_fn = target_fn                   # () -> (system, component) or None
         self.clock = SampleClock(TimeBase.VEHICLE)   # control runs on vehicle time
         self.att: codec.Attitude | None = None
@@ -94,9 +97,13 @@ class Telemetry:
             if t == "LOCAL_POSITION_NED":
                 if src == "local":
                     self._add_sample(codec.decode_local_position(m))
+                elif src == "gps_raw" and self._from_target(m):
+                    lp = codec.decode_local_position(m)
+                    self.local_z.append((self.clock.to_control(lp.t_s), float(lp.pos[2])))
             elif t == "GPS_RAW_INT":
-                if src == "gps_raw" and self.home is not None and self._from_target(m):
-                    self._add_sample(codec.decode_gps_raw(m, self.home, self.gps_delay_s))
+                ref = self.origin or self.home
+                if src == "gps_raw" and ref is not None and self._from_target(m):
+                    self._add_sample(self._with_local_height(codec.decode_gps_raw(m, ref, self.gps_delay_s)))
             elif t == "HOME_POSITION":
                 if self._from_target(m):
                     self.home = codec.decode_home_position(m)
@@ -125,6 +132,23 @@ class Telemetry:
             if self.counts["bad_messages"] <= 5:
                 log.warning("ignored a message: %s", e)
         return False
+
+    def set_origin(self, origin: codec.Home) -> None:
+        self.origin = origin
+
+    def _with_local_height(self, s):
+        """gps_raw: a fix's north and east, with the vehicle's own local
+        height at the fix's time (EKF2's height reference, not the fix's
+        altitude: on PX4 SIH they differ by up to a metre).  None until the
+        local height covers the fix's time."""
+        if s is None or not self.local_z:
+            return None
+        t = self.clock.to_control(s.t_s)
+        ts = [a for a, _ in self.local_z]
+        if t < ts[0] or t > ts[-1] + 0.1:
+            return None
+        z = float(np.interp(t, ts, [b for _, b in self.local_z]))
+        return codec.PositionSample(s.t_s, np.array([s.pos[0], s.pos[1], z]), s.vel)
 
     def _from_target(self, m) -> bool:
         tgt = self.target_fn()

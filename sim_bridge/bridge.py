@@ -30,17 +30,16 @@ import logging
 import math
 import selectors
 import socket
-import struct
 import time
 
 
 from . import streams as S
-from mavctl.mavlink.codec import ftp_reply  # one reply for both sides
+from mavctl.mavlink.codec import ftp_reply, param_number  # one of each for both sides
 
 from mavctl.sim.sensors import EstimatorKind
 
 from .clock import Clock
-from .params import MAV_PARAM_TYPE_INT32, ParamRefused, ParamTable
+from .params import ParamRefused, ParamTable
 from .vehicle import (ACCEPTED, CMD_DO_REPOSITION, CMD_DO_SET_HOME, CMD_NAV_LAND, CMD_NAV_TAKEOFF, DENIED, FAILED,
                       SEV_NOTICE, SEV_WARNING, TM_THRUST, UNSUPPORTED, SetpointError, Vehicle, command_problem,
                       decode_actuator_target, decode_attitude_target)
@@ -82,14 +81,8 @@ def command_params(msg, home_alt_amsl: float) -> list[float]:
 
 def decode_param_value(value: float, param_type: int) -> float:
     """PARAM_SET value: C-cast encoding (what we advertise), or PX4's bytewise
-    int32 encoding as MAVSDK sends it for PX4 (recognised by its not being an
-    integer while the bytes are a small one)."""
-    if param_type == MAV_PARAM_TYPE_INT32 and math.isfinite(value) and value != round(value):
-        as_int = struct.unpack("<i", struct.pack("<f", value))[0]
-        if abs(as_int) < 1 << 20:
-            return float(as_int)
-    return float(value)
-
+    int32 encoding as MAVSDK sends it for PX4 (codec.param_number)."""
+    return param_number(value, param_type)
 
 
 def position_target(msg, v):

@@ -24,12 +24,14 @@ from mavctl.mavlink.simulator import free_udp_port as free_port  # noqa: E402,F4
 class Peer(threading.Thread):
     def __init__(self, client_port: int, refuse: dict | None = None, heartbeat: bool = True,
                  silent_after_s: float | None = None, no_attitude_after_s: float | None = None,
-                 no_position_after_s: float | None = None):
+                 no_position_after_s: float | None = None, refuse_for_s: float | None = None):
         super().__init__(daemon=True)
         self.conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{client_port}", source_system=1,
                                                source_component=1, dialect="common")
         self.mav = mav.MAVLink(self.conn, srcSystem=1, srcComponent=1)
         self.refuse = refuse or {}          # command id or (id, param2) -> (result, statustext)
+        self.refuse_for_s = refuse_for_s    # vehicle time: refuse only before it (None: always)
+        self.was_armed = False
         self.heartbeat = heartbeat
         self.silent_after_s = silent_after_s
         self.no_attitude_after_s = no_attitude_after_s   # heartbeats go on, ATTITUDE stops
@@ -62,10 +64,13 @@ class Peer(threading.Thread):
             if t == "COMMAND_LONG":
                 self.commands.append((m.command, m.param1, m.param2, m.param3))
                 result, text = self.refuse.get((m.command, int(m.param2)), self.refuse.get(m.command, (0, "")))
+                if self.refuse_for_s is not None and self.t_us * 1e-6 >= self.refuse_for_s:
+                    result, text = 0, ""
                 if result == 0 and m.command == mav.MAV_CMD_DO_SET_MODE:
                     self.custom_mode = (int(m.param2) << 16) | (int(m.param3) << 24)
                 if result == 0 and m.command == mav.MAV_CMD_COMPONENT_ARM_DISARM:
                     self.armed = m.param1 > 0.5
+                    self.was_armed |= self.armed
                 self.mav.command_ack_send(m.command, result, 0, 0, m.get_srcSystem(), m.get_srcComponent())
                 if text:
                     self.mav.statustext_send(mav.MAV_SEVERITY_CRITICAL, text.encode())

@@ -48,13 +48,26 @@ def test_given_offboard_refused_then_the_flight_ends_in_hold_saying_why(tmp_path
 
 
 def test_given_arming_refused_then_no_controller_output_is_sent_and_hold_is_asked(tmp_path):
+    """TEMPORARILY_REJECTED is asked again (PX4 until EKF2 has converged),
+    within ready_timeout_s; then the flight ends, refused."""
     peer, flight, res = fly_against_peer(tmp_path, dict(refuse={400: (1, "Arming denied: not ready")}),
-                                         prestream_s=0.2)
+                                         prestream_s=0.2, ready_timeout_s=1.5, ready_retry_s=0.4)
     assert res.ending.reason == "refused"
+    arms = [c for c in peer.commands if c[0] == 400 and c[1] == 1.0]
+    assert flight.ready_retries >= 2 and len(arms) >= 3
     assert res.ending.refused[0]["command"] == "arm" and res.ending.refused[0]["result"] == "TEMPORARILY_REJECTED"
     assert "not ready" in res.ending.refused[0]["reason"]
     assert flight.rows == 0                        # the laws never ran
     assert (176, 1.0, 4.0, 3.0) in peer.commands
+
+
+def test_given_arming_refused_for_a_while_then_it_is_asked_again_and_the_flight_goes_on(tmp_path):
+    """PX4 refuses arming for its first seconds ("Resolve system health failures first")."""
+    peer, flight, res = fly_against_peer(tmp_path, dict(refuse={400: (1, "Arming denied: Resolve system health "
+                                                                     "failures first")}, refuse_for_s=1.0),
+                                         prestream_s=0.2, duration_s=1.0, ready_retry_s=0.3)
+    assert flight.ready_retries >= 1 and peer.was_armed
+    assert res.ending.reason != "refused" and flight.phase > Phase.ARM, res.ending
 
 
 def test_given_the_heartbeat_stops_then_the_link_is_lost_and_land_is_sent(tmp_path):

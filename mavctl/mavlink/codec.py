@@ -120,6 +120,31 @@ def actuator_target(torque_paper_nm, thrust_n: float, torque_max_nm, thrust_max_
     return TorqueSetpoint(msg, tuple(controls[:4]), frames.flip(norm * tmax), tn * thrust_max_n)
 
 
+@dataclass(frozen=True)
+class PositionTargetSetpoint:
+    msg: object
+    thrust_n: float = math.nan     # the vehicle's own controller chooses it
+
+
+POS_TARGET_USE_PVA_YAW = 2048     # type_mask: only yaw_rate ignored (bit 11); position, velocity,
+                                  # acceleration (not force) and yaw given
+
+
+def position_target(pos_paper_m, vel_paper_m_s, acc_paper_m_s2, yaw_paper_rad: float, time_boot_ms: int,
+                    target_system: int, target_component: int) -> PositionTargetSetpoint:
+    """SET_POSITION_TARGET_LOCAL_NED (MAV_FRAME_LOCAL_NED) with position,
+    velocity, acceleration and yaw, from the paper frame: a setpoint for the
+    vehicle's own position controller (mavctl fly --controller autopilot)."""
+    p = frames.flip(_finite("position setpoint", pos_paper_m))
+    v = frames.flip(_finite("velocity setpoint", vel_paper_m_s))
+    a = frames.flip(_finite("acceleration setpoint", acc_paper_m_s2))
+    yaw = -float(_finite("yaw setpoint", [yaw_paper_rad])[0])             # paper -> NED: yaw changes sign
+    msg = mav.MAVLink_set_position_target_local_ned_message(
+        int(time_boot_ms) & 0xFFFFFFFF, target_system, target_component, mav.MAV_FRAME_LOCAL_NED,
+        POS_TARGET_USE_PVA_YAW, *p.tolist(), *v.tolist(), *a.tolist(), yaw, 0.0)
+    return PositionTargetSetpoint(msg)
+
+
 # ---------------------------------------------------------------- commands
 
 def command_long(target_system: int, target_component: int, command: int, params=(), confirmation: int = 0):
@@ -280,6 +305,35 @@ def decode_external_position(msg) -> PositionSample | None:
     return PositionSample(msg.time_usec * 1e-6, frames.flip(ned), np.full(3, math.nan))
 
 
+MAV_PARAM_TYPE_INT32 = 6
+
+
+def param_number(value: float, param_type: int) -> float:
+    """A PARAM_VALUE's or PARAM_SET's number.  An INT32 parameter comes either
+    C-cast (the value itself) or, as PX4 sends it and MAVSDK sets it, as the
+    integer's bytes in the float field: recognised by the float not being an
+    integer while its bytes are a small one."""
+    if param_type == MAV_PARAM_TYPE_INT32 and math.isfinite(value) and value != round(value):
+        as_int = struct.unpack("<i", struct.pack("<f", value))[0]
+        if abs(as_int) < 1 << 20:
+            return float(as_int)
+    return float(value)
+
+
+def version_name(flight_sw_version: int) -> str:
+    """AUTOPILOT_VERSION.flight_sw_version (major << 24 | minor << 16 | patch << 8 | type)."""
+    v = int(flight_sw_version)
+    major, minor, patch = v >> 24 & 0xFF, v >> 16 & 0xFF, v >> 8 & 0xFF
+    if (major, minor, patch) == (0, 0, 0):
+        return "PX4 0.0.0, an untagged development build"
+    return f"v{major}.{minor}.{patch}"
+
+
+def decode_gps_global_origin(msg) -> Home:
+    """GPS_GLOBAL_ORIGIN: the geodetic point of the local frame's origin."""
+    return Home(msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3, np.zeros(3))
+
+
 def param_request_read(target_system: int, target_component: int, name: str):
     return mav.MAVLink_param_request_read_message(target_system, target_component, name.encode("ascii"), -1)
 
@@ -339,6 +393,32 @@ def decode_truth(msg) -> list[Truth]:
     """DEBUG_FLOAT_ARRAY "GT" (the GT_VECTORS, three floats each, in order) and
     NAMED_VALUE_FLOAT GT_SIGMA -> paper frame; [] for other names."""
     return [Truth(n, t, np.array(v)) for n, t, v in truth_floats(msg)]
+
+
+@dataclass(frozen=True)
+class TrueState:
+    """A simulator's true state (PX4 SIH's HIL_STATE_QUATERNION), paper frame."""
+    pos: np.ndarray            # m, about the local frame's origin
+    vel: np.ndarray            # m/s
+    euler: np.ndarray          # rad (roll, pitch, yaw)
+
+
+def decode_hil_state(msg, origin: Home) -> TrueState:
+    """HIL_STATE_QUATERNION: latitude and longitude (1e-7 deg), altitude
+    (mm AMSL), velocity (cm/s, NED) and the attitude quaternion (w, x, y, z)
+    about `origin` (the vehicle's GPS_GLOBAL_ORIGIN, so that the truth is in
+    the frame of its LOCAL_POSITION_NED).  Its time_usec is 0 on PX4 SIH:
+    the caller stamps it."""
+    ned = frames.geodetic_to_ned(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3,
+                                 origin.lat_deg, origin.lon_deg, origin.alt_m) + origin.ned
+    vel = np.array([msg.vx, msg.vy, msg.vz], dtype=float) * 0.01
+    try:
+        eul = frames.quat_to_euler(msg.attitude_quaternion)
+    except ValueError as e:
+        raise DecodeError(f"HIL_STATE_QUATERNION: {e}") from None
+    if not (np.all(np.isfinite(ned)) and np.all(np.isfinite(vel))):
+        raise DecodeError("HIL_STATE_QUATERNION: state not finite")
+    return TrueState(frames.flip(ned), frames.flip(vel), frames.flip(eul))
 
 
 def statustext(msg) -> str:
