@@ -49,7 +49,7 @@ OTHERS_PAGES = {"docs/px4-sitl.md", "docs/tuning.md", "docs/px4-fidelity.md"}
 # Each must still fail to parse here; when it parses, remove its entry.
 PENDING_COMMANDS = {
     ("px4", "run"): "the PX4 SITL launcher, `mavctl px4 run` (docs/px4-sitl.md)",
-    ("params", "pull"): "a running PX4's parameters as a params file, `mavctl params pull` (docs/px4-sitl.md)",
+    ("params", "pull"): "`mavctl params pull` (docs/px4-sitl.md)",
     ("tune",): "the gain search, `mavctl tune` (docs/tuning.md)",
 }
 # Options of existing commands, likewise: the command is parsed without the
