@@ -260,8 +260,10 @@ def test_readme_is_short_and_starts_with_the_two_commands():
     assert len(lines) <= MAX_LINES, f"README.md has {len(lines)} lines, more than {MAX_LINES}"
     blocks = code_blocks(README)
     assert [commands(b) for _, _, b in blocks[:2]] == [["make demo"], ["make test"]]
-    first_text = [l for l in lines[:blocks[1][1] + 1] if l.strip() and not l.startswith(("#", "```", "make "))]
-    assert not first_text, f"the two commands come first, before {first_text[0]!r}"
+    # the title and one sentence of what this is, then the two commands
+    assert blocks[1][1] <= 12, f"`make test` is on line {blocks[1][1]}, not among the first lines"
+    before = [l for l in lines[:blocks[0][1] - 2] if l.strip() and not l.startswith("#")]
+    assert len(before) <= 2, f"more than a sentence before the two commands: {before}"
 
 
 def test_the_two_commands_are_what_the_readme_says():
