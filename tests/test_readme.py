@@ -54,9 +54,7 @@ PENDING_COMMANDS = {
 }
 # Options of existing commands, likewise: the command is parsed without the
 # option (and its value), and must not yet parse with it.
-PENDING_OPTIONS = {
-    ("fly", "--truth"): "SIH's ground truth as the judge of a flight against PX4 SITL",
-}
+PENDING_OPTIONS: dict = {}
 # Files the pending commands above use, written with them.
 PENDING_FILES = {"params/px4_sih.toml"}
 
