@@ -382,8 +382,17 @@ class Flight:
                     return
 
     # ------------------------------------------------------------ flight
+    def _warm(self) -> None:
+        """Load the laws' numba kernels before the vehicle is waiting: the
+        first step otherwise takes them from the disk cache in the air
+        (0.26 s wall, a whole second of a 4x-real-time PX4)."""
+        if not self.ctl.autopilot:
+            from . import inprocess
+            inprocess.fly(self.params, self.kind.name, "hover", duration=0.05)
+
     def run(self) -> FlightResult:
         wall0 = time.monotonic()
+        self._warm()
         self.session = Session(self.endpoint, self.cfg.target, None, signing_key=self._signing_key,
                                spin_s=self.cfg.spin_s)
         fly_wall = [math.nan, math.nan]
@@ -977,6 +986,10 @@ class Flight:
         if age > bound and math.isfinite(self.ctl.newest_sample_t):
             return Breach("stale position", f"newest position sample {age:.2f} s old > {bound:.2f} s", tv)
         err = self.ctl.position_estimate() - ref_at(tv).pos
+        if self.ctl.autopilot and self.phase is Phase.CLIMB:
+            # the vehicle's own controller lifts off in its own time (PX4: the
+            # spool-up after arming, its takeoff ramp): judged from the hover on
+            err = np.zeros(3)
         phi, theta = float(self.att.euler[0]), float(self.att.euler[1])
         innov = o.observer.innovation if self.kind.delay_observer else None
         return self.guard.update(tv, err, tilt_of(phi, theta), innov)
