@@ -303,6 +303,7 @@ class Flight:
         self.rows = 0
         self.true_settled_max = 0.0         # from the simulator's ground truth, when it sends it
         self.track = TrackingErrors()       # against a truth link: true and estimated errors, settled
+        self.ekf_track = TrackingErrors()   # ... and the vehicle's own estimate's (LOCAL_POSITION_NED)
         self._last_sp = None
         self._t_att_wall = math.inf
         self._land_now = False
@@ -936,8 +937,12 @@ class Flight:
                 "sigma_s": st(self._sigma_fly), "true_sigma_s": st(self._sigma_true_fly)}
 
     def truth_summary(self) -> dict | None:
-        """Against a truth link: running.TrackingErrors' summary of the settled trajectory."""
-        return self.track.summary() if self.truth_link is not None else None
+        """Against a truth link: running.TrackingErrors' summary of the settled
+        trajectory, and under "vehicle_estimator" the vehicle's own estimate's
+        error (truth - LOCAL_POSITION_NED): EKF2's, whatever the client flew on."""
+        if self.truth_link is None:
+            return None
+        return {**self.track.summary(), "vehicle_estimator": self.ekf_track.summary()["estimator"]}
 
     def _stop_reason(self):
         r = self._stop or "stopped"
@@ -1056,6 +1061,9 @@ class Flight:
         if ref is not None and t >= self.settle and all(map(math.isfinite, gt_pos)):
             if self.truth_link is not None:         # judged with the estimator's offset taken out
                 self.track.add(gt_pos, o.observer.pos, ref.pos)
+                ekf = self.tel.local_at(tv)
+                if ekf is not None:
+                    self.ekf_track.add(gt_pos, ekf, ref.pos)
             else:
                 self.true_settled_max = float(max(self.true_settled_max,
                                                   *(abs(g - r) for g, r in zip(gt_pos, ref.pos))))
@@ -1085,7 +1093,7 @@ class Flight:
             "guard": {"bounds": asdict(self.params.guard), "worst": self.guard.worst,
                       "true_settled_max_m": self.true_settled_max},
             "truth_link": ({"connect": self.cfg.truth, "samples": self.truth_link.samples,
-                            "settled": self.track.summary()} if self.truth_link is not None else None),
+                            "settled": self.truth_summary()} if self.truth_link is not None else None),
             "free_running": self.free_running, "ready_retries": self.ready_retries,
             "lead": {"lead_s": self.tel.lead.lead_s, "samples": self.tel.lead.samples,
                      "about": "TIMESYNC tc1 - ts1 with ts1 the stamp of the telemetry a setpoint answers"},

@@ -312,6 +312,8 @@ def truth_lines(tl: dict) -> str:
             f"RMS {f(t['rms'])}\n"
             f"against the truth as it is: max {f(r['max'])}, RMS {f(r['rms'])}\n"
             f"estimator's own error (truth - estimate): RMS {f(k['rms'])}, about its mean {f(k['std'])}\n"
+            f"the vehicle's own estimate's error (truth - LOCAL_POSITION_NED): RMS "
+            f"{f(tl['vehicle_estimator']['rms'])}\n"
             f"({tl['samples']} steps after the settle time)")
 
 

@@ -33,6 +33,7 @@ import numpy as np
 from .fly_cli import UsageError, integer, number, prepare_out, seconds
 
 CONTROLLERS = ("c1", "c2", "c3", "c4", "px4", "autopilot")
+SOURCES = ("local", "gps_raw")      # --controllers c4:gps_raw flies c4 on GPS_RAW_INT
 TRAJECTORIES = ("infinity", "circle", "hover", "step")
 AXES = "xyz"
 
@@ -46,12 +47,13 @@ class FlightSpec:
 
     @property
     def name(self) -> str:
-        return f"{self.controller}-{self.trajectory}-{self.n}"
+        return f"{self.controller.replace(':', '-')}-{self.trajectory}-{self.n}"
 
 
-def _names(text: str, allowed: tuple, what: str) -> tuple:
+def _names(text: str, allowed: tuple, what: str, variants: tuple = ()) -> tuple:
     names = tuple(n.strip() for n in text.split(",") if n.strip())
-    bad = [n for n in names if n not in allowed]
+    bad = [n for n in names if n.partition(":")[0] not in allowed
+           or (":" in n and (n.partition(":")[2] not in variants or n.startswith("autopilot")))]
     if not names or bad:
         raise argparse.ArgumentTypeError(f"{text!r}: {what} must be among {', '.join(allowed)}")
     return names
@@ -61,8 +63,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--px4-dir", default=os.environ.get("PX4_SITL_DIR"),
                    help="a PX4 SITL build directory (bin/px4, etc/); default $PX4_SITL_DIR")
     p.add_argument("--params", default="params/px4_sih.toml")
-    p.add_argument("--controllers", type=lambda t: _names(t, CONTROLLERS, "controllers"),
-                   default=("c4", "c1", "c2", "c3", "px4", "autopilot"))
+    p.add_argument("--controllers", type=lambda t: _names(t, CONTROLLERS, "controllers", SOURCES),
+                   default=("c4", "c4:gps_raw", "c1", "c2", "c3", "px4", "autopilot"),
+                   help="NAME or NAME:gps_raw (flown on GPS_RAW_INT, --position-source gps_raw)")
     p.add_argument("--trajectories", type=lambda t: _names(t, TRAJECTORIES, "trajectories"),
                    default=("infinity", "circle"))
     p.add_argument("--flights", type=integer(1, 100), default=3, help="flights per controller and trajectory")
@@ -72,7 +75,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--parallel", type=integer(1, 8), default=1,
                    help="flights at once, each with its own PX4 instance")
     p.add_argument("--instance", type=integer(0, 9), default=0, help="the first PX4 instance number")
-    p.add_argument("--position-source", default="local", choices=("local", "gps_raw"))
     p.add_argument("--px4-param", action="append", default=[], metavar="NAME=VALUE",
                    help="a PX4 parameter for every flight (e.g. EKF2_GPS_DELAY=200); repeatable")
     p.add_argument("--out", default="out/px4-table")
@@ -103,9 +105,10 @@ def fly_one(spec: FlightSpec, args, instance: int, out: Path) -> dict:
         return {"flight": spec.name, "controller": spec.controller, "trajectory": spec.trajectory,
                 "ending": f"PX4 did not start: {e}", "exit": -1}
     try:
+        controller, _, source = spec.controller.partition(":")
         cmd = [sys.executable, "-m", "mavctl", "fly", "--connect", px4.listen_url, "--truth", px4.truth_url,
-               "--params", args.params, "--controller", spec.controller, "--trajectory", spec.trajectory,
-               "--duration", f"{args.duration:g}", "--position-source", args.position_source,
+               "--params", args.params, "--controller", controller, "--trajectory", spec.trajectory,
+               "--duration", f"{args.duration:g}", "--position-source", source or "local",
                "--out", str(d), "--force", "--no-report", *spec.extra]
         t0 = time.monotonic()
         with open(out / f"{spec.name}.log", "w") as logf:
@@ -129,7 +132,8 @@ def _row(spec: FlightSpec, d: Path) -> dict:
     loop = info.get("loop") or {}
     row.update(ending=info.get("ending", {}).get("reason", "?"), exit=info.get("exit_code", -1),
                overrun_pct=loop.get("overrun_pct", math.nan), late_p99_ms=1e3 * loop.get("late_s", {}).get("p99", math.nan))
-    for part, stats in (("est", tl.get("estimate", {})), ("true", tl.get("true", {})), ("ekf", tl.get("estimator", {}))):
+    for part, stats in (("est", tl.get("estimate", {})), ("true", tl.get("true", {})),
+                        ("ekf", tl.get("vehicle_estimator", {}))):
         for k in (("max", "rms") if part != "ekf" else ("rms", "std")):
             v = stats.get(k) or [math.nan] * 3
             for ax, x in zip(AXES, v):
@@ -185,13 +189,13 @@ def checks(summary: list) -> list:
     out = []
     by = {(s["controller"], s["trajectory"]): s for s in summary}
     for (c, tr), s in by.items():
-        if c != "c4":
+        if c.partition(":")[0] != "c4":
             continue
         ap = by.get(("autopilot", tr))
         for ax in "xy":
             t = s.get(f"true_rms_{ax}", math.nan)
             e = s.get(f"ekf_rms_{ax}", math.nan)
-            parts = [f"{tr} {ax}: c4 true RMS {t:.3f} m = {t / e:.2f} x the EKF's own error ({e:.3f} m; bound 1.5)"]
+            parts = [f"{tr} {ax}: {c} true RMS {t:.3f} m = {t / e:.2f} x the EKF's own error ({e:.3f} m; bound 1.5)"]
             if ap is not None:
                 a = ap.get(f"true_rms_{ax}", math.nan)
                 parts.append(f"{t / a:.2f} x autopilot's ({a:.3f} m; bound 0.6)")

@@ -71,6 +71,7 @@ class Telemetry:
         self.home: codec.Home | None = None          # gps_raw: HOME_POSITION, the origin of lat/lon ...
         self.origin: codec.Home | None = None        # ... or the local frame's own (GPS_GLOBAL_ORIGIN)
         self.local_z = deque(maxlen=64)              # gps_raw: (t, z up) of LOCAL_POSITION_NED, for the height
+        self.local: codec.PositionSample | None = None   # the newest LOCAL_POSITION_NED (control time)
         self.target_fn = target_fn                   # () -> (system, component) or None
         self.clock = SampleClock(TimeBase.VEHICLE)   # control runs on vehicle time
         self.att: codec.Attitude | None = None
@@ -99,7 +100,8 @@ class Telemetry:
                     self._add_sample(codec.decode_local_position(m))
                 elif src == "gps_raw" and self._from_target(m):
                     lp = codec.decode_local_position(m)
-                    self.local_z.append((self.clock.to_control(lp.t_s), float(lp.pos[2])))
+                    self.local = codec.PositionSample(self.clock.to_control(lp.t_s), lp.pos, lp.vel)
+                    self.local_z.append((self.local.t_s, float(lp.pos[2])))
             elif t == "GPS_RAW_INT":
                 ref = self.origin or self.home
                 if src == "gps_raw" and ref is not None and self._from_target(m):
@@ -133,6 +135,15 @@ class Telemetry:
                 log.warning("ignored a message: %s", e)
         return False
 
+    def local_at(self, t: float):
+        """The vehicle's own estimate (LOCAL_POSITION_NED: EKF2's on PX4) carried
+        to time t along its velocity, or None."""
+        s = self.local
+        if s is None:
+            return None
+        vel = s.vel if np.all(np.isfinite(s.vel)) else (self.vel if self.vel is not None else np.zeros(3))
+        return s.pos + vel * min(max(t - s.t_s, 0.0), 0.1)
+
     def set_origin(self, origin: codec.Home) -> None:
         self.origin = origin
 
@@ -159,6 +170,8 @@ class Telemetry:
         if s is None:
             return
         s = codec.PositionSample(self.clock.to_control(s.t_s), s.pos, s.vel)
+        if self.position_source == "local":
+            self.local = s
         self.counts["position_samples"] += 1
         if self.latest_sample is None or s.t_s > self.latest_sample.t_s:
             self.latest_sample = s
