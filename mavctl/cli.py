@@ -83,6 +83,8 @@ def build_parser() -> argparse.ArgumentParser:
     from . import bench, sweep
     bench.add_commands(sub)
     sweep.add_commands(sub)
+    from . import px4_cli
+    px4_cli.add_commands(sub)
 
     from . import relay
     r = sub.add_parser("relay", allow_abbrev=False,
@@ -113,12 +115,12 @@ def _input_errors() -> tuple:
     return (UsageError,) + _loaded(
         "params:ParamError", "mavlink.errors:ConnectionStringError", "mavlink.errors:LinkError",
         "mavlink.errors:NoHeartbeat", "fly:FlightConfigError", "report:ReportError",
-        "mavlink.simulator:SimulatorError")
+        "mavlink.simulator:SimulatorError", "px4sitl:Px4BuildDirError")
 
 
 def _run_failures() -> tuple:
     """A run that was set up correctly but did not succeed (exit status 1)."""
-    return _loaded("compare:CompareError", "mavlink_compare:OverMavlinkError")
+    return _loaded("compare:CompareError", "mavlink_compare:OverMavlinkError", "px4sitl:Px4SitlError")
 
 
 def main(argv=None) -> int:
