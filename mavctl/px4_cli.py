@@ -1,13 +1,20 @@
 """`mavctl px4 run`: a real PX4 SITL (SIH quadrotor x, headless) until Ctrl-C.
 
     mavctl px4 run --px4-dir ../shared/px4-sih [--instance N] [--speed F] [--workdir W]
-                   [--param NAME=VALUE ...] [--ready-timeout S]
+                   [--param NAME=VALUE ...] [--client-port P] [--ready-timeout S]
 
 Starts PX4 (mavctl.px4sitl.Px4Sitl), prints its ports and the --connect string
 a client uses once it is ready for takeoff, and stops it on Ctrl-C or SIGTERM
 (exit 0).  PX4 ending by itself is exit 1; a bad --px4-dir, --instance,
 --speed or --param is one line on stderr and exit 2.  --px4-dir defaults to
 $PX4_SITL_DIR.
+
+PX4 keeps the first address that talks to its offboard link as its partner
+there.  It sends to 14540+N at first (to 14549 for every N > 9), so clients
+listening there (`--connect udpin:127.0.0.1:14540+N`) may come and go; with
+--client-port P the link is claimed for 127.0.0.1:P at start (0: a free port)
+and clients listen on P instead.  Otherwise `--connect udpout:127.0.0.1:14580+N`
+talks first, and only the first such client of a run is heard.
 """
 
 from __future__ import annotations
@@ -38,6 +45,14 @@ def _speed(text: str) -> float:
     return x
 
 
+def _port(text: str) -> int:
+    import argparse
+    if not text.isdigit() or not 0 <= int(text) <= 65535 or int(text) == 14550:
+        raise argparse.ArgumentTypeError(f"{text!r}: a UDP port 0..65535 (0: a free one), not 14550 "
+                                         "(every PX4's GCS link sends there)")
+    return int(text)
+
+
 def _param(text: str) -> tuple[str, str]:
     import argparse
     name, sep, value = text.partition("=")
@@ -53,7 +68,8 @@ def _run(args) -> int:
         raise UsageError("px4 run: give --px4-dir DIR (a PX4 build directory) or set PX4_SITL_DIR")
     params = dict(args.param or [])
     px4 = Px4Sitl(build, workdir=args.workdir, instance=args.instance, speed_factor=args.speed,
-                  ready_timeout_s=args.ready_timeout, params=params)     # Px4BuildDirError: one line, exit 2
+                  ready_timeout_s=args.ready_timeout, params=params,
+                  client_port=args.client_port)                          # Px4BuildDirError: one line, exit 2
 
     stopping = []
 
@@ -68,8 +84,9 @@ def _run(args) -> int:
         print(px4.describe())
         if params:
             print("  parameters:    " + ", ".join(f"{k}={v}" for k, v in params.items()))
+        url = px4.listen_url if px4.client_port or px4.instance <= 9 else px4.client_url
         print(f"ready for takeoff after {px4.ready_after_s:.1f} s; fly it with e.g.\n"
-              f"  mavctl fly --connect {px4.client_url} --params params/px4_sih.toml --position-source gps_raw\n"
+              f"  mavctl fly --connect {url} --params params/px4_sih.toml --position-source gps_raw\n"
               f"Ctrl-C stops PX4.", flush=True)
         while px4.running:
             time.sleep(0.2)
@@ -106,6 +123,9 @@ def add_commands(sub) -> None:
                    help="PX4's working directory, wiped at start (default: a new temporary one)")
     r.add_argument("--param", type=_param, action="append", metavar="NAME=VALUE",
                    help="a PX4 parameter set at start, before any module runs (repeatable)")
+    r.add_argument("--client-port", type=_port, default=None, metavar="P",
+                   help="claim PX4's offboard link for 127.0.0.1:P at start (0: a free port): clients listen "
+                        "there (udpin), one after another")
     r.add_argument("--ready-timeout", type=seconds(600.0), default=60.0, metavar="S",
                    help="s to wait for 'Ready for takeoff!' (default 60)")
     r.set_defaults(func=_run)

@@ -1,7 +1,8 @@
 """Start and stop a real PX4 SITL (PX4 with its built-in SIH simulator), headless.
 
-    with Px4Sitl("../shared/px4-sih", instance=10, speed_factor=3) as px4:
-        px4.client_url            # "udpout:127.0.0.1:14590": what pymavlink / mavctl --connect use
+    with Px4Sitl("../shared/px4-sih", instance=10, speed_factor=3, client_port=0) as px4:
+        px4.listen_url            # "udpin:127.0.0.1:P": what pymavlink / mavctl --connect use
+        px4.client_url            # "udpout:127.0.0.1:14590": the same without a claimed port (once)
         px4.truth_url             # "udpin:127.0.0.1:19420": SIH's true state (HIL_STATE_QUATERNION)
         px4.ulogs()               # the flight logs, once there are any
 
@@ -25,11 +26,15 @@ Instance N shifts every port (PX4 talks only to 127.0.0.1):
     SIH truth       PX4 sends HIL_STATE_QUATERNION from 19450+N to 19410+N (25 Hz, time_usec 0)
     MAV_SYS_ID      N+1
 
-PX4 streams to the first address that sends it a datagram on a link (and keeps
-it), so a client that talks first (`udpout:127.0.0.1:14580+N`, which sends our
-HEARTBEAT at once) needs no fixed port of its own: it is how several PX4s with
-N > 9, all of which send to 14549 until then, are told apart.  PX4 also keeps a
-lock file and a socket per instance in /tmp (`px4_lock-N`, `px4-sock-N`).
+PX4 streams to the first address that sends it a datagram on a link, and keeps
+it for as long as it runs (seen on this build): a client that talks first
+(`udpout:127.0.0.1:14580+N`, which sends our HEARTBEAT at once) needs no port
+of its own, but only the first such client of a start is heard.  With
+`client_port` (0: a free one) the launcher claims the offboard link for that
+port once PX4 is ready, so that any number of clients, one after another, can
+listen there (`listen_url`): that is also how several PX4s with N > 9, which
+all send to 14549 at first, are told apart.  PX4 also keeps a lock file and a
+socket per instance in /tmp (`px4_lock-N`, `px4-sock-N`).
 
 Nothing here knows about control laws; this module needs only the standard
 library.
@@ -193,7 +198,7 @@ class Px4Sitl:
 
     def __init__(self, build_dir, workdir=None, instance: int = 0, speed_factor: float = 1.0,
                  ready_timeout_s: float = 60.0, env: dict | None = None, params: dict | None = None,
-                 stop_timeout_s: float = 5.0):
+                 stop_timeout_s: float = 5.0, client_port: int | None = None):
         self.build_dir = check_build_dir(build_dir)
         if isinstance(instance, bool) or not isinstance(instance, int) or not 0 <= instance <= 255:
             raise Px4BuildDirError(f"PX4 instance {instance!r}: an integer 0..255 (MAV_SYS_ID is N+1)")
@@ -211,7 +216,12 @@ class Px4Sitl:
         self.stop_timeout_s = float(stop_timeout_s)
         self.env = dict(env or {})
         self.params = {str(k): self._param_value(k, v) for k, v in (params or {}).items()}
+        if client_port is not None and (isinstance(client_port, bool) or not isinstance(client_port, int)
+                                        or not 0 <= client_port <= 65535 or client_port == Ports.gcs_client):
+            raise Px4BuildDirError(f"client port {client_port!r}: 1..65535 but not 14550 (0: a free one)")
         self.ports = Ports(instance)
+        self._want_client_port = client_port
+        self.client_port: int | None = None             # the port PX4's offboard link streams to, once claimed
         self._given_workdir = workdir
         self.workdir: Path | None = Path(workdir).expanduser().absolute() if workdir is not None else None
         self.proc: subprocess.Popen | None = None
@@ -281,9 +291,15 @@ class Px4Sitl:
 
     @property
     def listen_url(self) -> str:
-        """The classic client string that waits for PX4 (udpin on 14540+N, or
-        14549 for N > 9, which every such instance shares)."""
-        return f"udpin:127.0.0.1:{self.offboard_port}"
+        """The client string that waits for PX4 to talk: udpin on the port
+        claimed at start (client_port), else where PX4 sends by itself (14540+N,
+        or 14549 for N > 9, which every such instance shares).  Any number of
+        clients, one after another, may listen there."""
+        return f"udpin:127.0.0.1:{self.client_port or self.offboard_port}"
+
+    @property
+    def mavsdk_listen_url(self) -> str:
+        return f"udpin://127.0.0.1:{self.client_port or self.offboard_port}"
 
     @property
     def mavsdk_url(self) -> str:
@@ -321,7 +337,9 @@ class Px4Sitl:
             f"talks to it",
             f"  GCS link:      PX4 listens on {p.gcs_px4}, sends to {p.gcs_client}",
             f"  SIH truth:     HIL_STATE_QUATERNION to {p.truth_client} (25 Hz)",
-            f"  client:        --connect {self.client_url}   (or {self.listen_url}; MAVSDK: {self.mavsdk_url})",
+            (f"  client:        --connect {self.listen_url}   (PX4 streams to {self.client_port}, claimed at start; "
+             f"MAVSDK: {self.mavsdk_listen_url})" if self.client_port else
+             f"  client:        --connect {self.client_url}   (or {self.listen_url}; MAVSDK: {self.mavsdk_url})"),
             f"  truth:         {self.truth_url}",
             f"  console:       {self.console_path}",
             f"  flight logs:   {self.workdir / 'log'}",
@@ -394,6 +412,7 @@ class Px4Sitl:
         self._prepare_workdir()
         w = self.workdir
         self.links = {}
+        self.client_port = None
         self._console = open(w / CONSOLE, "wb")
         t0 = time.monotonic()
         try:
@@ -409,8 +428,41 @@ class Px4Sitl:
         except BaseException:
             self.stop()
             raise
+        if self._want_client_port is not None:
+            try:
+                self._claim(self._want_client_port)
+            except BaseException:
+                self.stop()
+                raise
         self.ready_after_s = time.monotonic() - t0
         return self
+
+    def _claim(self, port: int, timeout_s: float = 5.0) -> None:
+        """Make PX4's offboard link stream to 127.0.0.1:port (0: a free port).
+        PX4 takes the address of the first datagram it receives on a link as its
+        partner there, for as long as it runs (seen on this build: a client on
+        another port afterwards hears nothing); one byte that is no MAVLink, which
+        its parser drops, is enough.  Confirmed by the first datagram back."""
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError as e:
+                raise Px4SitlError(f"cannot claim PX4's offboard link for 127.0.0.1:{port}: {e.strerror}") from None
+            s.settimeout(0.2)
+            end = time.monotonic() + timeout_s
+            while True:
+                s.sendto(b"\0", ("127.0.0.1", self.ports.offboard_px4))
+                try:
+                    s.recv(65536)
+                    break
+                except (socket.timeout, ConnectionRefusedError):
+                    if time.monotonic() > end:
+                        raise self._fail(f"sent nothing to 127.0.0.1:{s.getsockname()[1]} within {timeout_s:g} s "
+                                         "of being asked (another client talked to it first?)") from None
+            self.client_port = s.getsockname()[1]
+        finally:
+            s.close()
 
     def _fail(self, why: str) -> Px4SitlError:
         tail = _tail(self.console())

@@ -22,6 +22,7 @@ REALTIME_MODULES = {
     "test_sim_mavsdk_examples",  # MAVSDK's own examples, --speed
     "test_sim_mission",          # missions over pymavlink, --speed 3
     "test_sim_px4_fidelity",     # PX4 users' MAVSDK and pymavlink scripts
+    "test_px4_sitl",             # the real PX4 (px4): start, stop, its speed factor against the wall clock
 }
 
 
@@ -29,3 +30,98 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if item.module.__name__.rpartition(".")[2] in REALTIME_MODULES:
             item.add_marker(pytest.mark.realtime)
+
+
+# --------------------------------------------------------------------------- a real PX4 (marker px4)
+#
+# Tests marked `px4` fly the real PX4 SITL binary (PX4 with its SIH simulator;
+# mavctl.px4sitl) found through PX4_SITL_DIR, a PX4 build directory (a `make
+# px4_sitl` build/px4_sitl_default, or ../shared/px4-sih, which .ci/run
+# exports).  Without it they are skipped, saying why.  Each PX4 gets an
+# instance number of its own among PX4_INSTANCES, split between the
+# pytest-xdist workers, so that no two PX4s of one test run share a port.
+
+import os  # noqa: E402
+
+PX4_INSTANCES = range(10, 20)
+_px4_live: set[int] = set()
+
+
+def px4_build_dir() -> str:
+    """PX4_SITL_DIR, checked; pytest.skip with the reason when unusable."""
+    from mavctl.px4sitl import Px4BuildDirError, check_build_dir
+    d = os.environ.get("PX4_SITL_DIR", "")
+    if not d:
+        pytest.skip("PX4_SITL_DIR is not set (a PX4 SITL build directory with bin/px4 and etc/, "
+                    "e.g. ../shared/px4-sih; .ci/run sets it when that exists)")
+    try:
+        return str(check_build_dir(d))
+    except Px4BuildDirError as e:
+        pytest.skip(f"PX4_SITL_DIR={d}: {e}")
+
+
+def _worker_instances() -> list[int]:
+    """This worker's share of PX4_INSTANCES (all of them without xdist)."""
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "")
+    count = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1") or 1)
+    index = int(worker[2:]) if worker.startswith("gw") and worker[2:].isdigit() else 0
+    numbers = list(PX4_INSTANCES)
+    if count <= 1:
+        return numbers
+    per = max(1, len(numbers) // count)
+    start = (index * per) % len(numbers)
+    return numbers[start:start + per]
+
+
+class Px4Factory:
+    """px4(speed_factor=1.0, params=None, **kw) -> a started mavctl.px4sitl.Px4Sitl
+    on a free instance number of this worker, its working directory under
+    pytest's temporary directory; close() stops every one it started."""
+
+    def __init__(self, build_dir: str, tmp_factory, name: str):
+        self.build_dir, self.tmp_factory, self.name = build_dir, tmp_factory, name
+        self.started: list = []
+
+    def new(self, speed_factor: float = 1.0, params: dict | None = None, **kw):
+        """Not started yet: the caller starts it (it is still stopped by close()).
+        Its offboard link is claimed for a free port (client_port=0): clients
+        connect to its listen_url (udpin), as many as like, one after another."""
+        kw.setdefault("client_port", 0)
+        from mavctl.px4sitl import Px4Sitl
+        free = [n for n in _worker_instances() if n not in _px4_live]
+        if not free:
+            raise RuntimeError(f"no PX4 instance number left for this worker ({_worker_instances()} all in use)")
+        n = free[0]
+        _px4_live.add(n)
+        px4 = Px4Sitl(self.build_dir, self.tmp_factory.mktemp(f"{self.name}-px4-{n}"), instance=n,
+                      speed_factor=speed_factor, params=params, **kw)
+        self.started.append(px4)
+        return px4
+
+    def __call__(self, speed_factor: float = 1.0, params: dict | None = None, **kw):
+        return self.new(speed_factor, params, **kw).start()
+
+    def release(self, px4) -> None:
+        px4.stop()
+        _px4_live.discard(px4.instance)
+
+    def close(self) -> None:
+        for px4 in self.started:
+            self.release(px4)
+        self.started = []
+
+
+@pytest.fixture
+def px4_sitl(tmp_path_factory, request):
+    """A factory of real PX4 SITL instances for one test (stopped after it)."""
+    f = Px4Factory(px4_build_dir(), tmp_path_factory, request.node.name[:40])
+    yield f
+    f.close()
+
+
+@pytest.fixture(scope="module")
+def px4_sitl_module(tmp_path_factory, request):
+    """The same for a module's fixtures (stopped after the module)."""
+    f = Px4Factory(px4_build_dir(), tmp_path_factory, request.module.__name__.rpartition(".")[2])
+    yield f
+    f.close()
