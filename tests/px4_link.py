@@ -3,11 +3,20 @@ and a plain pymavlink client of the offboard link.
 
 Px4Truth listens where PX4 sends SIH's true state (HIL_STATE_QUATERNION,
 19410+N, 25 Hz; its time_usec is 0, so each sample is stamped on arrival) and
-keeps it as local NED about SIH's home with mavctl.frames.geodetic_to_ned
-(lat/lon in 1e7 deg, alt in mm, velocity in cm/s), beside the heartbeat's
-mode and armed state.  It has the interface of test_sim_px4_fidelity.Truth
-(sim-bridge's "GT"): gt = (t_s, pos, vel, att), pos(), vel(), yaw(), mode,
-armed, start_track(), end_track(), close().
+keeps it as local NED with mavctl.frames.geodetic_to_ned (lat/lon in 1e7 deg,
+alt in mm, velocity in cm/s), beside the heartbeat's mode and armed state.
+Its frame is PX4's own local frame, that of LOCAL_POSITION_NED and of the
+setpoints, as sim-bridge's ground truth is its vehicle's: north and east about
+EKF2's origin (GPS_GLOBAL_ORIGIN, asked for on the same link; EKF2 puts it
+where its first GPS fixes were, 0.29 m north of SIH's home in one run), and
+down from EKF2's height on the ground before arming (LOCAL_POSITION_NED,
+streamed on the same link at 10 Hz: PX4's local z is barometric, its origin's
+altitude a GPS fix, and the two differed by 0.3-1.1 m between runs).  Without
+that alignment these offsets would count as position error.  sih_pos() is the
+truth about SIH's home (47.397742, 8.545594, 489.4 m), z = 0 on the ground.
+It has the interface of test_sim_px4_fidelity.Truth (sim-bridge's "GT"):
+gt = (t_s, pos, vel, att), pos(), vel(), yaw(), mode, armed, start_track(),
+end_track(), close().
 """
 
 from __future__ import annotations
@@ -28,15 +37,21 @@ from mavctl.px4sitl import HOME_ALT_M, HOME_LAT_DEG, HOME_LON_DEG  # noqa: E402
 
 
 class Px4Truth:
-    def __init__(self, port: int, home=(HOME_LAT_DEG, HOME_LON_DEG, HOME_ALT_M)):
+    def __init__(self, port: int, px4_port: int | None = None, home=(HOME_LAT_DEG, HOME_LON_DEG, HOME_ALT_M)):
         self.home = home
+        self.origin = None              # PX4's local origin (lat, lon, alt), once GPS_GLOBAL_ORIGIN came
+        self.px4_port = port + 40 if px4_port is None else px4_port      # 19450+N sends to 19410+N
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", port))
         self.sock.settimeout(0.2)
         self.port = port
         self.mav = M.MAVLink(None)
         self.mav.robust_parsing = True
-        self.gt = None                  # (t_s on arrival, pos NED, vel NED, (roll, pitch, yaw))
+        self.gt = None                  # (t_s on arrival, pos NED about the origin, vel NED, (roll, pitch, yaw))
+        self.gt_sih = None              # the position about SIH's home
+        self.est = None                 # PX4's LOCAL_POSITION_NED (x, y, z)
+        self.z0 = None                  # EKF2's z on the ground minus the truth's, before arming
+        self._z0 = []
         self.samples = 0
         self.track = None
         self.mode = None
@@ -46,8 +61,24 @@ class Px4Truth:
         self.thread = threading.Thread(target=self._loop, daemon=True)
         self.thread.start()
 
+    def _command(self, command: int, *params):
+        if self.sysid is not None:
+            p = list(params) + [0.0] * (7 - len(params))
+            msg = self.mav.command_long_encode(self.sysid, 1, command, 0, *p)
+            self.sock.sendto(msg.pack(self.mav), ("127.0.0.1", self.px4_port))
+
+    def _ask(self):
+        if self.origin is None:
+            self._command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
+        if self.est is None:
+            self._command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 100000)
+
     def _loop(self):
+        t_ask = 0.0
         while not self.stop:
+            if (self.origin is None or self.est is None) and time.monotonic() - t_ask > 0.5:
+                t_ask = time.monotonic()
+                self._ask()
             try:
                 data = self.sock.recv(65536)
             except OSError:
@@ -55,8 +86,19 @@ class Px4Truth:
             now = time.monotonic()
             for m in self.mav.parse_buffer(data) or []:
                 kind = m.get_type()
-                if kind == "HIL_STATE_QUATERNION":
-                    pos = geodetic_to_ned(m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3, *self.home)
+                if kind == "GPS_GLOBAL_ORIGIN" and self.origin is None:
+                    self.origin = (m.latitude * 1e-7, m.longitude * 1e-7, m.altitude * 1e-3)
+                elif kind == "LOCAL_POSITION_NED":
+                    self.est = np.array([m.x, m.y, m.z])
+                    if self.z0 is None and self.armed is False and self.gt_sih is not None:
+                        self._z0.append(m.z - self.gt_sih[2])
+                        if len(self._z0) >= 10:
+                            self.z0 = float(np.mean(self._z0))
+                elif kind == "HIL_STATE_QUATERNION":
+                    geo = (m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3)
+                    self.gt_sih = geodetic_to_ned(*geo, *self.home)
+                    pos = geodetic_to_ned(*geo, *(self.origin or self.home))
+                    pos[2] = self.gt_sih[2] + (self.z0 or 0.0)
                     vel = np.array([m.vx, m.vy, m.vz], float) * 0.01
                     att = np.array(quat_to_euler(m.attitude_quaternion))
                     self.gt = (now, pos, vel, att)
@@ -69,14 +111,18 @@ class Px4Truth:
 
     def wait(self, timeout_s: float = 10.0) -> "Px4Truth":
         end = time.monotonic() + timeout_s
-        while self.gt is None or self.mode is None:
+        while self.gt is None or self.mode is None or self.origin is None or self.z0 is None:
             if time.monotonic() > end:
-                raise AssertionError(f"no ground truth from PX4 on {self.port} within {timeout_s} s")
+                raise AssertionError(f"no ground truth (or no GPS_GLOBAL_ORIGIN, no LOCAL_POSITION_NED on the "
+                                     f"ground) from PX4 on {self.port} within {timeout_s} s")
             time.sleep(0.02)
         return self
 
     def pos(self):
         return self.gt[1].copy()
+
+    def sih_pos(self):
+        return self.gt_sih.copy()
 
     def vel(self):
         return self.gt[2].copy()

@@ -141,7 +141,10 @@ def gt_roll(truth):
     return float(truth.gt[3][0])
 
 
-async def flows(kind: str, port: int, truth: Truth) -> dict:
+async def flows(kind: str, port: int, truth: Truth, near_m: float = 0.3) -> dict:
+    """The examples' flows; a setpoint counts as reached once the true position
+    is within near_m of it (the real PX4 flies its estimate there, which is off
+    the truth by EKF2's error: tests/test_px4_mavsdk_examples.py)."""
     seen: dict = {}
     api = Api(kind)
     await asyncio.wait_for(api.connect(port), 30)
@@ -168,10 +171,10 @@ async def flows(kind: str, port: int, truth: Truth) -> dict:
         await api.offboard.set_position_ned(api.of("PositionNedYaw", here[0], here[1], here[2], 0.0))
         await api.offboard.start()
         seen["mode_offboard"] = await api.get("flight_mode")
-        pos_err = []
+        pos_err, est_err = [], []
         for n, e, d, yaw in ((3.0, 0.0, -4.0, 90.0), (3.0, 3.0, -4.0, 90.0)):
             await api.offboard.set_position_ned(api.of("PositionNedYaw", n, e, d, yaw))
-            await until(lambda: np.linalg.norm(truth.pos() - [n, e, d]) < 0.3, 25, f"({n}, {e}, {d})")
+            await until(lambda: np.linalg.norm(truth.pos() - [n, e, d]) < near_m, 25, f"({n}, {e}, {d})")
             await vsleep(10.0)                                  # past the overshoot (PX4's velocity PI)
             errs = []
             for _ in range(10):
@@ -179,7 +182,10 @@ async def flows(kind: str, port: int, truth: Truth) -> dict:
                 await vsleep(0.1)
             mean = np.mean(errs, axis=0)
             pos_err.append((float(np.linalg.norm(mean)), abs(truth.yaw() - math.radians(yaw)), mean.round(3).tolist()))
+            est = (await api.get("position_velocity_ned")).position       # the vehicle's own estimate
+            est_err.append(float(np.linalg.norm([est.north_m - n, est.east_m - e, est.down_m - d])))
         seen["position_ned"] = pos_err
+        seen["position_ned_estimate"] = est_err
         # ---- offboard velocity NED (examples/offboard_velocity_ned.py)
         await api.offboard.set_velocity_ned(api.of("VelocityNedYaw", 1.0, 0.0, 0.0, 90.0))
         seen["velocity_ned"] = await mean_velocity(truth)
@@ -210,7 +216,7 @@ async def flows(kind: str, port: int, truth: Truth) -> dict:
         await until(lambda: truth.mode == HOLD, 5, "Hold after offboard")
         seen["mode_after_offboard"] = await api.get("flight_mode")
         # ---- goto (examples/goto.py) and a mission with RTL (examples/mission.py)
-        await goto_and_mission(api, truth, seen)
+        await goto_and_mission(api, truth, seen, near_m)
         # ---- land
         await api.action.land()
         await until(lambda: truth.armed is False, 40, "landed and disarmed")
@@ -222,18 +228,21 @@ async def flows(kind: str, port: int, truth: Truth) -> dict:
     return seen
 
 
-async def goto_and_mission(api: Api, truth: Truth, seen: dict) -> None:
+async def goto_and_mission(api: Api, truth: Truth, seen: dict, near_m: float = 0.3) -> None:
     home = await api.get("home")
     lat, lon = S.ned_to_global(-4.0, 2.0)
     await api.action.goto_location(lat, lon, home.absolute_altitude_m + 5.0, 0.0)
     t0 = time.monotonic()
     try:
-        await until(lambda: np.linalg.norm(truth.pos() - [-4.0, 2.0, -5.0]) < 0.3, 40, "the goto point")
+        await until(lambda: np.linalg.norm(truth.pos() - [-4.0, 2.0, -5.0]) < near_m, 40, "the goto point")
     except AssertionError:
         pass                            # judged below, on the error 3 s later
     seen["goto_s"] = (time.monotonic() - t0) * SPEED
     await vsleep(3.0)
     seen["goto_err"] = float(np.linalg.norm(truth.pos() - [-4.0, 2.0, -5.0]))
+    seen["goto_pos"] = truth.pos()
+    est = (await api.get("position_velocity_ned")).position
+    seen["goto_estimate"] = np.array([est.north_m, est.east_m, est.down_m])
     # four waypoints 5 m above home, then return to launch; PX4's RTL climbs
     # to RTL_RETURN_ALT (60 m by default) first: 10 m here, descending to 5 m
     await api.param.set_param_float("RTL_RETURN_ALT", 10.0)
@@ -251,7 +260,18 @@ async def goto_and_mission(api: Api, truth: Truth, seen: dict) -> None:
                 return
     watcher = asyncio.ensure_future(watch())
     truth.start_track()
-    await api.mission.start_mission()
+    # the real PX4 denies Mission ("Switching to Mission is currently not
+    # available") until its navigator has checked the new mission: ask again
+    t_up = time.monotonic()
+    while True:
+        try:
+            await api.mission.start_mission()
+            break
+        except Exception as e:          # MissionError DENIED (both APIs)
+            if "DENIED" not in str(e) or time.monotonic() - t_up > 10 / SPEED:
+                raise
+            await vsleep(0.2)
+    seen["mission_start_wait_s"] = (time.monotonic() - t_up) * SPEED
     t_end = time.monotonic() + 90 / SPEED
     while not watcher.done() and time.monotonic() < t_end:
         await asyncio.sleep(0.05)
@@ -259,7 +279,9 @@ async def goto_and_mission(api: Api, truth: Truth, seen: dict) -> None:
     seen["mission_progress"] = [(c, t) for c, t, _ in progress]
     seen["mission_track"] = truth.end_track()
     seen["mission_corners"] = corners
+    t_last = time.monotonic()
     await until(lambda: truth.armed is False, 60, "RTL landed and disarmed")
+    seen["rtl_s"] = (time.monotonic() - t_last) * SPEED        # from the last waypoint to disarmed
     seen["rtl_landed_at"] = truth.pos()
     # landed by RTL: take off again so that the flow's own landing still has something to land
     await api.action.arm()
