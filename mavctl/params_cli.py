@@ -9,6 +9,9 @@
     mavctl params import FILE.params [--base BASE.toml] [-o OUT.toml]
                                          a .params file (QGroundControl's, or written by hand) as a params
                                          file; with --base, a file that extends BASE with what it sets
+    mavctl params pull --connect URL --out FILE [--extends BASE]
+                                         a live vehicle's airframe (PX4 SIH's SIH_* parameters) as a
+                                         params file's [vehicle] section (mavctl.params_pull)
     mavctl params reference [-o params/README.md]
                                          the reference table of every parameter (params/README.md)
 
@@ -42,7 +45,7 @@ CLIENT_SYSID, CLIENT_COMPID = 245, 191
 QGC_HEADER = "# Vehicle-Id Component-Id Name Value Type"
 MAV_PARAM_TYPES = {1: "UINT8", 2: "INT8", 3: "UINT16", 4: "INT16", 5: "UINT32", 6: "INT32", 7: "UINT64",
                    8: "INT64", 9: "REAL32", 10: "REAL64"}
-SUBCOMMANDS = "{check,show,diff,export,import,reference}"
+SUBCOMMANDS = "{check,show,diff,export,import,pull,reference}"
 
 
 class ImportProblems(ValueError):
@@ -533,6 +536,9 @@ def add_subcommands(ps) -> None:
     i.add_argument("--base", default=None, help="write a file that extends this one with what FILE.params sets")
     i.add_argument("-o", "--out", default=None, help="write here instead of stdout")
     i.set_defaults(func=_import)
+
+    from . import params_pull
+    params_pull.add_subcommand(ps)
 
     r = ps.add_parser("reference", help="the reference table of every parameter (params/README.md)")
     r.add_argument("-o", "--out", default=None, help="write here instead of stdout")
