@@ -163,6 +163,21 @@ def test_a_killed_instance_leaves_a_stale_lock_that_does_not_block_a_restart(px4
 
 
 @px4
+def test_a_port_held_by_another_program_is_an_error(px4_sitl):
+    import socket
+    sitl = px4_sitl.new(speed_factor=3.0)
+    holder = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    holder.bind(("127.0.0.1", sitl.ports.truth_px4))
+    try:
+        with pytest.raises(Px4SitlError, match="could not bind a UDP port") as e:
+            sitl.start()
+    finally:
+        holder.close()
+    print(f"\n{e.value}")
+    assert not sitl.running and _gone(sitl.pid) and "bind failed" in e.value.console_tail
+
+
+@px4
 def test_not_ready_in_time_stops_px4_and_shows_its_console(px4_sitl):
     sitl = px4_sitl.new(ready_timeout_s=0.3)
     with pytest.raises(Px4SitlError, match=r"not ready for takeoff after 0.3 s; console .*px4.log") as e:
