@@ -72,6 +72,7 @@ def _run(args) -> int:
                   client_port=args.client_port)                          # Px4BuildDirError: one line, exit 2
 
     stopping = []
+    ready = []
 
     def on_signal(signum, frame):
         stopping.append(signum)
@@ -81,6 +82,7 @@ def _run(args) -> int:
     try:
         print(f"starting PX4 instance {args.instance} from {px4.build_dir} ...", flush=True)
         px4.start()
+        ready.append(True)
         print(px4.describe())
         if params:
             print("  parameters:    " + ", ".join(f"{k}={v}" for k, v in params.items()))
@@ -102,8 +104,9 @@ def _run(args) -> int:
         if px4.proc is not None:
             pid = px4.pid
             code = px4.stop()
-            print(f"stopped PX4 (PID {pid}, status {code}); its working directory {px4.workdir} "
-                  f"holds the console and {len(px4.ulogs())} flight log(s)", flush=True)
+            if ready:
+                print(f"stopped PX4 (PID {pid}, status {code}); its working directory {px4.workdir} "
+                      f"holds the console and {len(px4.ulogs())} flight log(s)", flush=True)
 
 
 def add_commands(sub) -> None:

@@ -367,7 +367,8 @@ def test_goto(seen):
 def test_mission_of_four_waypoints_with_rtl(seen):
     kind, s = seen
     prog = s["mission_progress"]
-    print(f"\n{kind}: mission progress {prog}; RTL landed at {s['rtl_landed_at'].round(3)}")
+    print(f"\n{kind}: mission progress {prog}; RTL landed at {s['rtl_landed_at'].round(3)}, disarmed "
+          f"{s['rtl_s']:.1f} s after the last waypoint (the real PX4: test_px4_mavsdk_examples.py)")
     assert prog and prog[-1][0] == prog[-1][1] == 4                # finished as MAVSDK counts it
     track = s["mission_track"]
     for n, e in s["mission_corners"]:                              # each waypoint passed within 1 m, 5 m up
