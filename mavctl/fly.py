@@ -465,14 +465,19 @@ class Flight:
         exceeded the guard's bound did not complete, whatever the estimate said.
         Against a truth link (a real autopilot's simulator), the estimator's
         mean offset is taken out first (running.TrackingErrors): EKF2 sits
-        0.3-0.5 m off in height on the ground, and that is not the controller's."""
+        0.3-0.5 m off in height on the ground, and that is not the controller's;
+        what remains is judged against twice the bound."""
         bound = self.params.guard.max_error
         if self.truth_link is not None and self.track.n:
             self.true_settled_max = max(self.track.summary()["true"]["max"])
+            # the vehicle's own estimator is not the client's: its error may come on top of the
+            # bound, up to the bound again (PX4 SIH's EKF2 height wanders by a metre in 10 minutes)
+            bound *= 2.0
         if self.ending.ok and self.true_settled_max > bound:
             self.ending.reason = "diverged"
             self.ending.detail = (f"true tracking error {self.true_settled_max:.3f} m after {self.settle:g} s "
-                                  f"exceeds guard.max_error = {bound:g} m")
+                                  f"exceeds {bound:g} m (guard.max_error"
+                                  f"{' x 2 against a truth link' if self.truth_link is not None else ''})")
             log.warning("ending the flight: %s (%s)", self.ending.reason, self.ending.detail)
 
     def _await(self, request, match, timeout_s: float, tries: int = 3):

@@ -113,7 +113,7 @@ def add_commands(sub) -> None:
     """Register `px4` and its subcommand `run` on the mavctl parser's subparsers."""
     p = sub.add_parser("px4", help="run a real PX4 SITL (SIH, headless) to fly against",
                        description=__doc__.splitlines()[0])
-    ps = p.add_subparsers(dest="px4_cmd", required=True, metavar="{run}")
+    ps = p.add_subparsers(dest="px4_cmd", required=True, metavar="{run,table}")
     r = ps.add_parser("run", help="start PX4, print its ports, stop it on Ctrl-C",
                       description=__doc__.splitlines()[0])
     r.add_argument("--px4-dir", default=None, metavar="DIR",
@@ -132,3 +132,8 @@ def add_commands(sub) -> None:
     r.add_argument("--ready-timeout", type=seconds(600.0), default=60.0, metavar="S",
                    help="s to wait for 'Ready for takeoff!' (default 60)")
     r.set_defaults(func=_run)
+    from . import px4_table
+    t = ps.add_parser("table", help="fly the controllers on fresh PX4s and tabulate their errors against SIH's truth",
+                      description=px4_table.__doc__.splitlines()[0])
+    px4_table.add_arguments(t, _param)
+    t.set_defaults(func=px4_table.run)

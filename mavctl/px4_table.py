@@ -59,7 +59,7 @@ def _names(text: str, allowed: tuple, what: str, variants: tuple = ()) -> tuple:
     return names
 
 
-def add_arguments(p: argparse.ArgumentParser) -> None:
+def add_arguments(p: argparse.ArgumentParser, param_type) -> None:
     p.add_argument("--px4-dir", default=os.environ.get("PX4_SITL_DIR"),
                    help="a PX4 SITL build directory (bin/px4, etc/); default $PX4_SITL_DIR")
     p.add_argument("--params", default="params/px4_sih.toml")
@@ -75,20 +75,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--parallel", type=integer(1, 8), default=1,
                    help="flights at once, each with its own PX4 instance")
     p.add_argument("--instance", type=integer(0, 9), default=0, help="the first PX4 instance number")
-    p.add_argument("--px4-param", action="append", default=[], metavar="NAME=VALUE",
+    p.add_argument("--px4-param", type=param_type, action="append", default=[], metavar="NAME=VALUE",
                    help="a PX4 parameter for every flight (e.g. EKF2_GPS_DELAY=200); repeatable")
     p.add_argument("--out", default="out/px4-table")
     p.add_argument("--force", action="store_true", help="fly again the flights the directory already holds")
-
-
-def _px4_params(items) -> dict:
-    out = {}
-    for it in items:
-        name, sep, value = it.partition("=")
-        if not sep or not name:
-            raise UsageError(f"--px4-param {it!r}: expected NAME=VALUE")
-        out[name.strip()] = value.strip()
-    return out
 
 
 def fly_one(spec: FlightSpec, args, instance: int, out: Path) -> dict:
@@ -99,7 +89,7 @@ def fly_one(spec: FlightSpec, args, instance: int, out: Path) -> dict:
         return _row(spec, d)
     try:
         px4 = Px4Sitl(args.px4_dir, workdir=out / "px4" / f"i{instance}", instance=instance,
-                      speed_factor=args.speed, params=_px4_params(args.px4_param), client_port=0)
+                      speed_factor=args.speed, params=dict(args.px4_param), client_port=0)
         px4.start()
     except Px4SitlError as e:
         return {"flight": spec.name, "controller": spec.controller, "trajectory": spec.trajectory,
