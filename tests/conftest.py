@@ -24,6 +24,7 @@ REALTIME_MODULES = {
     "test_sim_px4_fidelity",     # PX4 users' MAVSDK and pymavlink scripts
     "test_px4_sitl",             # the real PX4 (px4): start, stop, its speed factor against the wall clock
     "test_px4_mavsdk_examples",  # MAVSDK's examples against the real PX4 (px4), PX4_SIM_SPEED_FACTOR 3
+    "test_px4_fly",              # mavctl fly against the real PX4 (px4), PX4_SIM_SPEED_FACTOR 3
 }
 
 

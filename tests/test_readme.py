@@ -43,20 +43,18 @@ MAX_LINES = 250
 # Pages other helpers are writing at the same time (issue 26): they may not
 # exist in this tree yet, so the link check tolerates exactly these three.
 # Remove a name once its page has landed.
-OTHERS_PAGES = {"docs/px4-sitl.md", "docs/tuning.md", "docs/px4-fidelity.md"}
+OTHERS_PAGES = {"docs/tuning.md", "docs/px4-fidelity.md"}
 
 # Commands the README shows whose code is being written elsewhere (issue 26).
 # Each must still fail to parse here; when it parses, remove its entry.
 PENDING_COMMANDS = {
-    ("px4", "run"): "the PX4 SITL launcher, `mavctl px4 run` (docs/px4-sitl.md)",
-    ("params", "pull"): "`mavctl params pull` (docs/px4-sitl.md)",
     ("tune",): "the gain search, `mavctl tune` (docs/tuning.md)",
 }
 # Options of existing commands, likewise: the command is parsed without the
 # option (and its value), and must not yet parse with it.
 PENDING_OPTIONS: dict = {}
 # Files the pending commands above use, written with them.
-PENDING_FILES = {"params/px4_sih.toml"}
+PENDING_FILES: set = set()
 
 # Commands of other programs in the README: the exact line, and what is
 # checked of it here.
