@@ -34,6 +34,20 @@ _ESTIMATE_FOR = {"x": "x_hat", "y": "y_hat", "z": "z_hat", "vx": "vx_hat", "vy":
 def read_csv(path: Path) -> dict:
     try:
         with open(path, newline="", encoding="utf-8") as f:
+            head = next(csv.reader(f))
+            try:
+                # numbers straight into one float array: a 10-minute flight's 60 000 rows as
+                # Python lists took 150 MB more at the report than during the flight
+                a = np.loadtxt(f, delimiter=",", dtype=float, ndmin=2)
+            except ValueError:
+                a = None                      # the row-by-row reading below says what is wrong
+        if a is not None and (a.size == 0 or a.shape[1] == len(head)):
+            missing = [c for c in COLUMNS if c not in head]
+            if missing:
+                raise ReportError(f"{path}: missing columns {', '.join(missing[:5])}")
+            a = a.reshape(-1, len(head))
+            return {c: a[:, k] for k, c in enumerate(head)}
+        with open(path, newline="", encoding="utf-8") as f:
             r = csv.reader(f)
             head = next(r)
             rows = [[float(v) for v in row] for row in r if row]
@@ -116,9 +130,23 @@ def _write(out: Path, info: dict, data: dict, figures: bool) -> dict:
         from . import plots                 # matplotlib: only when figures are drawn
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)     # all-NaN columns (e.g. U1..U3 in attitude mode)
-            figs = plots.all_figures({controller: log}, out, settle=settle)
+            figs = plots.all_figures({controller: _thinned(log)}, out, settle=settle)
     (out / "report.md").write_text(_markdown(doc, info, figs))
     return doc
+
+
+PLOT_ROWS = 12000       # a figure's rows at most: a long flight is thinned for its figures only
+
+
+def _thinned(log: FlightLog) -> FlightLog:
+    """Every k-th row, so that a figure draws at most PLOT_ROWS of them (matplotlib
+    took 260 MB more for a 10-minute flight's 60 000 rows); metrics use them all."""
+    n = len(log["t"])
+    k = -(-n // PLOT_ROWS)
+    if k <= 1:
+        return log
+    return FlightLog({c: v[::k] for c, v in log.data.items()}, controller=log.controller,
+                     trajectory=log.trajectory, seed=log.seed, truth=log.truth)
 
 
 def _sigma_stats(log) -> dict:
