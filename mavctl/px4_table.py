@@ -21,8 +21,10 @@ import csv
 import json
 import math
 import os
+import signal
 import subprocess
 import sys
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -36,6 +38,7 @@ CONTROLLERS = ("c1", "c2", "c3", "c4", "px4", "autopilot")
 SOURCES = ("local", "gps_raw")      # --controllers c4:gps_raw flies c4 on GPS_RAW_INT
 TRAJECTORIES = ("infinity", "circle", "hover", "step")
 AXES = "xyz"
+_LIVE: set = set()          # the PX4s running now: stopped on any ending (run)
 
 
 @dataclass(frozen=True)
@@ -85,11 +88,15 @@ def fly_one(spec: FlightSpec, args, instance: int, out: Path) -> dict:
     """One flight on a fresh PX4; returns its row (flight.json's figures)."""
     from .px4sitl import Px4Sitl, Px4SitlError
     d = out / spec.name
+    if _STOP.is_set():
+        return {"flight": spec.name, "controller": spec.controller, "trajectory": spec.trajectory,
+                "ending": "not flown (interrupted)", "exit": -1}
     if (d / "flight.json").exists() and not args.force:
         return _row(spec, d)
     try:
         px4 = Px4Sitl(args.px4_dir, workdir=out / "px4" / f"i{instance}", instance=instance,
                       speed_factor=args.speed, params=dict(args.px4_param), client_port=0)
+        _LIVE.add(px4)
         px4.start()
     except Px4SitlError as e:
         return {"flight": spec.name, "controller": spec.controller, "trajectory": spec.trajectory,
@@ -107,6 +114,7 @@ def fly_one(spec: FlightSpec, args, instance: int, out: Path) -> dict:
         wall = time.monotonic() - t0
     finally:
         px4.stop()
+        _LIVE.discard(px4)
     row = _row(spec, d)
     row.update(exit=rc, wall_s=wall)
     return row
@@ -193,6 +201,13 @@ def checks(summary: list) -> list:
     return out
 
 
+_STOP = threading.Event()
+
+
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
 def run(args) -> int:
     from .params import load as load_params
     from .px4sitl import check_build_dir
@@ -214,11 +229,21 @@ def run(args) -> int:
 
     # flight k goes to instance (k mod parallel): with one thread per instance,
     # no two flights share an instance at once
-    with ThreadPoolExecutor(max_workers=args.parallel) as pool:
+    old_term = signal.signal(signal.SIGTERM, _interrupt)
+    pool = ThreadPoolExecutor(max_workers=args.parallel)
+    try:
         lanes = [[(k, s) for k, s in enumerate(specs) if k % args.parallel == lane] for lane in range(args.parallel)]
         futures = [pool.submit(lambda lane=lane: [work(ks) for ks in lane]) for lane in lanes]
         for f in futures:
             rows += f.result()
+    except KeyboardInterrupt:
+        _STOP.set()                              # no new flight; the PX4s stopped, their flights end with them
+        for px4 in list(_LIVE):
+            px4.stop()
+        raise
+    finally:
+        pool.shutdown(wait=True)
+        signal.signal(signal.SIGTERM, old_term)
     rows.sort(key=lambda r: r["flight"])
     keys = sorted({k for r in rows for k in r}, key=lambda k: (k not in ("flight", "controller", "trajectory"), k))
     with open(out / "flights.csv", "w", newline="") as f:

@@ -98,3 +98,35 @@ def test_torque_setpoints_are_refused_before_arming(px4_sitl, tmp_path):
     assert len(lines) == 1 and "SET_ACTUATOR_CONTROL_TARGET" in lines[0] and "v1.14" in lines[0], out
     assert "Traceback" not in out
     assert "Armed by" not in px4.console()        # PX4 never armed
+
+
+def test_px4_table_flies_fresh_px4s_and_tabulates_against_the_truth(tmp_path):
+    """The short version of the README's table (`mavctl px4 table`)."""
+    from conftest import _worker_instances, px4_build_dir
+    build = px4_build_dir()
+    inst = _worker_instances()[-1] - 10          # a number of this worker's, below 10 (its own ports)
+    p = subprocess.run([sys.executable, "-m", "mavctl", "px4", "table", "--px4-dir", build,
+                        "--params", str(ROOT / "params" / "px4_sih.toml"), "--controllers", "c4,autopilot",
+                        "--trajectories", "hover", "--flights", "1", "--duration", "4", "--speed", f"{SPEED:g}",
+                        "--instance", str(inst), "--out", str(tmp_path / "t")],
+                       capture_output=True, text=True, timeout=240, cwd=ROOT)
+    assert p.returncode == 0, p.stdout + p.stderr
+    md = (tmp_path / "t" / "table.md").read_text()
+    rows = [ln for ln in md.splitlines() if ln.startswith("| hover |")]
+    assert len(rows) == 2 and all("| 1/1 |" in r for r in rows), md
+    assert "c4 true RMS" in md and "x autopilot's" in md
+    assert not _processes_under(tmp_path), "a PX4 of the table was left running"
+
+
+def _processes_under(path) -> list:
+    """PIDs whose command line names a path under `path` (a PX4 with its -w there)."""
+    import os
+    found = []
+    for pid in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            with open(f"/proc/{pid}/cmdline", "rb") as f:
+                if str(path).encode() in f.read():
+                    found.append(int(pid))
+        except OSError:
+            pass
+    return found
