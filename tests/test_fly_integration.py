@@ -225,3 +225,28 @@ def test_two_demos_side_by_side_each_fly_their_own_vehicle(tmp_path):
         assert proc.returncode == 0 and "flight ended: completed" in text, text
         messages = json.loads((out / "flight.json").read_text())["messages"]
         assert messages["foreign_datagrams"] == 0 and messages["position_samples"] > 100, messages
+
+
+def test_the_autopilot_flies_sim_bridge_from_position_setpoints(tmp_path):
+    """--controller autopilot: position, velocity, acceleration and yaw in
+    SET_POSITION_TARGET_LOCAL_NED, flown by sim-bridge's own position
+    controller (as the real PX4's mc_pos_control flies them: tests/test_px4_fly.py)."""
+    import numpy as np
+    flight, res = fly_one(str(ROOT / "params" / "x500_sitl.toml"), "autopilot", "infinity", 15.0, 1, tmp_path,
+                          setpoint=SetpointKind.ATTITUDE)
+    assert res.ending.reason == "completed", res.ending
+    assert 0.0 < flight.true_settled_max < 0.2
+    data = report.read_csv(tmp_path / "flight.csv")
+    fly = data["phase"] == 4
+    assert np.isnan(data["phi_sp"][fly]).all()             # no attitude of ours: the vehicle's controller
+    sent = [m for m in _tlog_types(tmp_path / "flight.tlog") if m == "SET_POSITION_TARGET_LOCAL_NED"]
+    assert len(sent) > 1000
+
+
+def _tlog_types(path):
+    m = mavutil.mavlink_connection(str(path), dialect="common")
+    while True:
+        msg = m.recv_match()
+        if msg is None:
+            return
+        yield msg.get_type()
