@@ -521,7 +521,7 @@ class Flight:
 
     def _read_gps_delay(self) -> None:
         """--position-source gps_raw: what turns a GPS_RAW_INT into a late
-        position sample in the vehicle's local frame (telemetry.GpsRawSource):
+        position sample in the vehicle's local frame (Telemetry._with_local_height):
         - EKF2_GPS_DELAY (ms): GPS_RAW_INT is stamped when the fix arrived,
           so the fix's own time is the stamp minus it;
         - the local frame's origin, GPS_GLOBAL_ORIGIN (asked for with
@@ -544,10 +544,7 @@ class Flight:
         self.hgt_ref = self._read_param("EKF2_HGT_REF")
         log.info("%s = %g ms: GPS_RAW_INT fixes are that old when stamped; EKF2_HGT_REF %s", name, v,
                  "unknown" if self.hgt_ref is None else f"{self.hgt_ref:g}")
-        origin = self._await(codec.command_long(*self.session.target, 512, (MSG_GPS_GLOBAL_ORIGIN,)),
-                             lambda m: m.get_type() == "GPS_GLOBAL_ORIGIN", 1.0)
-        if origin is not None:
-            self.tel.set_origin(codec.decode_gps_global_origin(origin))
+        self._request_origin()
 
     def _vehicle_clock_runs(self, wait_s: float = 0.15) -> bool:
         """Does the vehicle's time go on without our setpoints?  A real PX4
@@ -573,13 +570,17 @@ class Flight:
         """--truth: the simulator's true state, in the frame of the vehicle's
         LOCAL_POSITION_NED: about its GPS_GLOBAL_ORIGIN (asked for here)."""
         self.truth_link = TruthLink(self.cfg.truth).open()       # LinkError: exit 2
-        if self.tel.origin is None:
-            m = self._await(codec.command_long(*self.session.target, 512, (MSG_GPS_GLOBAL_ORIGIN,)),
-                            lambda m: m.get_type() == "GPS_GLOBAL_ORIGIN", 1.0)
-            if m is None:
-                raise FlightConfigError(f"--truth {self.cfg.truth}: the vehicle sends no GPS_GLOBAL_ORIGIN, "
-                                        "so its truth cannot be put in its local frame")
+        if self.tel.origin is None and not self._request_origin():
+            raise FlightConfigError(f"--truth {self.cfg.truth}: the vehicle sends no GPS_GLOBAL_ORIGIN, "
+                                    "so its truth cannot be put in its local frame")
+
+    def _request_origin(self) -> bool:
+        """The vehicle's GPS_GLOBAL_ORIGIN (MAV_CMD_REQUEST_MESSAGE) into the telemetry; False if none came."""
+        m = self._await(codec.command_long(*self.session.target, 512, (MSG_GPS_GLOBAL_ORIGIN,)),
+                        lambda m: m.get_type() == "GPS_GLOBAL_ORIGIN", 1.0)
+        if m is not None:
             self.tel.set_origin(codec.decode_gps_global_origin(m))
+        return m is not None
 
     def _take_truth(self, tv: float) -> None:
         """The truth link's newest state, carried to this step (telemetry's GT_*)."""
@@ -937,7 +938,9 @@ class Flight:
             return {"mean": a.mean, "max": a.max if a.n else math.nan, "steps": a.n}
         src = self.cfg.position_source
         return {"source": src, "message": POSITION_SOURCES[src],
-                "ekf2_gps_delay_ms": self.gps_delay_ms,
+                "ekf2_gps_delay_ms": self.gps_delay_ms, "ekf2_hgt_ref": self.hgt_ref,
+                "origin": "GPS_GLOBAL_ORIGIN" if self.tel.origin is not None else
+                          ("HOME_POSITION" if self.tel.home is not None else None),
                 "samples": self.tel.counts["position_samples"],
                 "sigma_s": st(self._sigma_fly), "true_sigma_s": st(self._sigma_true_fly)}
 
