@@ -11,10 +11,9 @@ from __future__ import annotations
 
 import enum
 import math
+from types import SimpleNamespace
 
 import numpy as np
-
-from types import SimpleNamespace
 
 from .control.cascade import KINDS, Cascade, ControllerKind, Surface, make_outer
 from .control.observers import RampDisturbanceObserver, make_position_dob
