@@ -313,7 +313,6 @@ class Flight:
         self.ready_retries = 0              # TEMPORARILY_REJECTED answers tried again (_not_ready_yet)
         self._waiting_for = None
         self._retry_at = math.inf
-        self.hgt_ref = None                 # gps_raw: the vehicle's EKF2_HGT_REF
 
     @property
     def att(self):
@@ -522,11 +521,10 @@ class Flight:
     def _read_gps_delay(self) -> None:
         """--position-source gps_raw: what turns a GPS_RAW_INT into a late
         position sample in the vehicle's local frame (Telemetry._with_local_height):
-        - EKF2_GPS_DELAY (ms): GPS_RAW_INT is stamped when the fix arrived,
-          so the fix's own time is the stamp minus it;
-        - the local frame's origin, GPS_GLOBAL_ORIGIN (asked for with
-          MAV_CMD_REQUEST_MESSAGE; HOME_POSITION with its local position if
-          the vehicle has no origin message);
+        - EKF2_GPS_DELAY (ms), read here: GPS_RAW_INT is stamped when the fix
+          arrived, so the fix's own time is the stamp minus it;
+        - HOME_POSITION (asked for in _rates): home geodetic and in the local
+          frame, so that a fix lands in the frame of LOCAL_POSITION_NED;
         - the height: EKF2's local z follows its height reference
           (EKF2_HGT_REF), not the fix's altitude, so a sample's z is the
           vehicle's own local z at the fix's time (LOCAL_POSITION_NED,
@@ -541,10 +539,7 @@ class Flight:
             raise FlightConfigError(f"--position-source gps_raw: the vehicle's {name} is {v:g} ms (need 0..5000)")
         self.gps_delay_ms = v
         self.tel.gps_delay_s = v * 1e-3
-        self.hgt_ref = self._read_param("EKF2_HGT_REF")
-        log.info("%s = %g ms: GPS_RAW_INT fixes are that old when stamped; EKF2_HGT_REF %s", name, v,
-                 "unknown" if self.hgt_ref is None else f"{self.hgt_ref:g}")
-        self._request_origin()
+        log.info("%s = %g ms: GPS_RAW_INT fixes are that old when stamped", name, v)
 
     def _vehicle_clock_runs(self, wait_s: float = 0.15) -> bool:
         """Does the vehicle's time go on without our setpoints?  A real PX4
@@ -938,9 +933,7 @@ class Flight:
             return {"mean": a.mean, "max": a.max if a.n else math.nan, "steps": a.n}
         src = self.cfg.position_source
         return {"source": src, "message": POSITION_SOURCES[src],
-                "ekf2_gps_delay_ms": self.gps_delay_ms, "ekf2_hgt_ref": self.hgt_ref,
-                "origin": "GPS_GLOBAL_ORIGIN" if self.tel.origin is not None else
-                          ("HOME_POSITION" if self.tel.home is not None else None),
+                "ekf2_gps_delay_ms": self.gps_delay_ms,
                 "samples": self.tel.counts["position_samples"],
                 "sigma_s": st(self._sigma_fly), "true_sigma_s": st(self._sigma_true_fly)}
 

@@ -150,10 +150,11 @@ class Telemetry:
     def _with_local_height(self, s):
         """gps_raw: a fix's north and east, with the vehicle's own local
         height at the fix's time (EKF2's height reference, not the fix's
-        altitude: on PX4 SIH they differ by up to a metre).  None until the
-        local height covers the fix's time."""
+        altitude: on PX4 SIH they differ by up to a metre).  A vehicle that
+        sends no LOCAL_POSITION_NED keeps the fix's altitude; one that does,
+        gets no sample until its local height covers the fix's time."""
         if s is None or not self.local_z:
-            return None
+            return s
         t = self.clock.to_control(s.t_s)
         ts = [a for a, _ in self.local_z]
         if t < ts[0] or t > ts[-1] + 0.1:

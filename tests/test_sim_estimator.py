@@ -78,6 +78,7 @@ def test_gps_raw_int_round_trip_and_the_sources():
         tel.handle(msg(M.MAVLink_home_position_message(int(S.HOME_LAT_DEG * 1e7), int(S.HOME_LON_DEG * 1e7),
                                                        488000, 0, 0, 0, (1, 0, 0, 0), 0, 0, 0, 0)))
         tel.handle(msg(M.MAVLink_local_position_ned_message(1000, 1, 2, -3, 0, 0, 0)))
+        tel.handle(msg(M.MAVLink_local_position_ned_message(2100, 1, 2, -4, 0, 0, 0)))
         tel.handle(msg(m))
         tel.handle(msg(M.MAVLink_vision_position_estimate_message(1_500_000, 4, 5, -6, 0, 0, 0), (1, 197)))
         # the autopilot's ODOMETRY is the current velocity, never a late position; a mocap's is
@@ -86,8 +87,13 @@ def test_gps_raw_int_round_trip_and_the_sources():
         tel.handle(msg(M.MAVLink_odometry_message(1_700_000, 1, 1, 7, 8, -9, (1, 0, 0, 0), nan, nan, nan, 0, 0, 0,
                                                   [nan] * 21, [nan] * 21, 0, 0, 100), (1, 197)))
         got = sorted(round(p.t_s, 3) for p in tel.pending)
-        want = {"local": [1.0], "gps_raw": [2.0], "external": [1.5, 1.7]}[source]
+        want = {"local": [1.0, 2.1], "gps_raw": [2.0], "external": [1.5, 1.7]}[source]
         assert got == want, (source, wanted, got)
+        if source == "gps_raw":
+            # north and east from the fix; the height the vehicle's own local z at the fix's time
+            # (EKF2's height reference): 3 m at 1.0 s, 4 m at 2.1 s -> 3.909 m at 2.0 s
+            p = tel.pending[0].pos
+            np.testing.assert_allclose(p, (12.3, 4.5, 3 + 1.0 / 1.1), atol=0.012)
         assert tel.vel[0] == pytest.approx(0.5)                           # from the autopilot's ODOMETRY
     with pytest.raises(ValueError):
         Telemetry(lambda: None, "gps")
@@ -222,7 +228,10 @@ def test_fly_with_gps_raw_int_in_px4_mode_compensates_the_delay(tmp_path):
     assert "late positions from **gps_raw**" in (out / "report.md").read_text()
     doc = json.loads((out / "metrics.json").read_text())
     m = doc["controllers"]["c4"]["max_abs_error_settled"]
-    assert doc["errors_against"] == "ground truth" and max(m[k] for k in "xyz") < 0.03, m
+    # north and east from the late fixes, compensated; the height is the vehicle's own local z
+    # (EKF2's height reference, not the fix's altitude), which in sim-bridge's px4 estimator mode
+    # wanders by est_pos_wander (0.1 m, std) as EKF2's does
+    assert doc["errors_against"] == "ground truth" and max(m["x"], m["y"]) < 0.03 and m["z"] < 0.3, m
 
 
 def test_gps_raw_reads_its_delay_from_a_lockstep_vehicle_behind_a_link_with_latency(tmp_path):
