@@ -74,6 +74,21 @@ def _worker_instances() -> list[int]:
     return numbers[start:start + per]
 
 
+def _free_instance() -> int:
+    """This worker's first instance number that no PX4 of this session holds,
+    nor any other program: another test session on the machine may run PX4s
+    on the same numbers (its lock file is held, or one of its ports bound)."""
+    from mavctl.px4sitl import PX4_TMP_DIR, Ports, _lock_holder, ports_free
+    for n in _worker_instances():
+        if n in _px4_live:
+            continue
+        if _lock_holder(os.path.join(PX4_TMP_DIR, f"px4_lock-{n}")) is None and ports_free(Ports(n).bound):
+            _px4_live.add(n)
+            return n
+    raise RuntimeError(f"no free PX4 instance number for this worker ({_worker_instances()}: "
+                       "all in use here or by another program)")
+
+
 class Px4Factory:
     """px4(speed_factor=1.0, params=None, **kw) -> a started mavctl.px4sitl.Px4Sitl
     on a free instance number of this worker, its working directory under
@@ -89,18 +104,23 @@ class Px4Factory:
         connect to its listen_url (udpin), as many as like, one after another."""
         kw.setdefault("client_port", 0)
         from mavctl.px4sitl import Px4Sitl
-        free = [n for n in _worker_instances() if n not in _px4_live]
-        if not free:
-            raise RuntimeError(f"no PX4 instance number left for this worker ({_worker_instances()} all in use)")
-        n = free[0]
-        _px4_live.add(n)
+        n = _free_instance()
         px4 = Px4Sitl(self.build_dir, self.tmp_factory.mktemp(f"{self.name}-px4-{n}"), instance=n,
                       speed_factor=speed_factor, params=params, **kw)
         self.started.append(px4)
         return px4
 
     def __call__(self, speed_factor: float = 1.0, params: dict | None = None, **kw):
-        return self.new(speed_factor, params, **kw).start()
+        from mavctl.px4sitl import Px4SitlError
+        for attempt in range(3):
+            px4 = self.new(speed_factor, params, **kw)
+            try:
+                return px4.start()
+            except Px4SitlError as e:          # taken between the look and the start: another number
+                if attempt == 2 or not ("in use" in str(e) or "could not bind" in str(e)):
+                    raise
+                self.started.remove(px4)        # keep its number out of this session's reach
+        raise AssertionError("unreachable")
 
     def release(self, px4) -> None:
         px4.stop()

@@ -10,7 +10,7 @@ setpoints, as sim-bridge's ground truth is its vehicle's: north and east about
 EKF2's origin (GPS_GLOBAL_ORIGIN, asked for on the same link; EKF2 puts it
 where its first GPS fixes were, 0.29 m north of SIH's home in one run), and
 down from EKF2's height on the ground before arming (LOCAL_POSITION_NED,
-streamed on the same link at 10 Hz: PX4's local z is barometric, its origin's
+streamed on the same link at 50 Hz, whose stamps are also now_s(), PX4's clock: PX4's local z is barometric, its origin's
 altitude a GPS fix, and the two differed by 0.3-1.1 m between runs).  Without
 that alignment these offsets would count as position error.  sih_pos() is the
 truth about SIH's home (47.397742, 8.545594, 489.4 m), z = 0 on the ground.
@@ -50,6 +50,7 @@ class Px4Truth:
         self.gt = None                  # (t_s on arrival, pos NED about the origin, vel NED, (roll, pitch, yaw))
         self.gt_sih = None              # the position about SIH's home
         self.est = None                 # PX4's LOCAL_POSITION_NED (x, y, z)
+        self.vt = None                  # its time_boot_ms, s: PX4's clock
         self.z0 = None                  # EKF2's z on the ground minus the truth's, before arming
         self._z0 = []
         self.samples = 0
@@ -71,7 +72,7 @@ class Px4Truth:
         if self.origin is None:
             self._command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
         if self.est is None:
-            self._command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 100000)
+            self._command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 20000)
 
     def _loop(self):
         t_ask = 0.0
@@ -90,6 +91,7 @@ class Px4Truth:
                     self.origin = (m.latitude * 1e-7, m.longitude * 1e-7, m.altitude * 1e-3)
                 elif kind == "LOCAL_POSITION_NED":
                     self.est = np.array([m.x, m.y, m.z])
+                    self.vt = m.time_boot_ms * 1e-3
                     if self.z0 is None and self.armed is False and self.gt_sih is not None:
                         self._z0.append(m.z - self.gt_sih[2])
                         if len(self._z0) >= 10:
@@ -117,6 +119,12 @@ class Px4Truth:
                                      f"ground) from PX4 on {self.port} within {timeout_s} s")
             time.sleep(0.02)
         return self
+
+    def now_s(self) -> float:
+        """PX4's own clock (LOCAL_POSITION_NED's time_boot_ms, 50 Hz of it on
+        this link), s: vehicle-time waits that hold however fast the lockstep
+        really runs."""
+        return self.vt
 
     def pos(self):
         return self.gt[1].copy()

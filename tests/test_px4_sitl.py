@@ -187,10 +187,9 @@ def test_not_ready_in_time_stops_px4_and_shows_its_console(px4_sitl):
 
 @px4
 def test_mavctl_px4_run(tmp_path):
-    from conftest import _px4_live, _worker_instances, px4_build_dir
+    from conftest import _free_instance, _px4_live, px4_build_dir
     build = px4_build_dir()
-    n = [k for k in _worker_instances() if k not in _px4_live][-1]
-    _px4_live.add(n)
+    n = _free_instance()
     proc = subprocess.Popen([sys.executable, "-m", "mavctl", "px4", "run", "--px4-dir", build, "--instance", str(n),
                              "--speed", "2", "--workdir", str(tmp_path / "w"), "--param", "COM_ARM_WO_GPS=0",
                              "--client-port", "0"],

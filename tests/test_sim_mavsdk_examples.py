@@ -30,18 +30,29 @@ from test_sim_px4_fidelity import Truth, start_vehicle, stop_vehicle
 pytestmark = [pytest.mark.network, pytest.mark.slow]
 ROOT = Path(__file__).resolve().parent.parent
 SPEED = 3.0                     # vehicle time per wall second
+CLOCK = None                    # or a vehicle clock, .now_s() in vehicle seconds, for a vehicle whose
+                                # lockstep runs slower than SPEED on a busy machine (the real PX4)
+
+
+def vnow() -> float:
+    """Vehicle time, s (wall time x SPEED without CLOCK)."""
+    return CLOCK.now_s() if CLOCK is not None else time.monotonic() * SPEED
 HOLD = Mode.AUTO_LOITER.custom_mode
 
 
-def vsleep(s: float):
+async def vsleep(s: float):
     """Sleep s seconds of vehicle time."""
-    return asyncio.sleep(s / SPEED)
+    if CLOCK is None:
+        return await asyncio.sleep(s / SPEED)
+    end = CLOCK.now_s() + s
+    while CLOCK.now_s() < end:
+        await asyncio.sleep(0.01)
 
 
 async def until(pred, timeout_vs, what):
-    t_end = time.monotonic() + timeout_vs / SPEED
+    t_end = vnow() + timeout_vs
     while not pred():
-        if time.monotonic() > t_end:
+        if vnow() > t_end:
             raise AssertionError(f"timed out waiting for {what}")
         await asyncio.sleep(0.02)
 
@@ -232,12 +243,12 @@ async def goto_and_mission(api: Api, truth: Truth, seen: dict, near_m: float = 0
     home = await api.get("home")
     lat, lon = S.ned_to_global(-4.0, 2.0)
     await api.action.goto_location(lat, lon, home.absolute_altitude_m + 5.0, 0.0)
-    t0 = time.monotonic()
+    t0 = vnow()
     try:
         await until(lambda: np.linalg.norm(truth.pos() - [-4.0, 2.0, -5.0]) < near_m, 40, "the goto point")
     except AssertionError:
         pass                            # judged below, on the error 3 s later
-    seen["goto_s"] = (time.monotonic() - t0) * SPEED
+    seen["goto_s"] = vnow() - t0
     await vsleep(3.0)
     seen["goto_err"] = float(np.linalg.norm(truth.pos() - [-4.0, 2.0, -5.0]))
     seen["goto_pos"] = truth.pos()
@@ -262,26 +273,26 @@ async def goto_and_mission(api: Api, truth: Truth, seen: dict, near_m: float = 0
     truth.start_track()
     # the real PX4 denies Mission ("Switching to Mission is currently not
     # available") until its navigator has checked the new mission: ask again
-    t_up = time.monotonic()
+    t_up = vnow()
     while True:
         try:
             await api.mission.start_mission()
             break
         except Exception as e:          # MissionError DENIED (both APIs)
-            if "DENIED" not in str(e) or time.monotonic() - t_up > 10 / SPEED:
+            if "DENIED" not in str(e) or vnow() - t_up > 10:
                 raise
             await vsleep(0.2)
-    seen["mission_start_wait_s"] = (time.monotonic() - t_up) * SPEED
-    t_end = time.monotonic() + 90 / SPEED
-    while not watcher.done() and time.monotonic() < t_end:
+    seen["mission_start_wait_s"] = vnow() - t_up
+    t_end = vnow() + 90
+    while not watcher.done() and vnow() < t_end:
         await asyncio.sleep(0.05)
     watcher.cancel()
     seen["mission_progress"] = [(c, t) for c, t, _ in progress]
     seen["mission_track"] = truth.end_track()
     seen["mission_corners"] = corners
-    t_last = time.monotonic()
+    t_last = vnow()
     await until(lambda: truth.armed is False, 60, "RTL landed and disarmed")
-    seen["rtl_s"] = (time.monotonic() - t_last) * SPEED        # from the last waypoint to disarmed
+    seen["rtl_s"] = vnow() - t_last                            # from the last waypoint to disarmed
     seen["rtl_landed_at"] = truth.pos()
     # landed by RTL: take off again so that the flow's own landing still has something to land
     await api.action.arm()
