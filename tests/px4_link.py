@@ -10,10 +10,11 @@ setpoints, as sim-bridge's ground truth is its vehicle's: north and east about
 EKF2's origin (GPS_GLOBAL_ORIGIN, asked for on the same link; EKF2 puts it
 where its first GPS fixes were, 0.29 m north of SIH's home in one run), and
 down from EKF2's height on the ground before arming (LOCAL_POSITION_NED,
-streamed on the same link at 50 Hz, whose stamps are also now_s(), PX4's clock: PX4's local z is barometric, its origin's
+streamed on the same link at 50 Hz: PX4's local z is barometric, its origin's
 altitude a GPS fix, and the two differed by 0.3-1.1 m between runs).  Without
 that alignment these offsets would count as position error.  sih_pos() is the
-truth about SIH's home (47.397742, 8.545594, 489.4 m), z = 0 on the ground.
+truth about SIH's home (47.397742, 8.545594, 489.4 m), z = 0 on the ground;
+now_s() is PX4's clock (LOCAL_POSITION_NED's stamps).
 It has the interface of test_sim_px4_fidelity.Truth (sim-bridge's "GT"):
 gt = (t_s, pos, vel, att), pos(), vel(), yaw(), mode, armed, start_track(),
 end_track(), close().

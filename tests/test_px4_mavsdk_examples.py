@@ -55,6 +55,7 @@ from sim_bridge import streams as S
 
 pytestmark = [pytest.mark.network, pytest.mark.slow, pytest.mark.px4]
 NEAR_M = 1.0            # a setpoint is reached within this of the truth (see above)
+CLIMBED_M = 1.0         # a takeoff to 2.5 m is done above this, true (it held 1.8-2.9 m true)
 
 
 def _session(factory, kind: str) -> dict:
@@ -63,7 +64,8 @@ def _session(factory, kind: str) -> dict:
     truth = Px4Truth(px4.truth_port).wait()
     E.CLOCK = truth                                     # the flows' waits on PX4's own clock
     try:
-        seen = asyncio.run(asyncio.wait_for(E.flows(kind, px4.client_port, truth, near_m=NEAR_M), 300))
+        seen = asyncio.run(asyncio.wait_for(E.flows(kind, px4.client_port, truth, near_m=NEAR_M,
+                                                    climbed_m=CLIMBED_M), 300))
         time.sleep(1.0)
         seen["ground_after"] = truth.sih_pos()             # about SIH's home: the ground is at 0
         seen["origin"] = (truth.origin, truth.z0)
@@ -155,7 +157,8 @@ def test_mission_of_four_waypoints_with_rtl(seen):
     home = np.array([s["home"].local_north_m, s["home"].local_east_m])
     corners = [float(np.min(np.linalg.norm(s["mission_track"] - [n, e, s["home"].local_down_m - 5.0], axis=1)))
                for n, e in s["mission_corners"]]
-    print(f"\n{kind}: corners passed {np.round(corners, 2)} m off; mission progress {prog} (started {s['mission_start_wait_s']:.2f} s after its upload); "
+    print(f"\n{kind}: corners passed {np.round(corners, 2)} m off; mission progress {prog} "
+          f"(started {s['mission_start_wait_s']:.2f} s after its upload); "
           f"RTL disarmed {s['rtl_s']:.1f} s after the last waypoint at {s['rtl_landed_at'].round(3)}, "
           f"{np.linalg.norm(s['rtl_landed_at'][:2] - home):.2f} m from home {home.round(2)}")
     assert prog and prog[-1][0] == prog[-1][1] == 4

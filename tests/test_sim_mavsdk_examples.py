@@ -152,10 +152,11 @@ def gt_roll(truth):
     return float(truth.gt[3][0])
 
 
-async def flows(kind: str, port: int, truth: Truth, near_m: float = 0.3) -> dict:
+async def flows(kind: str, port: int, truth: Truth, near_m: float = 0.3, climbed_m: float = 2.0) -> dict:
     """The examples' flows; a setpoint counts as reached once the true position
-    is within near_m of it (the real PX4 flies its estimate there, which is off
-    the truth by EKF2's error: tests/test_px4_mavsdk_examples.py)."""
+    is within near_m of it, a takeoff once Hold holds it above climbed_m (the
+    real PX4 flies its estimate there, which is off the truth by EKF2's error:
+    tests/test_px4_mavsdk_examples.py)."""
     seen: dict = {}
     api = Api(kind)
     await asyncio.wait_for(api.connect(port), 30)
@@ -170,7 +171,7 @@ async def flows(kind: str, port: int, truth: Truth, near_m: float = 0.3) -> dict
         # ---- takeoff and land (examples/takeoff_and_land.py), the landing at the end
         await api.action.arm()
         await api.action.takeoff()
-        await until(lambda: truth.mode == HOLD and -truth.pos()[2] > 2.0, 20, "Hold after takeoff")
+        await until(lambda: truth.mode == HOLD and -truth.pos()[2] > climbed_m, 20, "Hold after takeoff")
         await vsleep(4.0)
         seen["takeoff_z"] = -truth.pos()[2]
         seen["in_air_flying"] = await api.get("in_air")
@@ -227,7 +228,7 @@ async def flows(kind: str, port: int, truth: Truth, near_m: float = 0.3) -> dict
         await until(lambda: truth.mode == HOLD, 5, "Hold after offboard")
         seen["mode_after_offboard"] = await api.get("flight_mode")
         # ---- goto (examples/goto.py) and a mission with RTL (examples/mission.py)
-        await goto_and_mission(api, truth, seen, near_m)
+        await goto_and_mission(api, truth, seen, near_m, climbed_m)
         # ---- land
         await api.action.land()
         await until(lambda: truth.armed is False, 40, "landed and disarmed")
@@ -239,7 +240,8 @@ async def flows(kind: str, port: int, truth: Truth, near_m: float = 0.3) -> dict
     return seen
 
 
-async def goto_and_mission(api: Api, truth: Truth, seen: dict, near_m: float = 0.3) -> None:
+async def goto_and_mission(api: Api, truth: Truth, seen: dict, near_m: float = 0.3,
+                           climbed_m: float = 2.0) -> None:
     home = await api.get("home")
     lat, lon = S.ned_to_global(-4.0, 2.0)
     await api.action.goto_location(lat, lon, home.absolute_altitude_m + 5.0, 0.0)
@@ -297,7 +299,7 @@ async def goto_and_mission(api: Api, truth: Truth, seen: dict, near_m: float = 0
     # landed by RTL: take off again so that the flow's own landing still has something to land
     await api.action.arm()
     await api.action.takeoff()
-    await until(lambda: truth.mode == HOLD and -truth.pos()[2] > 2.0, 20, "Hold after the second takeoff")
+    await until(lambda: truth.mode == HOLD and -truth.pos()[2] > climbed_m, 20, "Hold after the second takeoff")
 
 
 def _session(kind: str) -> dict:
