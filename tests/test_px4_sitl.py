@@ -174,7 +174,7 @@ def test_a_port_held_by_another_program_is_an_error(px4_sitl):
     finally:
         holder.close()
     print(f"\n{e.value}")
-    assert not sitl.running and _gone(sitl.pid) and "bind failed" in e.value.console_tail
+    assert not sitl.running and _gone(sitl.pid) and "bind failed" in sitl.console()
 
 
 @px4
