@@ -298,6 +298,14 @@ FILE_DECLS: tuple[Spec, ...] = (
          desc="horizontal acceleration in the auto modes", vehicle="MPC_ACC_HOR"),
     Spec("autopilot.jerk_auto", "AP_JERK_AUTO", "m/s^3", "float", lo=1.0, hi=80.0, default=1.5,
          desc="horizontal jerk limit in the auto modes", vehicle="MPC_JERK_AUTO"),
+    # which inner loop flies attitude and rate setpoints (SIM_INNER_LOOP; sim-bridge --inner-loop): PX4's
+    # (mc_att_control and mc_rate_control with PX4's MC_* defaults) unless the profile is the paper's
+    # airframe, whose 1.25 kg m^2 PX4's defaults cannot fly (paper.toml says nftsmc; docs/px4-fidelity.md).
+    # Torque setpoints (SET_ACTUATOR_CONTROL_TARGET) bypass it either way.
+    Spec("autopilot.inner_loop", "AP_INNER_LOOP", "", "str", default="px4", choices=("nftsmc", "px4"),
+         desc="inner loop of the simulated vehicle for attitude/rate setpoints: nftsmc = the paper's c4 "
+              "(NFTSMC + disturbance observer, [attitude]), px4 = PX4's attitude and rate controllers (MC_*)",
+         vehicle="SIM_INNER_LOOP"),
     # guard: the client's own bounds on its flight
     Spec("guard.max_error", "GRD_MAX_ERR", "m", "float", lo=0.01, hi=100.0, default=0.5,
          desc="largest estimated tracking error (per axis) while flying the trajectory"),
@@ -352,25 +360,43 @@ VEHICLE_DECLS: tuple[Spec, ...] = (
     vehicle_param("MIS_TAKEOFF_ALT", "float", 2.5, 0.0, 100.0, "m", "takeoff altitude above home"),
     vehicle_param("MPC_LAND_SPEED", "float", 0.7, 0.1, 3.0, "m/s", "descent speed in land mode"),
     vehicle_param("MPC_TKO_SPEED", "float", 1.5, 0.1, 5.0, "m/s", "climb speed in takeoff mode"),
-    vehicle_param("SIM_INNER_LOOP", "int", INNER_NFTSMC, 0, 1, "",
-                  "inner loop for attitude/rate setpoints: 0 NFTSMC + disturbance observer (c4), "
-                  "1 PX4-style cascade"),
     # 4: 250 Hz, the rate of PX4's attitude loop.  1 (the physics rate) costs
     # about 3 s more wall time per 60 s lockstep flight (13.1 s against 9.9 s).
     vehicle_param("SIM_INNER_DIV", "int", 4, 1, 100, "",
                   "the inner loop runs every N physics steps (4 at 1 kHz: 250 Hz; 1: at the physics rate)"),
-    vehicle_param("MC_ROLL_P", "float", 4.0, 0.0, 20.0, "1/s", "PX4 cascade: roll angle gain"),
-    vehicle_param("MC_PITCH_P", "float", 4.0, 0.0, 20.0, "1/s", "PX4 cascade: pitch angle gain"),
-    vehicle_param("MC_YAW_P", "float", 2.0, 0.0, 10.0, "1/s", "PX4 cascade: yaw angle gain"),
-    vehicle_param("MC_ROLLRATE_P", "float", 12.0, 0.0, 200.0, "1/s", "PX4 cascade: roll rate P (rad/s^2 per rad/s)"),
-    vehicle_param("MC_ROLLRATE_I", "float", 2.0, 0.0, 200.0, "1/s^2", "PX4 cascade: roll rate I"),
-    vehicle_param("MC_ROLLRATE_D", "float", 0.0, 0.0, 10.0, "", "PX4 cascade: roll rate D"),
-    vehicle_param("MC_PITCHRATE_P", "float", 12.0, 0.0, 200.0, "1/s", "PX4 cascade: pitch rate P"),
-    vehicle_param("MC_PITCHRATE_I", "float", 2.0, 0.0, 200.0, "1/s^2", "PX4 cascade: pitch rate I"),
-    vehicle_param("MC_PITCHRATE_D", "float", 0.0, 0.0, 10.0, "", "PX4 cascade: pitch rate D"),
-    vehicle_param("MC_YAWRATE_P", "float", 8.0, 0.0, 200.0, "1/s", "PX4 cascade: yaw rate P"),
-    vehicle_param("MC_YAWRATE_I", "float", 1.0, 0.0, 200.0, "1/s^2", "PX4 cascade: yaw rate I"),
-    vehicle_param("MC_YAWRATE_D", "float", 0.0, 0.0, 10.0, "", "PX4 cascade: yaw rate D"),
+    # PX4's inner loop (SIM_INNER_LOOP 1: mc_att_control, mc_rate_control; mavctl.control.px4_att), its
+    # parameters with the values the PX4 of ../shared/px4-sih reports over PARAM_REQUEST_READ (PX4 main,
+    # July 2025, airframe 10040).  The rate gains are PX4's: normalised torque per rad/s.
+    vehicle_param("MC_ROLL_P", "float", 4.0, 0.0, 12.0, "1/s", "PX4 attitude control: roll angle gain"),
+    vehicle_param("MC_PITCH_P", "float", 4.0, 0.0, 12.0, "1/s", "PX4 attitude control: pitch angle gain"),
+    vehicle_param("MC_YAW_P", "float", 2.8, 0.0, 5.0, "1/s", "PX4 attitude control: yaw angle gain"),
+    vehicle_param("MC_ROLLRATE_P", "float", 0.15, 0.0, 1.0, "", "PX4 rate control: roll rate P (normalised torque per rad/s)"),
+    vehicle_param("MC_ROLLRATE_I", "float", 0.2, 0.0, 5.0, "1/s", "PX4 rate control: roll rate I"),
+    vehicle_param("MC_ROLLRATE_D", "float", 0.003, 0.0, 0.1, "s", "PX4 rate control: roll rate D"),
+    vehicle_param("MC_PITCHRATE_P", "float", 0.15, 0.0, 1.0, "", "PX4 rate control: pitch rate P"),
+    vehicle_param("MC_PITCHRATE_I", "float", 0.2, 0.0, 5.0, "1/s", "PX4 rate control: pitch rate I"),
+    vehicle_param("MC_PITCHRATE_D", "float", 0.003, 0.0, 0.1, "s", "PX4 rate control: pitch rate D"),
+    vehicle_param("MC_YAWRATE_P", "float", 0.2, 0.0, 1.0, "", "PX4 rate control: yaw rate P"),
+    vehicle_param("MC_YAWRATE_I", "float", 0.1, 0.0, 5.0, "1/s", "PX4 rate control: yaw rate I"),
+    vehicle_param("MC_YAWRATE_D", "float", 0.0, 0.0, 0.1, "s", "PX4 rate control: yaw rate D"),
+    vehicle_param("MC_ROLLRATE_K", "float", 1.0, 0.01, 5.0, "", "PX4 rate control: roll gain scale (P, I and D)"),
+    vehicle_param("MC_PITCHRATE_K", "float", 1.0, 0.01, 5.0, "", "PX4 rate control: pitch gain scale"),
+    vehicle_param("MC_YAWRATE_K", "float", 1.0, 0.01, 5.0, "", "PX4 rate control: yaw gain scale"),
+    vehicle_param("MC_ROLLRATE_FF", "float", 0.0, 0.0, 1.0, "", "PX4 rate control: roll rate feed-forward"),
+    vehicle_param("MC_PITCHRATE_FF", "float", 0.0, 0.0, 1.0, "", "PX4 rate control: pitch rate feed-forward"),
+    vehicle_param("MC_YAWRATE_FF", "float", 0.0, 0.0, 1.0, "", "PX4 rate control: yaw rate feed-forward"),
+    vehicle_param("MC_RR_INT_LIM", "float", 0.3, 0.0, 1.0, "", "PX4 rate control: roll integrator limit"),
+    vehicle_param("MC_PR_INT_LIM", "float", 0.3, 0.0, 1.0, "", "PX4 rate control: pitch integrator limit"),
+    vehicle_param("MC_YR_INT_LIM", "float", 0.3, 0.0, 1.0, "", "PX4 rate control: yaw integrator limit"),
+    vehicle_param("MC_ROLLRATE_MAX", "float", 220.0, 0.0, 1800.0, "deg/s", "PX4 attitude control: largest roll rate"),
+    vehicle_param("MC_PITCHRATE_MAX", "float", 220.0, 0.0, 1800.0, "deg/s", "PX4 attitude control: largest pitch rate"),
+    vehicle_param("MC_YAWRATE_MAX", "float", 200.0, 0.0, 1800.0, "deg/s", "PX4 attitude control: largest yaw rate"),
+    vehicle_param("MC_YAW_WEIGHT", "float", 0.4, 0.0, 1.0, "",
+                  "PX4 attitude control: share of the yaw error against roll and pitch"),
+    vehicle_param("IMU_GYRO_CUTOFF", "float", 40.0, 0.0, 1000.0, "Hz",
+                  "PX4's gyro low-pass (2nd order) before the rate controller (0: none)"),
+    vehicle_param("IMU_DGYRO_CUTOFF", "float", 20.0, 0.0, 1000.0, "Hz",
+                  "PX4's low-pass (2nd order) on the gyro's derivative, the rate D term's input (0: none)"),
     # navigator and manual modes (sim_bridge.navigator, sim_bridge.manual), PX4's names and defaults
     # (src/modules/navigator/rtl_params.yaml, navigator_params.yaml; NAV_ACC_RAD as PX4's
     # rc.mc_defaults sets it for a multicopter; mc_pos_control's MPC_*; commander's COM_RC_* / NAV_RCL_ACT)

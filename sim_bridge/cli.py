@@ -172,7 +172,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--dist-att", type=_nonneg, default=None, help="amplitude of d1..d3 (rad/s^2)")
     ap.add_argument("--dist-pos", type=_nonneg, default=None, help="amplitude of d4..d6 (m/s^2)")
     ap.add_argument("--inner-loop", choices=("nftsmc", "px4"), default=None,
-                    help="inner loop for attitude/rate setpoints (default nftsmc: the paper's c4)")
+                    help="inner loop for attitude and rate setpoints: px4 = PX4's mc_att_control and "
+                         "mc_rate_control with its MC_* defaults, nftsmc = the paper's c4 (default: the params "
+                         "file's autopilot.inner_loop, px4 unless the file is the paper's airframe; "
+                         "docs/px4-fidelity.md); torque setpoints bypass it")
     ap.add_argument("--estimator", choices=[k.label for k in EstimatorKind], default=None,
                     help="paper: LOCAL_POSITION_NED carries the late samples (the reproduction); px4: as PX4 "
                          "publishes, the EKF's current estimate there and in ODOMETRY, the raw fixes in "

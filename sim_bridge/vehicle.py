@@ -26,6 +26,7 @@ import numpy as np
 
 from mavctl import frames
 from mavctl.control.cascade import InnerLoop, kind as controller_kind
+from mavctl.control import px4_att
 from mavctl.control.mixer import Mixer
 from mavctl.control.px4 import Px4PositionControl, Px4PositionGains, lowpass_derivative
 from mavctl.control.util import wrap_pi
@@ -366,58 +367,64 @@ class OffboardStream:
 
 
 class Px4Cascade:
-    """PX4-style inner loop: attitude P giving Euler-rate setpoints, then a
-    rate PID giving angular accelerations, times the inertia (eq. 1: the
-    torque U_i drives the i-th angle through b_i = 1/I_i; the drag term
-    c_i x_2i of eq. 1 is compensated)."""
+    """PX4's inner loop (SIM_INNER_LOOP 1): mc_att_control and mc_rate_control
+    (mavctl.control.px4_att.Px4AttitudeLoop) with the PARAM table's MC_* and
+    IMU_*CUTOFF, at the inner loop's rate; its normalised torque is turned
+    into newton metres as PX4's control allocator scales its mix for this
+    airframe (px4_att.allocation_scale of eq. 2 with thrust linear in the
+    motor command, as SIH has it), and the mixer's saturation feeds the rate
+    integrator's anti-windup.  Takes and gives the paper's frame at its
+    edge (frames.flip); inside, NED / FRD as PX4."""
 
-    def __init__(self, vehicle, table: ParamTable):
-        self.I = vehicle.inertia
-        self.c = np.asarray(vehicle.drag_rot) * vehicle.arm_m / self.I
+    def __init__(self, vehicle, table: ParamTable, rate_hz: float):
         self.p = table
+        B = Mixer(vehicle).A * vehicle.omega2_max        # U (paper frame) per motor command 0..1
+        self.scale = px4_att.allocation_scale(np.diag([1.0, -1.0, -1.0, 1.0]) @ B)   # rows to FRD
+        self.loop = px4_att.Px4AttitudeLoop(self._gains(), rate_hz)
         self.t = None
-        self.integ = np.zeros(3)
-        self.rates_prev = np.zeros(3)
-        self.saturated = np.zeros(3, dtype=bool)
+
+    def _gains(self) -> px4_att.Px4AttitudeGains:
+        g = self.p
+        axes = (("ROLL", "RR"), ("PITCH", "PR"), ("YAW", "YR"))
+        return px4_att.Px4AttitudeGains(
+            att_p=tuple(g[f"MC_{a}_P"] for a, _ in axes), yaw_weight=g["MC_YAW_WEIGHT"],
+            rate_max=tuple(math.radians(g[f"MC_{a}RATE_MAX"]) for a, _ in axes),
+            rate_p=tuple(g[f"MC_{a}RATE_P"] for a, _ in axes), rate_i=tuple(g[f"MC_{a}RATE_I"] for a, _ in axes),
+            rate_d=tuple(g[f"MC_{a}RATE_D"] for a, _ in axes), rate_k=tuple(g[f"MC_{a}RATE_K"] for a, _ in axes),
+            rate_ff=tuple(g[f"MC_{a}RATE_FF"] for a, _ in axes), int_lim=tuple(g[f"MC_{s}_INT_LIM"] for _, s in axes),
+            gyro_cutoff_hz=g["IMU_GYRO_CUTOFF"], dgyro_cutoff_hz=g["IMU_DGYRO_CUTOFF"])
+
+    def set_gains(self) -> None:
+        self.loop.set_gains(self._gains())
+
+    @staticmethod
+    def _q_gyro(angles, rates):
+        ned = frames.flip(angles)
+        q = frames.euler_to_quat(*ned)
+        gyro = frames.euler_rates_to_body(ned[0], ned[1], frames.flip(rates))
+        return q, gyro
 
     def reset(self, t: float, angles, rates=None) -> None:
         self.t = float(t)
-        self.integ = np.zeros(3)
-        self.rates_prev = np.zeros(3) if rates is None else np.asarray(rates, dtype=float).copy()
-        self.saturated[:] = False
+        _, gyro = self._q_gyro(angles, np.zeros(3) if rates is None else rates)
+        self.loop.reset(t, gyro)
 
-    def _gains(self):
-        g = self.p
-        kp = np.array([g["MC_ROLLRATE_P"], g["MC_PITCHRATE_P"], g["MC_YAWRATE_P"]])
-        ki = np.array([g["MC_ROLLRATE_I"], g["MC_PITCHRATE_I"], g["MC_YAWRATE_I"]])
-        kd = np.array([g["MC_ROLLRATE_D"], g["MC_PITCHRATE_D"], g["MC_YAWRATE_D"]])
-        return kp, ki, kd
-
-    def update(self, t: float, angles, rates, attitude_sp) -> np.ndarray:
-        e = np.asarray(attitude_sp, dtype=float) - np.asarray(angles, dtype=float)
-        e[2] = wrap_pi(e[2])
-        k_att = np.array([self.p["MC_ROLL_P"], self.p["MC_PITCH_P"], self.p["MC_YAW_P"]])
-        return self.update_rates(t, rates, k_att * e)
-
-    def update_rates(self, t: float, rates, rate_sp) -> np.ndarray:
-        rates = np.asarray(rates, dtype=float)
-        dt = 0.0 if self.t is None else min(max(t - self.t, 0.0), 0.1)
-        kp, ki, kd = self._gains()
-        e = np.asarray(rate_sp, dtype=float) - rates
-        if dt > 0.0:
-            self.integ = np.where(self.saturated, self.integ, np.clip(self.integ + e * dt, -1.0, 1.0))
-            d = (rates - self.rates_prev) / dt
-        else:
-            d = np.zeros(3)
-        self.t, self.rates_prev = t, rates
-        acc = kp * e + ki * self.integ - kd * d + self.c * rates
-        return self.I * acc
+    def update(self, t: float, angles, rates, attitude_sp, rates_frd=None) -> np.ndarray:
+        """Paper-frame attitude and Euler rates (the estimate), and either an
+        attitude setpoint (paper-frame Euler angles) or a body-rate setpoint
+        (FRD, rad/s): the torque U1..U3 (paper frame, N m)."""
+        q, gyro = self._q_gyro(angles, rates)
+        qd = None if attitude_sp is None else frames.euler_to_quat(*frames.flip(attitude_sp))
+        tn = self.loop.step(t, q, gyro, qd=qd, rate_sp_frd=rates_frd)
+        self.t = float(t)
+        return frames.flip(tn * self.scale)
 
     def commit(self, torque_wanted, torque_applied) -> None:
-        """Anti-windup: freeze the integrator on axes the rotors could not deliver."""
-        self.saturated = np.abs(np.asarray(torque_wanted) - np.asarray(torque_applied)[:3]) > 1e-9
-
-
+        """The allocator's saturation, per axis and sign (FRD), for the integrator."""
+        want, got = frames.flip(torque_wanted[:3]), frames.flip(np.asarray(torque_applied)[:3])
+        short = want - got
+        tol = 1e-9 + 1e-6 * np.abs(want)
+        self.loop.rate_ctrl.set_saturation(short > tol, short < -tol)
 
 
 class Vehicle:
@@ -549,6 +556,10 @@ class Vehicle:
             self.inner.set_gains(self._inner_config())          # in flight: the loop's state carries over
         elif name == "SIM_INNER_DIV":
             self._inner_div = int(value)
+            if isinstance(getattr(self, "inner", None), Px4Cascade):
+                self._build_inner()                 # its filters run at the loop's rate
+        elif (name.startswith("MC_") or name.startswith("IMU_")) and isinstance(self.inner, Px4Cascade):
+            self.inner.set_gains()                  # in flight: the integrator carries over
         elif name.startswith("MPC_") and hasattr(self, "pos_ctrl"):
             try:
                 self.pos_ctrl.set_gains(self._pos_gains())
@@ -607,7 +618,7 @@ class Vehicle:
 
     def _build_inner(self) -> None:
         if self.p.get_int("SIM_INNER_LOOP") == INNER_PX4:
-            self.inner = Px4Cascade(self.veh, self.p)
+            self.inner = Px4Cascade(self.veh, self.p, 1.0 / (self.h * self.p.get_int("SIM_INNER_DIV")))
         else:
             self.inner = InnerLoop(self._inner_config(), self.veh, controller_kind("c4"))
         self.inner.reset(self.t, self.angles, self.euler_rates)
@@ -751,7 +762,7 @@ class Vehicle:
             ned = frames.flip(ang)
             er = frames.flip(frames.body_to_euler_rates(ned[0], ned[1], rates_frd))
             if isinstance(self.inner, Px4Cascade):
-                tq = self.inner.update_rates(t, rat, er)
+                tq = self.inner.update(t, ang, rat, None, rates_frd)      # PX4: straight to the rate loop
             else:
                 # an angle law tracks a rate command as the integral of it,
                 # kept within 0.5 rad of the attitude so that it cannot run away

@@ -193,20 +193,25 @@ def test_hold_entered_at_speed_on_its_own_target_comes_back_to_it():
     assert np.array_equal(p, [1.0, 2.0]) and not v.any()
 
 
-def test_goto_on_the_x500_settles_as_px4s_does(x500):
+@pytest.mark.parametrize("inner, at_3s, at_6s", [("nftsmc", 0.3, 0.1), ("px4", 0.6, 0.1)])
+def test_goto_on_the_x500_settles_as_px4s_does(x500, inner, at_3s, at_6s):
     """x500.toml's [autopilot] is PX4's defaults: a 4.5 m goto at the cruise
     speed with a 90 deg yaw turn, within 0.3 m in 3 s, 0.1 m three seconds
     later (with the softer gains and unlimited jerk it had before: 0.55 m,
-    without the turn; d4..d6 = 0.1 cos t remain, which PX4 SITL lacks)."""
-    v = airborne(x500)
+    without the turn; d4..d6 = 0.1 cos t remain, which PX4 SITL lacks).
+    Those figures are the paper's NFTSMC inner loop's; with PX4's (x500.toml's
+    default since issue 25, slower: a 10 deg roll step rises in 0.3 s, not
+    0.09) it is 0.49 m off at 3 s (0.71 m at 3.5 s, past the target) and
+    0.04 m at 6 s."""
+    v = airborne(x500, SIM_INNER_LOOP=0 if inner == "nftsmc" else 1)
     lat, lon = S.ned_to_global(-4.0, 2.0)
     m = M.MAVLink_command_int_message(1, 1, 5, 192, 0, 0, -1, 1, 0, 90.0, int(lat * 1e7), int(lon * 1e7),
                                       v.home_alt_amsl + 5.0)
     assert v.command(192, command_params(m, v.home.alt)) == ACCEPTED
     run(v, 3.0)
-    assert np.linalg.norm(ned(v) - [-4, 2, -5]) < 0.3
+    assert np.linalg.norm(ned(v) - [-4, 2, -5]) < at_3s
     run(v, 3.0)
-    assert np.linalg.norm(ned(v) - [-4, 2, -5]) < 0.1
+    assert np.linalg.norm(ned(v) - [-4, 2, -5]) < at_6s
 
 
 @pytest.mark.parametrize("airframe", ["params", "x500"])
@@ -247,32 +252,40 @@ def test_goto_disarmed_is_ignored_and_garbage_denied(params):
         assert v.command(192, p) == DENIED and why in v.events[-1][1]
 
 
-def test_change_speed_sets_the_auto_modes_speed(x500):
-    v = airborne(x500, MPC_XY_CRUISE=5.0)
+@pytest.mark.parametrize("inner, top", [("nftsmc", 1.7), ("px4", 1.85)])
+def test_change_speed_sets_the_auto_modes_speed(x500, inner, top):
+    """With PX4's inner loop (x500.toml's default since issue 25; the
+    position loop sees a slower attitude) the top speed overshoots more:
+    1.75 m/s for 1.5 (the NFTSMC: under 1.7)."""
+    v = airborne(x500, MPC_XY_CRUISE=5.0, SIM_INNER_LOOP=0 if inner == "nftsmc" else 1)
     assert v.command(178, [1, 1.5, -1]) == ACCEPTED and v.cruise_speed() == 1.5
     lat, lon = S.ned_to_global(15.0, 0.0)
     v.command(192, [NAN, 1, 0, NAN, lat, lon, NAN])
     speeds = []
     run(v, 8.0, each=lambda v, k: speeds.append(math.hypot(*v.vel[:2])) if k % 20 == 0 else None)
-    assert 1.3 < max(speeds) < 1.7
+    assert 1.3 < max(speeds) < top
     assert v.command(178, [1, -1, -1]) == ACCEPTED and v.cruise_speed() == 5.0     # -1: the default again
     assert v.command(178, [2, 1.0, -1]) == UNSUPPORTED                  # climb speed: not implemented
     assert v.command(178, [1, 99.0, -1]) == DENIED and "speed" in v.events[-1][1]
     assert v.command(178, [7, 1.0, -1]) == DENIED
 
 
-def test_speed_limits_are_px4s_params_and_cap_the_auto_modes(x500):
+@pytest.mark.parametrize("inner, top", [("nftsmc", 1.15), ("px4", 1.25)])
+def test_speed_limits_are_px4s_params_and_cap_the_auto_modes(x500, inner, top):
     """MPC_XY_VEL_MAX caps the cruise (PX4's FlightTaskAuto) and a goto's
     speed, and is the position control's limit; MPC_Z_VEL_MAX_UP its climb
-    rate; a PARAM_SET takes effect in flight."""
-    v = airborne(x500, MPC_XY_CRUISE=5.0, MPC_XY_VEL_MAX=1.0, MPC_Z_VEL_MAX_UP=0.8)
+    rate; a PARAM_SET takes effect in flight.  With PX4's inner loop
+    (x500.toml's default since issue 25) the top speed passes the 1 m/s
+    limit by more: 1.18 m/s (the NFTSMC: under 1.15)."""
+    v = airborne(x500, MPC_XY_CRUISE=5.0, MPC_XY_VEL_MAX=1.0, MPC_Z_VEL_MAX_UP=0.8,
+                 SIM_INNER_LOOP=0 if inner == "nftsmc" else 1)
     assert v.cruise_speed() == 1.0 and v.pos_ctrl.gains.xy_vel_max == 1.0 and v.pos_ctrl.gains.z_vel_max_up == 0.8
     lat, lon = S.ned_to_global(12.0, 0.0)
     assert v.command(192, [3.0, 1, 0, NAN, lat, lon, v.home_alt_amsl + 7.0]) == ACCEPTED    # asks 3 m/s, 4 m up
     hor, up = [], []
     run(v, 6.0, each=lambda v, k: (hor.append(math.hypot(*v.vel[:2])), up.append(v.vel[2])) if k % 20 == 0 else None)
     print(f"\nMPC_XY_VEL_MAX 1, MPC_Z_VEL_MAX_UP 0.8: top {max(hor):.2f} m/s, climb {max(up):.2f} m/s")
-    assert 0.8 < max(hor) < 1.15 and 0.6 < max(up) < 0.95
+    assert 0.8 < max(hor) < top and 0.6 < max(up) < 0.95
     v.p.set("MPC_XY_VEL_MAX", 12.0)
     assert v.cruise_speed() == 5.0 and v.pos_ctrl.gains.xy_vel_max == 12.0
     v.command(192, [NAN, 1, 0, NAN, *S.ned_to_global(-8.0, 0.0), NAN])

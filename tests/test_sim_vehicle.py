@@ -224,12 +224,14 @@ def test_the_inner_loops_gains_are_the_files_and_are_tuned_in_flight():
     """SIM_ATT_*, SIM_ADOB_L_* and SIM_ACF_* (paramdecl: the NFTSMC inner
     loop's keys): the params file's values unless set, a change reaches the
     loop in flight with its state kept, and a change that breaks a params
-    file rule is refused with the old value kept."""
+    file rule is refused with the old value kept.  (x500.toml flies PX4's inner loop by default:
+    SIM_INNER_LOOP 0 asks for the NFTSMC.)"""
     x500 = mparams.load("params/x500.toml")
     v = Vehicle(x500, ParamTable(), 1)
     assert [v.p[f"SIM_ATT_K_{a}"] for a in "RPY"] == [15.0, 15.0, 10.0]          # x500.toml, not a default
-    assert Vehicle(x500, ParamTable({"SIM_ATT_K_R": 9.0}), 1).inner.law.g.K[0] == 9.0   # an explicit value wins
-    v = Vehicle(x500, ParamTable({"MIS_TAKEOFF_ALT": 1.0}), 1)
+    nftsmc = {"SIM_INNER_LOOP": 0}
+    assert Vehicle(x500, ParamTable({"SIM_ATT_K_R": 9.0, **nftsmc}), 1).inner.law.g.K[0] == 9.0   # explicit wins
+    v = Vehicle(x500, ParamTable({"MIS_TAKEOFF_ALT": 1.0, **nftsmc}), 1)
     assert v.command(22, [0, 0, 0, 0, 0, 0, math.nan]) == ACCEPTED
     assert v.command(400, [1, 0, 0, 0, 0, 0, 0]) == ACCEPTED
     run(v, 6.0)
