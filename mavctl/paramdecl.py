@@ -357,6 +357,12 @@ VEHICLE_DECLS: tuple[Spec, ...] = (
                   "auto-disarm this long after landing (< 0: never)"),
     vehicle_param("COM_DISARM_PRFLT", "float", 10.0, -1.0, 60.0, "s",
                   "auto-disarm this long after arming if the vehicle did not take off (< 0: never)"),
+    # PX4 refuses to arm for its first seconds, until EKF2 has converged: the PX4 of ../shared/px4-sih
+    # armed at 3.6-3.8 s of vehicle time (docs/px4-fidelity.md); sim-bridge's --ready-after sets it
+    # (default READY_AFTER_S), a Vehicle built without it is ready at once
+    vehicle_param("SIM_READY_T", "float", 0.0, 0.0, 120.0, "s",
+                  "arming is refused (TEMPORARILY_REJECTED: Resolve system health failures first) until this "
+                  "vehicle time after boot, as PX4 until its estimator has converged (0: ready at once)"),
     vehicle_param("MIS_TAKEOFF_ALT", "float", 2.5, 0.0, 100.0, "m", "takeoff altitude above home"),
     vehicle_param("MPC_LAND_SPEED", "float", 0.7, 0.1, 3.0, "m/s", "descent speed in land mode"),
     vehicle_param("MPC_TKO_SPEED", "float", 1.5, 0.1, 5.0, "m/s", "climb speed in takeoff mode"),

@@ -290,9 +290,9 @@ class Bridge:
 
     def _flush_events(self) -> None:
         for sev, text in self.v.events:
-            m = S.statustext(sev, text)
-            for link in self.links:
-                link.send(m)
+            for m in S.statustexts(sev, text):
+                for link in self.links:
+                    link.send(m)
         self.v.events.clear()
 
     def _say(self, sev: int, text: str, key: str | None = None) -> None:
@@ -568,7 +568,11 @@ class Bridge:
             if link.streams.known(mid):
                 asked = p[1]
                 iv = link.streams.set_interval(mid, asked, v.t_us)
-                if 0 < asked < iv:
+                if mid in link.streams.stalled:
+                    # PX4 accepts it and stops the stream (streams.STALL_US); it says nothing, we do
+                    self._say(SEV_NOTICE, f"{S.stream_name(mid)} at {asked:g} us: stopped, as PX4 does"[:50],
+                              key=f"rate limit {mid}")
+                elif 0 < asked < iv:
                     self._say(SEV_NOTICE, f"{S.stream_name(mid)} limited to {1e6 / iv:g} Hz",
                               key=f"rate limit {mid}")
                 if mid == S.ATTITUDE and iv > 0 and link.streams.next_us[mid] <= v.t_us:

@@ -94,6 +94,9 @@ def _nonneg(text: str) -> float:
     return v
 
 
+# The real PX4 SIH armed at 3.6-3.8 s of vehicle time after its start, refusing before
+# (docs/px4-fidelity.md); sim-bridge is ready that long after its boot by default.
+READY_AFTER_S = 3.7
 DEFAULT_SPIN_MS = LOCKSTEP_SPIN_S * 1e3       # the client's poll too (mavctl.mavlink.simulator says why)
 
 
@@ -180,6 +183,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="paper: LOCAL_POSITION_NED carries the late samples (the reproduction); px4: as PX4 "
                          "publishes, the EKF's current estimate there and in ODOMETRY, the raw fixes in "
                          "GPS_RAW_INT, EKF2_GPS_DELAY late (default: the params file's sensors.estimator)")
+    ap.add_argument("--ready-after", type=_nonneg, default=READY_AFTER_S, metavar="S",
+                    help="refuse to arm (TEMPORARILY_REJECTED, \"Resolve system health failures first\") for the "
+                         f"first S seconds of vehicle time, as PX4 until EKF2 has converged (default {READY_AFTER_S:g}, "
+                         "as measured on PX4 SIH; 0: ready at once; SIM_READY_T)")
     ap.add_argument("--param", type=_assignment, action="append", default=[], metavar="NAME=VALUE",
                     help="set a vehicle PARAM at start (repeatable)")
     ap.add_argument("--signing-key", default=None, metavar="FILE",
@@ -213,6 +220,7 @@ def main(argv=None) -> int:
                    "SIM_ATT_NOISE": args.att_noise, "SIM_RATE_NOISE": args.rate_noise,
                    "SIM_ACC_NOISE": args.acc_noise,
                    "SIM_LINK_LAT": args.latency, "SIM_LINK_JIT": args.jitter,
+                   "SIM_READY_T": args.ready_after,
                    "SIM_DIST_ATT": args.dist_att, "SIM_DIST_POS": args.dist_pos,
                    "SIM_EST_MODE": None if args.estimator is None else int(EstimatorKind[args.estimator.upper()]),
                    "SIM_INNER_LOOP": None if args.inner_loop is None else

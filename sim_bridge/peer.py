@@ -43,9 +43,10 @@ class Peer:
 
     # -------------------------------------------------------------- vehicle
     def start_vehicle(self, *args, params="params/paper.toml", cwd=None, timeout=10.0):
-        """Start sim-bridge sending to this peer; returns once it has talked."""
+        """Start sim-bridge sending to this peer; returns once it has talked.  It is ready to
+        arm at once (--ready-after 0; args may say otherwise)."""
         cmd = [sys.executable, "-m", "sim_bridge", "--params", params, "--bind", "127.0.0.1:0",
-               "--gcs-port", str(self.port), "--api-port", "off", "-q", *args]
+               "--gcs-port", str(self.port), "--api-port", "off", "-q", "--ready-after", "0", *args]
         self.proc = subprocess.Popen(cmd, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         self.recv_until(lambda m: m.get_type() == "HEARTBEAT", timeout)
         return self.proc

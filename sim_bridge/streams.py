@@ -42,19 +42,45 @@ DEFAULT_RATES_HZ = {
 EVENT_STREAMS = {LOCAL_POSITION_NED: 30.0, GPS_RAW_INT: 0.0, DEBUG_FLOAT_ARRAY: 0.0, NAMED_VALUE_FLOAT: 0.0}
 ON_REQUEST = {AUTOPILOT_VERSION}
 
-# Bounds of SET_MESSAGE_INTERVAL, after PX4's mavlink module.  PX4 runs its
-# stream loop at most every 1.5 ms (MAVLINK_MIN_INTERVAL) and sends a stream
-# at most once a turn, so no stream of it goes faster than about 667 Hz;
-# here a stream is due on a physics step (1 ms), and 2 ms, the first multiple
-# of it that PX4's bound allows, is the shortest interval: 500 Hz at most.
-# HEARTBEAT is PX4's one constant-rate stream: 1 Hz, SET_MESSAGE_INTERVAL
-# on it is refused (MAV_RESULT_FAILED, as PX4 answers).  -1 disables a
-# stream and 0 restores its default (MAVLink); any other negative, a
-# non-finite interval or one longer than PX4's int32 microseconds is refused.
-MIN_INTERVAL_US = 2_000
+# SET_MESSAGE_INTERVAL as PX4's mavlink module carries it out (mavlink_receiver.cpp
+# set_message_interval, mavlink_main.cpp configure_stream and update_rate_mult,
+# mavlink_stream.cpp update), measured on the PX4 of ../shared/px4-sih
+# (docs/px4-fidelity.md):
+# - Each link has a data rate, LINK_DATA_RATE_B_S (PX4 SITL starts its links with
+#   `mavlink start -r 4000000`, bytes/s).  When the streams' requested traffic (size
+#   times rate, constant-rate streams apart) exceeds it, PX4 stretches every
+#   non-constant stream's interval by the same factor, the rate multiplier, which
+#   never falls below RATE_MULT_MIN: 15 streams at 1 us ask for 750 MB/s, and
+#   every other stream goes 20 times slower.
+# - A stream whose interval, so stretched, is at most STALL_US is never due
+#   again in PX4's stream loop (0.3 of its 1.5 ms main loop delay): PX4 accepts
+#   the request and stops sending it.  ATTITUDE at 450 us went on at 224 Hz, at
+#   400 us it stopped; 15 streams at 1 us took PX4 from 408 to 5-14 msg/s.
+# - Nothing goes faster than PX4 SITL's 250 Hz (its 4 ms lockstep loop):
+#   MIN_INTERVAL_US.  (15 streams at 1000 us: 248 Hz each, the estimator's at 124.)
+# HEARTBEAT is PX4's constant-rate stream: 1 Hz, SET_MESSAGE_INTERVAL on it is
+# refused (MAV_RESULT_FAILED, as PX4 answers); MISSION_CURRENT is also left out
+# of the multiplier (PX4 kept it at 1 Hz).  -1 disables a stream and 0 restores
+# its default (MAVLink); any other negative, a non-finite interval or one longer
+# than PX4's int32 microseconds is refused.  GT and GT_SIGMA (DEBUG_FLOAT_ARRAY,
+# NAMED_VALUE_FLOAT: sim-bridge's ground truth, docs/link.md) are not PX4's
+# streams: they follow ATTITUDE and the GPS samples and only switch on or off.
+LINK_DATA_RATE_B_S = 4_000_000
+RATE_MULT_MIN = 0.05
+STALL_US = 450
+MIN_INTERVAL_US = 4_000
 MAX_RATE_HZ = 1e6 / MIN_INTERVAL_US
 MAX_INTERVAL_US = (1 << 31) - 1
 FIXED_RATE = {HEARTBEAT}
+CONST_RATE = {HEARTBEAT, MISSION_CURRENT}
+OWN_STREAMS = {DEBUG_FLOAT_ARRAY, NAMED_VALUE_FLOAT}
+MAVLINK2_OVERHEAD_B = 12        # header 10, checksum 2
+
+
+def frame_size(msg_id: int) -> int:
+    """Bytes of one MAVLink 2 frame of the message (unsigned, full payload)."""
+    return M.mavlink_map[msg_id].unpacker.size + MAVLINK2_OVERHEAD_B
+
 
 HOME_LAT_DEG, HOME_LON_DEG = 47.397742, 8.545594         # PX4 SITL's default home
 EARTH_R_M = 6378137.0
@@ -92,19 +118,27 @@ PX4_VERSION = (1 << 24) | (14 << 16) | (0 << 8) | 255       # v1.14.0, official
 
 
 class StreamSet:
-    """Intervals (us, -1 disabled) and the next due time of each periodic
-    stream on one link, in vehicle time."""
+    """The streams of one link: what was asked of each (SET_MESSAGE_INTERVAL),
+    the intervals in force after PX4's bounds (see above), and the next due
+    time of each periodic stream, in vehicle time."""
 
-    def __init__(self):
-        self.interval_us: dict[int, int] = {k: int(round(1e6 / hz)) for k, hz in DEFAULT_RATES_HZ.items()}
+    def __init__(self, data_rate_b_s: float = LINK_DATA_RATE_B_S):
+        self.data_rate = float(data_rate_b_s)
+        # asked: us, -1 off, 0 as it comes (an event stream); interval_us: in force, -1 not sent
+        self.asked_us: dict[int, int] = {k: int(round(1e6 / hz)) for k, hz in DEFAULT_RATES_HZ.items()}
         # LOCAL_POSITION_NED is also periodic: in the px4 estimator mode it carries the current
         # estimate on this schedule (build), in the paper mode the samples as they are released
-        self.interval_us[LOCAL_POSITION_NED] = int(round(1e6 / EVENT_STREAMS[LOCAL_POSITION_NED]))
+        self.asked_us[LOCAL_POSITION_NED] = int(round(1e6 / EVENT_STREAMS[LOCAL_POSITION_NED]))
+        self.asked_us.update({k: 0 for k in EVENT_STREAMS if k != LOCAL_POSITION_NED})
+        self.interval_us: dict[int, int] = {k: v for k, v in self.asked_us.items() if k not in EVENT_STREAMS
+                                            or k == LOCAL_POSITION_NED}
         self.enabled_events = {k: True for k in EVENT_STREAMS}
         self.next_us: dict[int, int] = {k: 0 for k in self.interval_us}
+        self.rate_mult = 1.0
+        self.stalled: set[int] = set()
 
     def known(self, msg_id: int) -> bool:
-        return msg_id in self.interval_us or msg_id in EVENT_STREAMS
+        return msg_id in self.asked_us
 
     @staticmethod
     def interval_problem(msg_id: int, interval_us: float) -> str | None:
@@ -120,34 +154,67 @@ class StreamSet:
             return f"interval {interval_us:g} us too long"
         return None
 
+    def requested_b_s(self) -> tuple[float, float]:
+        """(constant-rate, other) traffic the asked intervals stand for, bytes/s
+        (PX4's update_rate_mult: a stream without a positive interval adds nothing)."""
+        const = other = 0.0
+        for k, iv in self.asked_us.items():
+            if iv > 0 and k not in OWN_STREAMS:
+                b = frame_size(k) * 1e6 / iv
+                if k in CONST_RATE:
+                    const += b
+                else:
+                    other += b
+        return const, other
+
+    def _apply(self, now_us: int) -> None:
+        """The intervals in force from what was asked: PX4's rate multiplier,
+        its stall and the 250 Hz loop; a changed interval goes on its grid."""
+        const, other = self.requested_b_s()
+        self.rate_mult = 1.0 if other <= 0.0 else min(max((self.data_rate - const) / other, RATE_MULT_MIN), 1.0)
+        self.stalled = set()
+        for k, asked in self.asked_us.items():
+            if k in OWN_STREAMS:
+                continue
+            iv = asked
+            if asked > 0:
+                stretched = asked if k in CONST_RATE else asked / self.rate_mult
+                if stretched <= STALL_US:
+                    self.stalled.add(k)
+                    iv = -1
+                else:
+                    iv = max(int(round(stretched)), MIN_INTERVAL_US)
+            if k in EVENT_STREAMS:
+                self.enabled_events[k] = asked != -1 and k not in self.stalled
+                if k != LOCAL_POSITION_NED:
+                    continue
+            if iv != self.interval_us.get(k):
+                self.interval_us[k] = -1 if iv <= 0 else iv
+                if iv > 0:
+                    # on the grid of multiples of the interval since boot, so that streams
+                    # of one rate (ATTITUDE and ODOMETRY at the client's rate) are sampled
+                    # at the same instants and leave in the same datagram
+                    self.next_us[k] = now_us + (-now_us) % iv
+
     def set_interval(self, msg_id: int, interval_us: float, now_us: int) -> int:
-        """MAV_CMD_SET_MESSAGE_INTERVAL: -1 disables, 0 restores the default,
-        a positive interval is raised to MIN_INTERVAL_US.  Returns the
-        interval now in force (us, -1 disabled, 0 as it comes).  A refused
+        """MAV_CMD_SET_MESSAGE_INTERVAL: -1 disables, 0 restores the default.
+        Returns the interval now in force for it (us; -1 not sent: disabled or,
+        asked too fast, stopped as PX4 stops it; 0 as it comes).  A refused
         request (interval_problem) changes nothing."""
         if self.interval_problem(msg_id, interval_us) is not None:
             return self.interval_us.get(msg_id, 0)
         iv = int(round(interval_us))
-        if iv > 0:
-            iv = max(iv, MIN_INTERVAL_US)
-        if msg_id in EVENT_STREAMS:
-            self.enabled_events[msg_id] = iv != -1
-            if msg_id == LOCAL_POSITION_NED:
-                per = iv if iv != 0 else int(round(1e6 / EVENT_STREAMS[LOCAL_POSITION_NED]))
-                self.interval_us[msg_id] = -1 if per < 0 else per
-                if per > 0:
-                    self.next_us[msg_id] = now_us + (-now_us) % per
-                    if iv > 0:
-                        return iv
-            return -1 if iv == -1 else 0
         if iv == 0:
-            iv = int(round(1e6 / DEFAULT_RATES_HZ[msg_id]))
-        self.interval_us[msg_id] = -1 if iv < 0 else iv
-        if iv > 0:
-            # on the grid of multiples of the interval since boot, so that streams
-            # of one rate (ATTITUDE and ODOMETRY at the client's rate) are sampled
-            # at the same instants and leave in the same datagram
-            self.next_us[msg_id] = now_us + (-now_us) % iv
+            iv = (int(round(1e6 / DEFAULT_RATES_HZ[msg_id])) if msg_id in DEFAULT_RATES_HZ else
+                  int(round(1e6 / EVENT_STREAMS[LOCAL_POSITION_NED])) if msg_id == LOCAL_POSITION_NED else 0)
+        elif iv > 0 and msg_id in OWN_STREAMS:
+            iv = 0                                   # as it comes, with ATTITUDE / the samples
+        self.asked_us[msg_id] = iv
+        if msg_id in OWN_STREAMS:
+            self.enabled_events[msg_id] = iv != -1
+        self._apply(now_us)
+        if msg_id in EVENT_STREAMS and (msg_id != LOCAL_POSITION_NED or int(round(interval_us)) == 0):
+            return 0 if self.enabled_events[msg_id] else -1      # as it comes (its default)
         return self.interval_us[msg_id]
 
     def attitude_interval_us(self) -> int:
@@ -209,9 +276,15 @@ def heartbeat(v):
     return M.MAVLink_heartbeat_message(2, 12, base, v.mode.custom_mode, status, 3)
 
 
+GPS_SENSOR, PREARM_CHECK = 32, 1 << 28
+
+
 def sys_status(v):
     enabled = SENSORS if v.armed else SENSORS & ~MOTORS
-    return M.MAVLink_sys_status_message(SENSORS, enabled, SENSORS, 100, 16200, 500, 100,
+    # before the vehicle is ready (SIM_READY_T) its position estimate and its pre-arm checks are not
+    # healthy (MAVSDK's health: global position and is_armable wait for them)
+    health = SENSORS if v.ready else SENSORS & ~(GPS_SENSOR | PREARM_CHECK)
+    return M.MAVLink_sys_status_message(SENSORS, enabled, health, 100, 16200, 500, 100,
                                         0, 0, 0, 0, 0, 0)
 
 
@@ -389,6 +462,21 @@ def autopilot_version(v):
 
 def statustext(severity: int, text: str):
     return M.MAVLink_statustext_message(severity, text.encode("ascii", "replace")[:50], 0, 0)
+
+
+_text_ids = iter(range(1, 1 << 62))
+
+
+def statustexts(severity: int, text: str) -> list:
+    """A STATUSTEXT, or for a text longer than 50 characters the chunks of one
+    (MAVLink 2: one id, chunk_seq 0, 1, ...), as PX4 sends "Arming denied:
+    Resolve system health failures first"."""
+    raw = text.encode("ascii", "replace")
+    if len(raw) <= 50:
+        return [statustext(severity, text)]
+    tid = next(_text_ids) % 65535 + 1
+    return [M.MAVLink_statustext_message(severity, raw[i:i + 50], tid, k)
+            for k, i in enumerate(range(0, len(raw), 50))]
 
 
 def build(msg_id: int, v, ctx) -> list:

@@ -453,6 +453,7 @@ class Vehicle:
         self.t_armed_us = 0
         self.t_landed_us: int | None = None
         self.events: list[tuple[int, str]] = []
+        self._said_ready = False
         self.offboard = OffboardStream()
         self.setpoint = Setpoint(SetpointKind.NONE)
         self._actuator_new = False
@@ -786,6 +787,9 @@ class Vehicle:
     def _logic(self) -> None:
         t_us = self.t_us
         p = self.p
+        if not self._said_ready and self.ready:
+            self._said_ready = True
+            log.info("%.3f s: Ready for takeoff!", self.t)    # PX4 prints it on its console, sends no STATUSTEXT
         if self.mode is Mode.OFFBOARD and not self.offboard.fresh(t_us, p["COM_OF_LOSS_T"]):
             act = p.get_int("COM_OBL_RC_ACT")
             new = {OBL_POSCTL: Mode.POSCTL, OBL_HOLD: Mode.AUTO_LOITER, OBL_LAND: Mode.AUTO_LAND}[act]
@@ -1179,10 +1183,19 @@ class Vehicle:
 
     home_alt_amsl = 488.0
 
+    @property
+    def ready(self) -> bool:
+        """Past the boot's SIM_READY_T (PX4: EKF2 has converged, the health checks pass)."""
+        return self.t >= self.p["SIM_READY_T"]
+
     def _cmd_arm(self, what: float, force: bool) -> int:
         if what == 1.0:
             if self.armed:
                 return ACCEPTED
+            if not force and not self.ready:
+                # PX4's commander while its health checks fail (the first seconds after boot)
+                self._say(SEV_CRITICAL, "Arming denied: Resolve system health failures first")
+                return TEMPORARILY_REJECTED
             if not force and self.mode is Mode.OFFBOARD and not self.offboard.fresh(self.t_us, self.p["COM_OF_LOSS_T"]):
                 self._say(SEV_CRITICAL, "Arming denied: no offboard setpoints")
                 return TEMPORARILY_REJECTED

@@ -136,7 +136,7 @@ def test_px4_mode_local_position_is_current_and_gps_raw_int_late(tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "sim_bridge", "--params", "params/paper.toml", "--lockstep",
                              "--estimator", "px4", "--param", "EKF2_GPS_DELAY=200", "--param", "SIM_EST_P_NOISE=0.003",
                              "--param", "SIM_EST_P_WANDER=0.003", "--bind", "127.0.0.1:0", "--gcs-port", "off",
-                             "--api-bind", "127.0.0.1:0", "--api-port", str(cl.port), "-q"],
+                             "--api-bind", "127.0.0.1:0", "--api-port", str(cl.port), "-q", "--ready-after", "0"],
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         cl.until(lambda m: m.get_type() == "HEARTBEAT", "HEARTBEAT")

@@ -177,8 +177,9 @@ def test_100k_bad_datagrams_during_a_flight():
     try:
         peer.start_vehicle(cwd=ROOT)                          # real time
         dest = peer.vehicle_addr
-        # the client: every ATTITUDE at 1 us (bounded to 500 Hz), HEARTBEAT off (refused)
-        assert peer.command(511, S.ATTITUDE, 1).result == 0
+        # the client: ATTITUDE as fast as PX4 sends it (250 Hz: 1 us would stop it, as PX4 does),
+        # HEARTBEAT off (refused)
+        assert peer.command(511, S.ATTITUDE, S.MIN_INTERVAL_US).result == 0
         assert peer.command(511, S.HEARTBEAT, -1).result == 4
         # the flight: takeoff to MIS_TAKEOFF_ALT (NaN altitude), arm, then Hold
         assert peer.command(22, *[math.nan] * 7).result == 0
@@ -265,7 +266,7 @@ def test_100k_bad_datagrams_during_a_flight():
     assert hb.base_mode & 128 and hb.custom_mode == 50593792       # armed, AUTO.LOITER (not disarmed)
     assert -2.8 < z < -2.2                                          # holding at 2.5 m
     assert abs(len(hb_t) - (t_end - t_start)) <= 1.5 and max(gaps) < 1.5 and min(gaps) > 0.5
-    # every stream within its rate (the client's 1 us ATTITUDE: 500 Hz): exactly in vehicle time; in
+    # every stream within its rate (the client's ATTITUDE: 250 Hz): exactly in vehicle time; in
     # wall time allow for the vehicle catching up (at most 0.25 s a second) and the client reading in bursts
     assert vrates == {"ATTITUDE": S.MAX_RATE_HZ, "HIGHRES_IMU": S.DEFAULT_RATES_HZ[S.HIGHRES_IMU]}
     wanted = {S.stream_name(mid): hz for mid, hz in S.DEFAULT_RATES_HZ.items()}

@@ -177,17 +177,33 @@ def test_a_link_knows_when_nothing_of_its_delay_lines_is_due():
 
 # ---------------------------------------------------------------- message intervals
 def test_message_interval_bounds_as_px4():
+    """PX4's bounds (sim_bridge.streams): 250 Hz at most; a stream asked for at 450 us or less
+    is stopped though accepted; a link's requested traffic above its data rate stretches every
+    other stream (the rate multiplier, 0.05 at least); HEARTBEAT keeps its 1 Hz."""
     st = S.StreamSet()
     assert S.StreamSet.interval_problem(S.HEARTBEAT, -1) is not None      # PX4 refuses HEARTBEAT
     assert S.StreamSet.interval_problem(S.HEARTBEAT, 1e6) is not None
     for bad in (-2, -0.5, math.nan, math.inf, 3e9):
         assert S.StreamSet.interval_problem(S.ATTITUDE, bad) is not None
     assert S.StreamSet.interval_problem(S.ATTITUDE, -1) is None
-    assert st.set_interval(S.ATTITUDE, 1, 0) == S.MIN_INTERVAL_US
+    assert st.set_interval(S.ATTITUDE, 1000, 0) == S.MIN_INTERVAL_US == 4_000   # 1 kHz asked: 250 Hz
+    assert st.set_interval(S.ATTITUDE, 460, 0) == S.MIN_INTERVAL_US and S.ATTITUDE not in st.stalled
+    assert st.set_interval(S.ATTITUDE, 400, 0) == -1 and S.ATTITUDE in st.stalled   # PX4: stopped at 400 us
+    assert st.rate_mult == 1.0                                            # 40 B x 2.5 kHz: within 4 MB/s
     assert st.set_interval(S.ATTITUDE, 0, 0) == 10_000                    # 0: the default
     assert st.set_interval(S.ATTITUDE, -1, 0) == -1
     assert st.set_interval(S.HEARTBEAT, -1, 0) == 1_000_000               # unchanged
-    assert st.set_interval(S.LOCAL_POSITION_NED, 1, 0) == S.MIN_INTERVAL_US
+    assert st.set_interval(S.LOCAL_POSITION_NED, 1, 0) == -1 and not st.enabled_events[S.LOCAL_POSITION_NED]
+    # one stream at 1 us asks 40 MB/s of a 4 MB/s link: the others at a tenth of their rate (PX4: 10 -> 1 Hz)
+    st = S.StreamSet()
+    st.set_interval(S.ATTITUDE, 1, 0)
+    assert st.rate_mult == pytest.approx(4e6 / (S.frame_size(S.ATTITUDE) * 1e6), rel=0.01)
+    assert st.interval_us[S.TIMESYNC] == pytest.approx(100_000 / st.rate_mult, abs=1)
+    assert st.interval_us[S.HEARTBEAT] == 1_000_000 and st.interval_us[S.MISSION_CURRENT] == 1_000_000
+    for mid in (S.ATTITUDE_QUATERNION, S.HIGHRES_IMU):                    # three at 1 us: the floor, 0.05
+        st.set_interval(mid, 1, 0)
+    assert st.rate_mult == S.RATE_MULT_MIN and st.interval_us[S.TIMESYNC] == 2_000_000
+    assert st.set_interval(S.ATTITUDE, 0, 0) == 10_000 / S.RATE_MULT_MIN   # its default, stretched too
 
 
 def streams_per_second(peer, sp, seconds):
@@ -203,24 +219,50 @@ def streams_per_second(peer, sp, seconds):
     return {k: len(v) / ((t - t0) / 1000) for k, v in peer.log.items()}
 
 
-def test_no_request_makes_a_stream_faster_than_500_hz_or_silences_heartbeat(peer):
-    peer.start_vehicle("--lockstep", "--lockstep-timeout", "5", cwd=ROOT)
-    ids = sorted(S.DEFAULT_RATES_HZ) + [S.LOCAL_POSITION_NED]
-    for mid in ids:                                       # 1 us for every stream (HEARTBEAT too)
+def wall_rates(peer, names, seconds):
+    """Messages of each type received per wall second over `seconds` (a real-time vehicle)."""
+    peer.keep = set(names) | {"STATUSTEXT"}
+    peer.drain()
+    for n in names:
+        peer.log[n].clear()
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        peer.send(M.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3))
+        peer._read(0.2)
+    return {n: len(peer.log[n]) / seconds for n in names if peer.log[n]}
+
+
+def test_1_us_for_every_stream_stops_them_as_px4_does_and_heartbeat_goes_on(peer):
+    """PX4 (docs/px4-fidelity.md, one script on both): SET_MESSAGE_INTERVAL of 1 us for 15
+    streams took the real PX4 from 408 to 5-14 msg/s (the streams asked for stop, the rest are
+    stretched 20 times) and HEARTBEAT off is FAILED with the heartbeat going on.  sim-bridge
+    before: 500 Hz for each, 6 348 msg/s."""
+    peer.start_vehicle(cwd=ROOT)                          # real time: a stopped ATTITUDE ticks no lockstep
+    names = set(M.mavlink_map[i].msgname for i in S.DEFAULT_RATES_HZ) | {"LOCAL_POSITION_NED", "GPS_RAW_INT"}
+    before = wall_rates(peer, names, 1.0)
+    peer.keep.add("STATUSTEXT")
+    # the script's 15 (docs/px4-fidelity.md): VFR_HUD, ALTITUDE, BATTERY_STATUS and ATTITUDE_TARGET,
+    # which sim-bridge does not send, get FAILED (PX4: ACCEPTED)
+    ids = [S.ATTITUDE, S.ATTITUDE_QUATERNION, S.HIGHRES_IMU, S.LOCAL_POSITION_NED, S.ODOMETRY, S.SYS_STATUS,
+           S.EXTENDED_SYS_STATE, S.SYSTEM_TIME, S.HOME_POSITION, S.GPS_RAW_INT, S.GLOBAL_POSITION_INT]
+    for mid in ids + [74, 141, 147, 83, S.HEARTBEAT]:     # 1 us each (HEARTBEAT too)
         res = peer.command(511, mid, 1).result
-        assert res == (FAILED if mid == S.HEARTBEAT else ACCEPTED), mid
+        assert res == (ACCEPTED if mid in ids else FAILED), mid
     assert peer.command(511, S.HEARTBEAT, -1).result == FAILED
     for bad in (-5, math.nan, math.inf, 5e9):
         assert peer.command(511, S.ATTITUDE, bad).result == FAILED
     assert peer.command(511, 77777, 1000).result == FAILED              # no such stream: FAILED as PX4
-    assert any("limited to 500 Hz" in m.text for m in peer.log["STATUSTEXT"])
-    rates = streams_per_second(peer, peer.actuator(), 2.0)
-    print("\nstream rates with every interval at 1 us (Hz, vehicle time):",
-          {k: round(v) for k, v in sorted(rates.items())})
-    assert 0.5 <= rates["HEARTBEAT"] <= 1.5
-    for name in ("ATTITUDE", "ATTITUDE_QUATERNION", "HIGHRES_IMU", "ODOMETRY", "SYS_STATUS", "TIMESYNC"):
-        assert 450 <= rates[name] <= 501, (name, rates[name])
-    assert rates["LOCAL_POSITION_NED"] <= 550           # sampled at 500 Hz, released sigma later
+    assert any("stopped, as PX4 does" in m.text for m in peer.log["STATUSTEXT"])
+    rates = wall_rates(peer, names, 3.0)
+    print("\nstream rates before, and with every interval at 1 us (Hz):",
+          {k: round(v) for k, v in sorted(before.items())}, {k: round(v, 1) for k, v in sorted(rates.items())})
+    assert sum(before.values()) > 250
+    assert 0.5 <= rates["HEARTBEAT"] <= 1.5 and 0.5 <= rates["MISSION_CURRENT"] <= 1.5
+    assert sum(rates.values()) < 15                                      # PX4: 5-14 msg/s
+    for name in ("ATTITUDE", "ATTITUDE_QUATERNION", "HIGHRES_IMU", "ODOMETRY", "SYS_STATUS", "LOCAL_POSITION_NED",
+                 "GPS_RAW_INT"):
+        assert rates.get(name, 0.0) == 0.0, (name, rates[name])
+    assert 0.2 <= rates["TIMESYNC"] <= 1.0                               # 10 Hz stretched 20 times (PX4: 0.4)
     # HEARTBEAT at 1 us and at -1, and the four garbage intervals (an unknown stream is no garbage)
     assert stop(peer)["command"] == 6
 

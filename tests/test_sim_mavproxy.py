@@ -39,7 +39,7 @@ def test_mavproxy_shows_mode_reads_and_sets_a_parameter(tmp_path):
     port = probe.port
     probe.close()
     vehicle = subprocess.Popen([sys.executable, "-m", "sim_bridge", "--bind", "127.0.0.1:0", "--gcs-port", str(port),
-                                "--api-port", "off", "-q"], cwd=ROOT, stdout=subprocess.PIPE,
+                                "--api-port", "off", "-q", "--ready-after", "0"], cwd=ROOT, stdout=subprocess.PIPE,
                                stderr=subprocess.PIPE, text=True)
     mp = subprocess.Popen([sys.executable, MAVPROXY, f"--master=udpin:127.0.0.1:{port}", "--nowait",
                            f"--state-basedir={tmp_path}", f"--logfile={tmp_path}/flight.tlog"],
@@ -107,7 +107,7 @@ def test_mavproxy_mode_takeoff_rtl_wp_load_and_list(tmp_path):
     port = probe.port
     probe.close()
     vehicle = subprocess.Popen([sys.executable, "-m", "sim_bridge", "--bind", "127.0.0.1:0", "--gcs-port", str(port),
-                                "--api-port", "off", "-q", "--speed", "2", "--param", "RTL_RETURN_ALT=4",
+                                "--api-port", "off", "-q", "--ready-after", "0", "--speed", "2", "--param", "RTL_RETURN_ALT=4",
                                 "--param", "RTL_DESCEND_ALT=3"], cwd=ROOT, stdout=subprocess.PIPE,
                                stderr=subprocess.PIPE, text=True)
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(tmp_path / "shim"), os.environ.get("PYTHONPATH", "")]))

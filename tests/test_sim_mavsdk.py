@@ -60,7 +60,7 @@ async def scenario(port: int) -> dict:
 def test_mavsdk_flies_offboard_attitude():
     port = free_udp_port()
     proc = subprocess.Popen([sys.executable, "-m", "sim_bridge", "--bind", "127.0.0.1:0", "--gcs-port", str(port),
-                             "--api-port", "off", "-q"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                             "--api-port", "off", "-q", "--ready-after", "0"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)
     try:
         seen = asyncio.run(asyncio.wait_for(scenario(port), 60))

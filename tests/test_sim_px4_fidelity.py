@@ -304,9 +304,10 @@ class Truth:
 
 
 def start_vehicle(client_port: int, truth: Truth, *extra):
+    """sim-bridge for a script that arms at once: ready at boot (--ready-after 0; extra may say otherwise)."""
     return subprocess.Popen([sys.executable, "-m", "sim_bridge", "--bind", "127.0.0.1:0", "--gcs-port",
                              str(client_port), "--api-bind", "127.0.0.1:0", "--api-port", str(truth.port), "-q",
-                             *extra], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                             "--ready-after", "0", *extra], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
 def stop_vehicle(proc):

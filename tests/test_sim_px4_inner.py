@@ -144,7 +144,8 @@ def _roll_steps(params_path, extra=(), steps=8):
     from pymavlink import mavutil
     port = free_udp_port()
     proc = subprocess.Popen([sys.executable, "-m", "sim_bridge", "--params", params_path, "--lockstep",
-                             "--bind", "127.0.0.1:0", "--gcs-port", str(port), "--api-port", "off", "-q", *extra],
+                             "--bind", "127.0.0.1:0", "--gcs-port", str(port), "--api-port", "off", "-q",
+                             "--ready-after", "0", *extra],
                             cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
         m = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=250, source_component=190,

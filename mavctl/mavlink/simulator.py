@@ -59,10 +59,16 @@ class Simulator:
         return self.proc.poll() is None
 
 
-def command(params_path: str, port: int, seed: int = 1, lockstep: bool = True, extra=()) -> list:
+def command(params_path: str, port: int, seed: int = 1, lockstep: bool = True, extra=(),
+            ready_after: float | None = 0.0) -> list:
+    """sim-bridge's command line.  ready_after: its --ready-after (s of vehicle time before it
+    may arm, as PX4 for its first seconds); 0 by default, since these flights study the
+    controller, not PX4's boot; None: sim-bridge's own default (PX4's)."""
     argv = [sys.executable, "-m", "sim_bridge", "--params", str(params_path), "--seed", str(int(seed)),
             "--bind", "127.0.0.1:0", "--gcs-port", "off",      # nobody listens there: don't stream to it
             "--api-bind", "127.0.0.1:0", "--api-port", str(port), "-q"]
+    if ready_after is not None:
+        argv += ["--ready-after", f"{float(ready_after):g}"]
     if lockstep:
         argv.append("--lockstep")
     return argv + [str(a) for a in extra]
