@@ -354,7 +354,9 @@ VEHICLE_DECLS: tuple[Spec, ...] = (
                   "action on offboard loss: 0 position mode (holds position), 4 land, 5 hold",
                   allowed=(OBL_POSCTL, OBL_LAND, OBL_HOLD)),
     vehicle_param("COM_DISARM_LAND", "float", 2.0, -1.0, 20.0, "s",
-                  "auto-disarm this long after landing (< 0: never)"),
+                  "auto-disarm this long after the land detector's landed (< 0: never)"),
+    vehicle_param("LNDMC_TRIG_TIME", "float", 1.0, 0.1, 10.0, "s",
+                  "land detector: from ground contact to maybe landed, and from that to landed"),
     vehicle_param("COM_DISARM_PRFLT", "float", 10.0, -1.0, 60.0, "s",
                   "auto-disarm this long after arming if the vehicle did not take off (< 0: never)"),
     # PX4 refuses to arm for its first seconds, until EKF2 has converged: the PX4 of ../shared/px4-sih
@@ -364,7 +366,8 @@ VEHICLE_DECLS: tuple[Spec, ...] = (
                   "arming is refused (TEMPORARILY_REJECTED: Resolve system health failures first) until this "
                   "vehicle time after boot, as PX4 until its estimator has converged (0: ready at once)"),
     vehicle_param("MIS_TAKEOFF_ALT", "float", 2.5, 0.0, 100.0, "m", "takeoff altitude above home"),
-    vehicle_param("MPC_LAND_SPEED", "float", 0.7, 0.1, 3.0, "m/s", "descent speed in land mode"),
+    vehicle_param("MPC_LAND_SPEED", "float", 0.7, 0.1, 3.0, "m/s",
+                  "landing descent speed below MPC_LAND_ALT2 (navigator.land_speed)"),
     vehicle_param("MPC_TKO_SPEED", "float", 1.5, 0.1, 5.0, "m/s", "climb speed in takeoff mode"),
     # 4: 250 Hz, the rate of PX4's attitude loop.  1 (the physics rate) costs
     # about 3 s more wall time per 60 s lockstep flight (13.1 s against 9.9 s).
@@ -406,12 +409,27 @@ VEHICLE_DECLS: tuple[Spec, ...] = (
     # navigator and manual modes (sim_bridge.navigator, sim_bridge.manual), PX4's names and defaults
     # (src/modules/navigator/rtl_params.yaml, navigator_params.yaml; NAV_ACC_RAD as PX4's
     # rc.mc_defaults sets it for a multicopter; mc_pos_control's MPC_*; commander's COM_RC_* / NAV_RCL_ACT)
-    vehicle_param("RTL_RETURN_ALT", "float", 60.0, 0.0, 1000.0, "m",
-                  "return mode: climb to this height above home first, unless higher"),
-    vehicle_param("RTL_DESCEND_ALT", "float", 30.0, 0.0, 1000.0, "m",
-                  "return mode: over home, descend to this height, wait RTL_LAND_DELAY, land"),
+    # PX4 main's (rtl_params.yaml; the PX4 of ../shared/px4-sih reports 30, 10, 0, 45 deg, 10 m)
+    vehicle_param("RTL_RETURN_ALT", "float", 30.0, 0.0, 1000.0, "m",
+                  "return mode: climb to this height above home first, unless higher (near home: RTL_CONE_ANG)"),
+    vehicle_param("RTL_DESCEND_ALT", "float", 10.0, 0.0, 1000.0, "m",
+                  "return mode with RTL_LAND_DELAY not 0: over home, descend to this height, wait, land"),
     vehicle_param("RTL_LAND_DELAY", "float", 0.0, -1.0, 300.0, "s",
-                  "return mode: wait at RTL_DESCEND_ALT this long before landing (-1: hold there)"),
+                  "return mode: wait at RTL_DESCEND_ALT this long before landing (0: land from the return "
+                  "altitude at once; -1: hold there)"),
+    vehicle_param("RTL_CONE_ANG", "int", 45, 0, 90, "deg",
+                  "return mode: half-angle of the cone over home that sets the return altitude within "
+                  "RTL_MIN_DIST (0: always RTL_RETURN_ALT)"),
+    vehicle_param("RTL_MIN_DIST", "float", 10.0, 0.5, 100.0, "m",
+                  "return mode: within this distance of home the cone sets the return altitude"),
+    vehicle_param("MPC_Z_V_AUTO_DN", "float", 1.5, 0.5, 4.0, "m/s", "auto modes: descent speed (landing above "
+                  "MPC_LAND_ALT1)"),
+    vehicle_param("MPC_LAND_ALT1", "float", 10.0, 0.0, 122.0, "m",
+                  "landing: above this height descend at MPC_Z_V_AUTO_DN, below it slow down"),
+    vehicle_param("MPC_LAND_ALT2", "float", 5.0, 0.0, 122.0, "m", "landing: below this height MPC_LAND_SPEED"),
+    vehicle_param("MPC_LAND_ALT3", "float", 1.0, 0.0, 122.0, "m",
+                  "landing: below this height MPC_LAND_CRWL (PX4: with a distance sensor, as SIH has)"),
+    vehicle_param("MPC_LAND_CRWL", "float", 0.3, 0.1, 10.0, "m/s", "landing: speed below MPC_LAND_ALT3"),
     vehicle_param("MPC_XY_CRUISE", "float", 5.0, 0.5, 20.0, "m/s",
                   "horizontal speed in the auto modes (at most MPC_XY_VEL_MAX)"),
     # PX4's speed limits (multicopter_position_control_limits_params.yaml; PX4 takes 0 too, which would hold

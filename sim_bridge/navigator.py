@@ -6,11 +6,13 @@ turns the current task into a position setpoint for the vehicle's PX4
 position controller (mavctl.control.px4.Px4PositionControl):
 
 - Rtl: PX4's return mode, direct to home (src/modules/navigator/rtl.cpp,
-  rtl_direct.cpp, RTL_TYPE 0): climb to RTL_RETURN_ALT above home unless
-  already higher, fly home at the cruise speed, descend to RTL_DESCEND_ALT,
-  wait RTL_LAND_DELAY (-1: hold there for good), land.  PX4's return cone
-  (RTL_CONE_ANG, RTL_MIN_DIST) is left out: the vehicle always climbs to
-  RTL_RETURN_ALT.
+  rtl_direct.cpp, RTL_TYPE 0, as PX4 main has it): climb to the return
+  altitude (return_height: RTL_RETURN_ALT above home, but within RTL_MIN_DIST
+  of home only what the cone of half-angle RTL_CONE_ANG over home needs, at
+  least twice NAV_ACC_RAD; never lower than the vehicle is), fly home at the
+  cruise speed, then land straight from there (RTL_LAND_DELAY 0: PX4 1.16
+  on); with a delay, descend to RTL_DESCEND_ALT first and wait it there (-1:
+  hold there for good).
 - MissionRun: PX4's mission mode for a multicopter (src/modules/navigator/
   mission.cpp, mission_block.cpp): a waypoint is reached within its
   acceptance radius (param2, or NAV_ACC_RAD when it has none) and
@@ -125,6 +127,43 @@ def hold_target(pos, yaw: float, limits: tuple, leave_ground: bool = False) -> T
     return Target(np.asarray(pos, dtype=float), np.full(3, math.nan), yaw, limits, leave_ground)
 
 
+def land_speed(height_m: float, p) -> float:
+    """PX4's landing descent speed (FlightTaskAuto's land speed) at a height
+    above the ground: MPC_Z_V_AUTO_DN above MPC_LAND_ALT1, MPC_LAND_SPEED
+    below MPC_LAND_ALT2, linear between, and MPC_LAND_CRWL below
+    MPC_LAND_ALT3 (PX4: with a distance sensor, which SIH has)."""
+    h = float(height_m)
+    if h < p["MPC_LAND_ALT3"]:
+        return min(p["MPC_LAND_CRWL"], p["MPC_LAND_SPEED"])
+    lo, hi = p["MPC_LAND_ALT2"], p["MPC_LAND_ALT1"]
+    slow, fast = p["MPC_LAND_SPEED"], max(p["MPC_Z_V_AUTO_DN"], p["MPC_LAND_SPEED"])
+    if h <= lo or hi <= lo:
+        return slow if h <= lo else fast
+    return slow + (fast - slow) * min((h - lo) / (hi - lo), 1.0)
+
+
+def return_height(pos, home, p) -> float:
+    """PX4's return altitude above home (RTL::computeReturnAltitude, a
+    multicopter): RTL_RETURN_ALT; within NAV_ACC_RAD of home twice the
+    distance; within RTL_MIN_DIST the cone's height over that distance,
+    distance / tan(RTL_CONE_ANG), at most RTL_RETURN_ALT and at least twice
+    NAV_ACC_RAD; never below the vehicle's height (nor capped then).
+    RTL_CONE_ANG 0: RTL_RETURN_ALT or the vehicle's height if higher."""
+    ret, cone, acc, near = p["RTL_RETURN_ALT"], p["RTL_CONE_ANG"], p["NAV_ACC_RAD"], p["RTL_MIN_DIST"]
+    above = float(pos[2]) - float(home.local[2])
+    if cone <= 0:
+        return max(above, ret)
+    d = math.hypot(float(pos[0]) - float(home.local[0]), float(pos[1]) - float(home.local[1]))
+    h = ret
+    if d <= acc:
+        h = 2.0 * d
+    else:
+        if d <= near:
+            h = min(d / math.tan(math.radians(min(max(cone, 1.0), 89.0))), h)
+        h = max(h, 2.0 * acc)
+    return above if h < above else min(h, ret)
+
+
 def land_target(xy, yaw: float, land_speed: float, limits: tuple) -> Target:
     return Target(np.array([xy[0], xy[1], math.nan]), np.array([math.nan, math.nan, -land_speed]), yaw, limits,
                   False)
@@ -149,9 +188,9 @@ class Rtl:
     said: list = field(default_factory=list)       # STATUSTEXTs (severity, text)
 
     def start(self, pos, yaw: float, home: Home, p, t_us: int, contact: bool = False) -> None:
-        above = float(pos[2]) - float(home.local[2])
-        self.return_z = home.local[2] + max(above, p["RTL_RETURN_ALT"])
-        self.descend_z = home.local[2] + min(max(above, p["RTL_RETURN_ALT"]), p["RTL_DESCEND_ALT"])
+        h = return_height(pos, home, p)
+        self.return_z = home.local[2] + h
+        self.descend_z = home.local[2] + min(h, p["RTL_DESCEND_ALT"])
         self.yaw = yaw
         self.climb_xy = (float(pos[0]), float(pos[1]))          # the climb is over where RTL began
         self.phase = RTL_CLIMB
@@ -159,7 +198,7 @@ class Rtl:
         if contact:                                 # on the ground already: nothing to return from
             self.phase = RTL_LANDED
             return
-        self.said.append((6, f"RTL: start return at {self.return_z - home.local[2]:.1f} m above home"))
+        self.said.append((6, f"RTL: start return at {home.alt + h:.0f} m ({h:.0f} m above destination)"))
 
     def _to(self, phase: str, t_us: int) -> None:
         self.phase, self.t_phase_us = phase, t_us
@@ -177,8 +216,11 @@ class Rtl:
                 return hold_target((self.climb_xy[0], self.climb_xy[1], self.return_z), self.yaw, xy_lim, True)
         if self.phase == RTL_RETURN:
             if math.hypot(pos[0] - hx, pos[1] - hy) <= acc_rad:
-                self._to(RTL_DESCEND, t_us)
-                self.said.append((6, "RTL: descend to land altitude"))
+                if p["RTL_LAND_DELAY"] == 0:
+                    self._to(RTL_LOITER, t_us)         # PX4 1.16 on: land from the return altitude
+                else:
+                    self._to(RTL_DESCEND, t_us)
+                    self.said.append((6, "RTL: descend to land altitude"))
             else:
                 return hold_target((hx, hy, self.return_z), self.yaw, xy_lim, True)
         if self.phase == RTL_DESCEND:
@@ -188,14 +230,15 @@ class Rtl:
                 return hold_target((hx, hy, self.descend_z), self.yaw, xy_lim, True)
         if self.phase == RTL_LOITER:
             delay = p["RTL_LAND_DELAY"]
+            hold_z = self.return_z if delay == 0 else self.descend_z
             if delay < 0 or (t_us - self.t_phase_us) * 1e-6 < delay or not settled_over(pos, vel, (hx, hy)):
-                return hold_target((hx, hy, self.descend_z), self.yaw, xy_lim, True)
+                return hold_target((hx, hy, hold_z), self.yaw, xy_lim, True)
             self._to(RTL_LAND, t_us)
-            self.said.append((6, "RTL: land at home"))
+            self.said.append((6, "RTL: land at destination"))
         if self.phase == RTL_LAND and contact:
             self._to(RTL_LANDED, t_us)
             self.said.append((6, "RTL: landed"))
-        return land_target((hx, hy), self.yaw, p["MPC_LAND_SPEED"], xy_lim)
+        return land_target((hx, hy), self.yaw, land_speed(pos[2] - home.local[2], p), xy_lim)
 
 
 # ---------------------------------------------------------------- mission mode
@@ -293,7 +336,7 @@ class MissionRun:
                     self.phase = "done"
                     out.then = "landed"
                     return out
-                out.target = land_target(self.target[:2], self.yaw, p["MPC_LAND_SPEED"], lim)
+                out.target = land_target(self.target[:2], self.yaw, land_speed(pos[2], p), lim)
                 return out
             # waypoint, takeoff, loiter: fly there, then the hold time
             tgt = self.target

@@ -38,7 +38,7 @@ from mavctl.sim.world import World
 
 from . import mission as MS
 from .manual import RC_IN_JOYSTICK, ManualModes, Sticks
-from .navigator import RTL_LAND, Home, MissionRun, Rtl, Smoother, Target, to_global, to_local
+from .navigator import RTL_LAND, Home, MissionRun, Rtl, Smoother, Target, land_speed, to_global, to_local
 from .params import INNER_PX4, OBL_HOLD, OBL_LAND, OBL_POSCTL, ParamRefused, ParamTable, overrides_from_params
 
 log = logging.getLogger("sim_bridge.vehicle")
@@ -78,6 +78,10 @@ COMMAND_NAMES = {CMD_NAV_LAND: "NAV_LAND", CMD_NAV_TAKEOFF: "NAV_TAKEOFF", CMD_D
 SPEED_MAX_M_S = 20.0        # DO_CHANGE_SPEED / DO_REPOSITION: PX4's largest MPC_XY_VEL_MAX
 
 LOGIC_PERIOD_US = 10_000    # commander and internal position controller: 100 Hz
+# PX4's land detector on SIH (docs/px4-fidelity.md): ground contact 2.3 s after touchdown (the
+# landing's thrust winding down), then maybe landed and landed LNDMC_TRIG_TIME apart; the auto
+# disarm's COM_DISARM_LAND counts from landed: 6.3 s from touchdown to disarmed, as measured
+PX4_GROUND_CONTACT_S = 2.3
 
 # SET_POSITION_TARGET_* type_mask bits (MAVLink POSITION_TARGET_TYPEMASK)
 PT_X, PT_Y, PT_Z, PT_VX, PT_VY, PT_VZ, PT_AX, PT_AY, PT_AZ, PT_FORCE, PT_YAW, PT_YAW_RATE = (1 << i for i in range(12))
@@ -454,6 +458,7 @@ class Vehicle:
         self.t_landed_us: int | None = None
         self.events: list[tuple[int, str]] = []
         self._said_ready = False
+        self._landing_said = False
         self.offboard = OffboardStream()
         self.setpoint = Setpoint(SetpointKind.NONE)
         self._actuator_new = False
@@ -800,12 +805,18 @@ class Vehicle:
             if not self.contact:
                 self.has_flown = True
                 self.t_landed_us = None
+                self._landing_said = False
             elif self.has_flown:
                 if self.t_landed_us is None:
                     self.t_landed_us = t_us
+                # PX4's land detector: ground contact, maybe landed, landed (LNDMC_TRIG_TIME each)
+                on_ground_s = (t_us - self.t_landed_us) * 1e-6 - PX4_GROUND_CONTACT_S - 2.0 * p["LNDMC_TRIG_TIME"]
+                if on_ground_s >= 0.0 and not self._landing_said:
+                    self._landing_said = True
+                    self._say(SEV_INFO, "Landing detected")
                 lim = p["COM_DISARM_LAND"]
-                if lim >= 0 and (t_us - self.t_landed_us) * 1e-6 >= lim:
-                    self._disarm("Disarmed by auto disarm: landed")
+                if lim >= 0 and on_ground_s >= lim:
+                    self._disarm("Disarmed by landing")
             else:
                 lim = p["COM_DISARM_PRFLT"]
                 if lim >= 0 and (t_us - self.t_armed_us) * 1e-6 >= lim:
@@ -915,7 +926,7 @@ class Vehicle:
                 else self.nav_target.pos
             self.nav_target = Target(here, np.full(3, math.nan), float(self.s[PSI]), lim, False) \
                 if not self.contact else Target(np.array([self.pos[0], self.pos[1], math.nan]),
-                                                np.array([math.nan, math.nan, -p["MPC_LAND_SPEED"]]),
+                                                np.array([math.nan, math.nan, -land_speed(self.pos[2], p)]),
                                                 float(self.s[PSI]), lim, False)
 
     def set_home(self, here: bool, lat: float = math.nan, lon: float = math.nan, alt: float = math.nan) -> None:
@@ -993,7 +1004,7 @@ class Vehicle:
         the vehicle or asks to climb (PX4's MulticopterPositionControl.cpp).
         Hold (and POSCTL without sticks): the hold position.  Takeoff: the
         takeoff position, climbing at MPC_TKO_SPEED.  Land: the hold x, y,
-        descending at MPC_LAND_SPEED."""
+        descending at PX4's land speed (navigator.land_speed: MPC_LAND_ALT1/ALT2/ALT3)."""
         p = self.p
         nan = math.nan
         auto = self.speed_limits(self.cruise_speed())
@@ -1024,7 +1035,7 @@ class Vehicle:
         if self.mode is Mode.AUTO_LOITER and self.goto_speed is not None:
             auto = self.speed_limits(self.goto_speed)
         if self.mode is Mode.AUTO_LAND:
-            return (np.array([self.hold_pos[0], self.hold_pos[1], nan]), np.array([nan, nan, -p["MPC_LAND_SPEED"]]),
+            return (np.array([self.hold_pos[0], self.hold_pos[1], nan]), np.array([nan, nan, -land_speed(self.pos[2], p)]),
                     none, self.hold_yaw, auto, False)
         if self.mode is Mode.AUTO_TAKEOFF:
             return self.hold_pos, none, none, self.hold_yaw, (auto[0], p["MPC_TKO_SPEED"], auto[2]), True

@@ -104,7 +104,24 @@ def test_rtl_climbs_returns_descends_and_lands(params):
     assert phases["land"] - phases["loiter"] >= 1.0                    # waited RTL_LAND_DELAY at RTL_DESCEND_ALT
     i_loiter = int(np.searchsorted(tr[:, 0], phases["loiter"]))
     assert abs(up[i_loiter] - 3.5) <= 0.8 + 0.05
-    assert said(v, "RTL: land at home") and said(v, "Disarmed by auto disarm: landed")
+    assert said(v, "RTL: land at destination") and said(v, "Landing detected") and said(v, "Disarmed by landing")
+
+
+def test_rtl_near_home_returns_at_the_cones_height_and_lands_as_px4():
+    """PX4's RTL::computeReturnAltitude (RTL_CONE_ANG 45, RTL_MIN_DIST 10, NAV_ACC_RAD 2, RTL_RETURN_ALT
+    30) and FlightTaskAuto's land speed (MPC_LAND_ALT1 10, ALT2 5, ALT3 1; 1.5, 0.7, 0.3 m/s)."""
+    from sim_bridge.navigator import Home, land_speed, return_height
+    from sim_bridge.params import ParamTable as PT
+    p, home = PT(), Home(47.4, 8.5, 488.0, local=np.zeros(3))
+    h = lambda n, z: return_height(np.array([n, 0.0, z]), home, p)       # noqa: E731
+    assert h(5.0, 3.0) == pytest.approx(5.0)          # the cone: 5 m out, 5 m up
+    assert h(3.0, 1.0) == pytest.approx(4.0)          # at least twice NAV_ACC_RAD
+    assert h(1.5, 0.5) == pytest.approx(3.0)          # within NAV_ACC_RAD: twice the distance
+    assert h(1.5, 8.0) == pytest.approx(8.0)          # never down first
+    assert h(12.0, 3.0) == 30.0 and h(12.0, 40.0) == 40.0      # beyond RTL_MIN_DIST: RTL_RETURN_ALT or higher
+    p.set("RTL_CONE_ANG", 0)
+    assert h(5.0, 3.0) == 30.0
+    assert [land_speed(z, p) for z in (20.0, 10.0, 7.5, 5.0, 2.0, 0.5)] == pytest.approx([1.5, 1.5, 1.1, 0.7, 0.7, 0.3])
 
 
 def test_rtl_above_return_alt_keeps_its_altitude_and_land_delay_minus_one_holds(params):

@@ -180,8 +180,10 @@ def loaded(params, items, **over):
 def test_four_waypoints_with_rtl_in_process(params):
     """Takeoff from the ground (PX4's mission takeoff), four waypoints (the
     second held 1 s, the third with a 0.5 m acceptance radius), a
-    DO_CHANGE_SPEED item, RTL at RTL_RETURN_ALT: every item reached, in
-    order, each within its acceptance radius; home at the end, disarmed."""
+    DO_CHANGE_SPEED item, RTL: every item reached, in order, each within
+    its acceptance radius; home at the end, disarmed.  The last waypoint is
+    home: PX4's cone keeps the vehicle's 4 m as the return altitude (it was
+    RTL_RETURN_ALT, 6 m, before the cone)."""
     v = loaded(params, four_with_rtl(), RTL_RETURN_ALT=6.0, RTL_DESCEND_ALT=3.0)
     assert v.command(176, [1, 4, 4]) == ACCEPTED and v.mode is Mode.AUTO_MISSION
     assert v.command(400, [1]) == ACCEPTED
@@ -200,7 +202,7 @@ def test_four_waypoints_with_rtl_in_process(params):
     assert not v.armed and v.mode is Mode.AUTO_RTL
     assert np.linalg.norm(frames.flip(v.pos)[:2]) < 1.0 and v.contact
     assert v.mrun.cruise == 3.0                                           # set by item 2
-    assert any("RTL: start return at 6.0" in t for _, t in v.events)
+    assert any("(4 m above destination)" in t for _, t in v.events)
 
 
 def test_hold_time_and_mission_end_holds(params):
@@ -393,3 +395,75 @@ def test_garbage_gets_a_refusal_and_a_reason_never_an_exception(params):
     out = feed(M.MAVLink_mission_count_message(1, 1, 1, 0))
     out = feed(wp(0, 3, 3, 3))
     assert ("MISSION_ACK", MS.ACCEPTED, "") in out and any(k == "MISSION_CURRENT" for k, _, _ in out)
+
+
+# The real PX4 SIH (docs/px4-fidelity.md): this mission (4 waypoints, a 10 m square at 3 m whose last corner
+# is 5 m from home, then RTL), PX4's defaults, the same pymavlink script: last waypoint -> disarmed on the
+# ground in 20.0, 24.0 and 21.0 s (return at 5-6 m over the cone, land from there, the land detector's
+# 4.3 s, COM_DISARM_LAND's 2 s)
+PX4_RTL_DONE_S = 21.7
+
+
+def test_a_mission_then_rtl_near_home_lands_and_disarms_as_px4_does(tmp_path):
+    """Given PX4's RTL and landing defaults (RTL_CONE_ANG 45, RTL_RETURN_ALT 30, RTL_LAND_DELAY 0,
+    MPC_LAND_ALT1/ALT2/ALT3), when four waypoints near home and RTL are flown over UDP, then the
+    vehicle returns no higher than the cone asks (6 m), is down and disarmed within 30 s of its last
+    waypoint, within 25 % of the real PX4's time (sim-bridge before: a climb to 60 m, 89 s)."""
+    from test_sim_px4_fidelity import Truth, start_vehicle, stop_vehicle
+    from test_sim_px4_inner import SIH_AIRFRAME
+    from mavctl.mavlink.simulator import free_udp_port
+    speed = 4.0
+    sih = tmp_path / "sih.toml"                                    # SIH's airframe, as the real PX4's
+    sih.write_text(SIH_AIRFRAME)
+    port, truth = free_udp_port(), Truth()
+    proc = start_vehicle(port, truth, "--speed", f"{speed:g}", "--params", str(sih))
+    gcs = pymavlink_mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255, source_component=190,
+                                               dialect="common")
+    try:
+        assert gcs.wait_heartbeat(timeout=10)
+        mav = gcs.mav
+        reached = {}
+
+        def recv(kinds, timeout=5.0):
+            t_end = time.monotonic() + timeout
+            while time.monotonic() < t_end:
+                m = gcs.recv_match(blocking=True, timeout=0.2)
+                if m is not None and m.get_type() == "MISSION_ITEM_REACHED" and truth.gt is not None:
+                    reached.setdefault(m.seq, truth.gt[0])
+                if m is not None and m.get_type() in kinds:
+                    return m
+            raise AssertionError(f"no {kinds}")
+
+        items = [wp(0, 5, 0, 3), wp(1, 5, 10, 3), wp(2, -5, 10, 3), wp(3, -5, 0, 3), do_item(4, 20)]
+        mav.mission_count_send(1, 1, len(items), 0)
+        while True:
+            m = recv(("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"))
+            if m.get_type() == "MISSION_ACK":
+                break
+            it = items[m.seq]
+            mav.send(M.MAVLink_mission_item_int_message(1, 1, *[getattr(it, f) for f in it.fieldnames[2:]]))
+        assert m.type == 0
+        mav.command_long_send(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
+        assert recv(("COMMAND_ACK",)).result == 0
+        mav.command_long_send(1, 1, 300, 0, 0, 0, 0, 0, 0, 0, 0)
+        assert recv(("COMMAND_ACK",)).result == 0
+        heights = []
+        t_end = time.monotonic() + 90 / speed
+        while time.monotonic() < t_end and not (3 in reached and truth.armed is False):
+            try:
+                recv(("HEARTBEAT",), timeout=0.5)
+            except AssertionError:
+                pass
+            if 3 in reached and truth.gt is not None:
+                heights.append(-truth.pos()[2])
+        t_disarmed = truth.gt[0]
+        done = t_disarmed - reached[3]
+        print(f"\nlast waypoint -> disarmed {done:.1f} s (vehicle time), highest after it {max(heights):.2f} m; "
+              f"the real PX4: {PX4_RTL_DONE_S} s")
+        assert truth.armed is False and abs(truth.pos()[2]) < 0.1 and np.linalg.norm(truth.pos()[:2]) < 1.0
+        assert max(heights) < 6.5                                  # the cone: 5 m out, 5 m up (PX4 5.2-6.2)
+        assert done < 30.0 and abs(done / PX4_RTL_DONE_S - 1.0) <= 0.25, done
+    finally:
+        gcs.close()
+        truth.close()
+        stop_vehicle(proc)
