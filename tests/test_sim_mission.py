@@ -412,7 +412,7 @@ def test_a_mission_then_rtl_near_home_lands_and_disarms_as_px4_does(tmp_path):
     from test_sim_px4_fidelity import Truth, start_vehicle, stop_vehicle
     from test_sim_px4_inner import SIH_AIRFRAME
     from mavctl.mavlink.simulator import free_udp_port
-    speed = 4.0
+    speed = 8.0
     sih = tmp_path / "sih.toml"                                    # SIH's airframe, as the real PX4's
     sih.write_text(SIH_AIRFRAME)
     port, truth = free_udp_port(), Truth()
