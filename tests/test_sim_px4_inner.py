@@ -250,3 +250,21 @@ def test_px4s_gains_are_tuned_in_flight_with_the_integrator_kept():
     for _ in range(int(2.0 / v.h)):
         v.step()
     assert v.pos[2] == pytest.approx(1.0, abs=0.2)
+
+
+def test_torque_setpoints_bypass_px4s_inner_loop():
+    """SET_ACTUATOR_CONTROL_TARGET reaches the rotors as it is, whichever loop flies attitude setpoints:
+    a torque-level client (the paper's inner loop on its side) is not flown through PX4's."""
+    from sim_bridge.vehicle import decode_actuator_target
+    v = Vehicle(load("x500.toml"), ParamTable(), 1)
+    assert isinstance(v.inner, Px4Cascade)
+    sp = decode_actuator_target(0, [0.1, 0.0, 0.0, 0.6, 0, 0, 0, 0], v.torque_max)
+    v.offer_setpoint(sp)
+    assert v.command(176, [1, 6, 0]) == 0 and v.command(400, [1]) == 0
+    asked = []
+    real = v.world.command
+    v.world.command = lambda U: asked.append(list(U)) or real(U)
+    for _ in range(20):
+        v.offer_setpoint(sp)
+        v.step()
+    assert asked and all(u[:3] == pytest.approx(list(sp.torque)) for u in asked)
