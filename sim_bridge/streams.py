@@ -52,7 +52,7 @@ ON_REQUEST = {AUTOPILOT_VERSION}
 #   non-constant stream's interval by the same factor, the rate multiplier, which
 #   never falls below RATE_MULT_MIN: 15 streams at 1 us ask for 750 MB/s, and
 #   every other stream goes 20 times slower.
-# - A stream whose interval, so stretched, is at most STALL_US is never due
+# - A stream whose interval, so stretched, is below STALL_US is never due
 #   again in PX4's stream loop (0.3 of its 1.5 ms main loop delay): PX4 accepts
 #   the request and stops sending it.  ATTITUDE at 450 us went on at 224 Hz, at
 #   400 us it stopped; 15 streams at 1 us took PX4 from 408 to 5-14 msg/s.
@@ -179,7 +179,7 @@ class StreamSet:
             iv = asked
             if asked > 0:
                 stretched = asked if k in CONST_RATE else asked / self.rate_mult
-                if stretched <= STALL_US:
+                if stretched < STALL_US:
                     self.stalled.add(k)
                     iv = -1
                 else:

@@ -177,7 +177,7 @@ def test_a_link_knows_when_nothing_of_its_delay_lines_is_due():
 
 # ---------------------------------------------------------------- message intervals
 def test_message_interval_bounds_as_px4():
-    """PX4's bounds (sim_bridge.streams): 250 Hz at most; a stream asked for at 450 us or less
+    """PX4's bounds (sim_bridge.streams): 250 Hz at most; a stream asked for below 450 us
     is stopped though accepted; a link's requested traffic above its data rate stretches every
     other stream (the rate multiplier, 0.05 at least); HEARTBEAT keeps its 1 Hz."""
     st = S.StreamSet()
@@ -187,7 +187,7 @@ def test_message_interval_bounds_as_px4():
         assert S.StreamSet.interval_problem(S.ATTITUDE, bad) is not None
     assert S.StreamSet.interval_problem(S.ATTITUDE, -1) is None
     assert st.set_interval(S.ATTITUDE, 1000, 0) == S.MIN_INTERVAL_US == 4_000   # 1 kHz asked: 250 Hz
-    assert st.set_interval(S.ATTITUDE, 460, 0) == S.MIN_INTERVAL_US and S.ATTITUDE not in st.stalled
+    assert st.set_interval(S.ATTITUDE, 450, 0) == S.MIN_INTERVAL_US and S.ATTITUDE not in st.stalled  # PX4: 224 Hz
     assert st.set_interval(S.ATTITUDE, 400, 0) == -1 and S.ATTITUDE in st.stalled   # PX4: stopped at 400 us
     assert st.rate_mult == 1.0                                            # 40 B x 2.5 kHz: within 4 MB/s
     assert st.set_interval(S.ATTITUDE, 0, 0) == 10_000                    # 0: the default
