@@ -26,6 +26,7 @@ import numpy as np
 
 from mavctl import frames
 from mavctl.control.cascade import InnerLoop, kind as controller_kind
+from mavctl.control import px4_att
 from mavctl.control.mixer import Mixer
 from mavctl.control.px4 import Px4PositionControl, Px4PositionGains, lowpass_derivative
 from mavctl.control.util import wrap_pi
@@ -37,7 +38,7 @@ from mavctl.sim.world import World
 
 from . import mission as MS
 from .manual import RC_IN_JOYSTICK, ManualModes, Sticks
-from .navigator import RTL_LAND, Home, MissionRun, Rtl, Smoother, Target, to_global, to_local
+from .navigator import RTL_LAND, Home, MissionRun, Rtl, Smoother, Target, land_speed, to_global, to_local
 from .params import INNER_PX4, OBL_HOLD, OBL_LAND, OBL_POSCTL, ParamRefused, ParamTable, overrides_from_params
 
 log = logging.getLogger("sim_bridge.vehicle")
@@ -77,6 +78,10 @@ COMMAND_NAMES = {CMD_NAV_LAND: "NAV_LAND", CMD_NAV_TAKEOFF: "NAV_TAKEOFF", CMD_D
 SPEED_MAX_M_S = 20.0        # DO_CHANGE_SPEED / DO_REPOSITION: PX4's largest MPC_XY_VEL_MAX
 
 LOGIC_PERIOD_US = 10_000    # commander and internal position controller: 100 Hz
+# PX4's land detector on SIH (docs/px4-fidelity.md): ground contact 2.3 s after touchdown (the
+# landing's thrust winding down), then maybe landed and landed LNDMC_TRIG_TIME apart; the auto
+# disarm's COM_DISARM_LAND counts from landed: 6.3 s from touchdown to disarmed, as measured
+PX4_GROUND_CONTACT_S = 2.3
 
 # SET_POSITION_TARGET_* type_mask bits (MAVLink POSITION_TARGET_TYPEMASK)
 PT_X, PT_Y, PT_Z, PT_VX, PT_VY, PT_VZ, PT_AX, PT_AY, PT_AZ, PT_FORCE, PT_YAW, PT_YAW_RATE = (1 << i for i in range(12))
@@ -366,58 +371,64 @@ class OffboardStream:
 
 
 class Px4Cascade:
-    """PX4-style inner loop: attitude P giving Euler-rate setpoints, then a
-    rate PID giving angular accelerations, times the inertia (eq. 1: the
-    torque U_i drives the i-th angle through b_i = 1/I_i; the drag term
-    c_i x_2i of eq. 1 is compensated)."""
+    """PX4's inner loop (SIM_INNER_LOOP 1): mc_att_control and mc_rate_control
+    (mavctl.control.px4_att.Px4AttitudeLoop) with the PARAM table's MC_* and
+    IMU_*CUTOFF, at the inner loop's rate; its normalised torque is turned
+    into newton metres as PX4's control allocator scales its mix for this
+    airframe (px4_att.allocation_scale of eq. 2 with thrust linear in the
+    motor command, as SIH has it), and the mixer's saturation feeds the rate
+    integrator's anti-windup.  Takes and gives the paper's frame at its
+    edge (frames.flip); inside, NED / FRD as PX4."""
 
-    def __init__(self, vehicle, table: ParamTable):
-        self.I = vehicle.inertia
-        self.c = np.asarray(vehicle.drag_rot) * vehicle.arm_m / self.I
+    def __init__(self, vehicle, table: ParamTable, rate_hz: float):
         self.p = table
+        B = Mixer(vehicle).A * vehicle.omega2_max        # U (paper frame) per motor command 0..1
+        self.scale = px4_att.allocation_scale(np.diag([1.0, -1.0, -1.0, 1.0]) @ B)   # rows to FRD
+        self.loop = px4_att.Px4AttitudeLoop(self._gains(), rate_hz)
         self.t = None
-        self.integ = np.zeros(3)
-        self.rates_prev = np.zeros(3)
-        self.saturated = np.zeros(3, dtype=bool)
+
+    def _gains(self) -> px4_att.Px4AttitudeGains:
+        g = self.p
+        axes = (("ROLL", "RR"), ("PITCH", "PR"), ("YAW", "YR"))
+        return px4_att.Px4AttitudeGains(
+            att_p=tuple(g[f"MC_{a}_P"] for a, _ in axes), yaw_weight=g["MC_YAW_WEIGHT"],
+            rate_max=tuple(math.radians(g[f"MC_{a}RATE_MAX"]) for a, _ in axes),
+            rate_p=tuple(g[f"MC_{a}RATE_P"] for a, _ in axes), rate_i=tuple(g[f"MC_{a}RATE_I"] for a, _ in axes),
+            rate_d=tuple(g[f"MC_{a}RATE_D"] for a, _ in axes), rate_k=tuple(g[f"MC_{a}RATE_K"] for a, _ in axes),
+            rate_ff=tuple(g[f"MC_{a}RATE_FF"] for a, _ in axes), int_lim=tuple(g[f"MC_{s}_INT_LIM"] for _, s in axes),
+            gyro_cutoff_hz=g["IMU_GYRO_CUTOFF"], dgyro_cutoff_hz=g["IMU_DGYRO_CUTOFF"])
+
+    def set_gains(self) -> None:
+        self.loop.set_gains(self._gains())
+
+    @staticmethod
+    def _q_gyro(angles, rates):
+        ned = frames.flip(angles)
+        q = frames.euler_to_quat(*ned)
+        gyro = frames.euler_rates_to_body(ned[0], ned[1], frames.flip(rates))
+        return q, gyro
 
     def reset(self, t: float, angles, rates=None) -> None:
         self.t = float(t)
-        self.integ = np.zeros(3)
-        self.rates_prev = np.zeros(3) if rates is None else np.asarray(rates, dtype=float).copy()
-        self.saturated[:] = False
+        _, gyro = self._q_gyro(angles, np.zeros(3) if rates is None else rates)
+        self.loop.reset(t, gyro)
 
-    def _gains(self):
-        g = self.p
-        kp = np.array([g["MC_ROLLRATE_P"], g["MC_PITCHRATE_P"], g["MC_YAWRATE_P"]])
-        ki = np.array([g["MC_ROLLRATE_I"], g["MC_PITCHRATE_I"], g["MC_YAWRATE_I"]])
-        kd = np.array([g["MC_ROLLRATE_D"], g["MC_PITCHRATE_D"], g["MC_YAWRATE_D"]])
-        return kp, ki, kd
-
-    def update(self, t: float, angles, rates, attitude_sp) -> np.ndarray:
-        e = np.asarray(attitude_sp, dtype=float) - np.asarray(angles, dtype=float)
-        e[2] = wrap_pi(e[2])
-        k_att = np.array([self.p["MC_ROLL_P"], self.p["MC_PITCH_P"], self.p["MC_YAW_P"]])
-        return self.update_rates(t, rates, k_att * e)
-
-    def update_rates(self, t: float, rates, rate_sp) -> np.ndarray:
-        rates = np.asarray(rates, dtype=float)
-        dt = 0.0 if self.t is None else min(max(t - self.t, 0.0), 0.1)
-        kp, ki, kd = self._gains()
-        e = np.asarray(rate_sp, dtype=float) - rates
-        if dt > 0.0:
-            self.integ = np.where(self.saturated, self.integ, np.clip(self.integ + e * dt, -1.0, 1.0))
-            d = (rates - self.rates_prev) / dt
-        else:
-            d = np.zeros(3)
-        self.t, self.rates_prev = t, rates
-        acc = kp * e + ki * self.integ - kd * d + self.c * rates
-        return self.I * acc
+    def update(self, t: float, angles, rates, attitude_sp, rates_frd=None) -> np.ndarray:
+        """Paper-frame attitude and Euler rates (the estimate), and either an
+        attitude setpoint (paper-frame Euler angles) or a body-rate setpoint
+        (FRD, rad/s): the torque U1..U3 (paper frame, N m)."""
+        q, gyro = self._q_gyro(angles, rates)
+        qd = None if attitude_sp is None else frames.euler_to_quat(*frames.flip(attitude_sp))
+        tn = self.loop.step(t, q, gyro, qd=qd, rate_sp_frd=rates_frd)
+        self.t = float(t)
+        return frames.flip(tn * self.scale)
 
     def commit(self, torque_wanted, torque_applied) -> None:
-        """Anti-windup: freeze the integrator on axes the rotors could not deliver."""
-        self.saturated = np.abs(np.asarray(torque_wanted) - np.asarray(torque_applied)[:3]) > 1e-9
-
-
+        """The allocator's saturation, per axis and sign (FRD), for the integrator."""
+        want, got = frames.flip(torque_wanted[:3]), frames.flip(np.asarray(torque_applied)[:3])
+        short = want - got
+        tol = 1e-9 + 1e-6 * np.abs(want)
+        self.loop.rate_ctrl.set_saturation(short > tol, short < -tol)
 
 
 class Vehicle:
@@ -446,6 +457,8 @@ class Vehicle:
         self.t_armed_us = 0
         self.t_landed_us: int | None = None
         self.events: list[tuple[int, str]] = []
+        self._said_ready = False
+        self._landing_said = False
         self.offboard = OffboardStream()
         self.setpoint = Setpoint(SetpointKind.NONE)
         self._actuator_new = False
@@ -549,6 +562,10 @@ class Vehicle:
             self.inner.set_gains(self._inner_config())          # in flight: the loop's state carries over
         elif name == "SIM_INNER_DIV":
             self._inner_div = int(value)
+            if isinstance(getattr(self, "inner", None), Px4Cascade):
+                self._build_inner()                 # its filters run at the loop's rate
+        elif (name.startswith("MC_") or name.startswith("IMU_")) and isinstance(self.inner, Px4Cascade):
+            self.inner.set_gains()                  # in flight: the integrator carries over
         elif name.startswith("MPC_") and hasattr(self, "pos_ctrl"):
             try:
                 self.pos_ctrl.set_gains(self._pos_gains())
@@ -607,7 +624,7 @@ class Vehicle:
 
     def _build_inner(self) -> None:
         if self.p.get_int("SIM_INNER_LOOP") == INNER_PX4:
-            self.inner = Px4Cascade(self.veh, self.p)
+            self.inner = Px4Cascade(self.veh, self.p, 1.0 / (self.h * self.p.get_int("SIM_INNER_DIV")))
         else:
             self.inner = InnerLoop(self._inner_config(), self.veh, controller_kind("c4"))
         self.inner.reset(self.t, self.angles, self.euler_rates)
@@ -751,7 +768,7 @@ class Vehicle:
             ned = frames.flip(ang)
             er = frames.flip(frames.body_to_euler_rates(ned[0], ned[1], rates_frd))
             if isinstance(self.inner, Px4Cascade):
-                tq = self.inner.update_rates(t, rat, er)
+                tq = self.inner.update(t, ang, rat, None, rates_frd)      # PX4: straight to the rate loop
             else:
                 # an angle law tracks a rate command as the integral of it,
                 # kept within 0.5 rad of the attitude so that it cannot run away
@@ -775,6 +792,9 @@ class Vehicle:
     def _logic(self) -> None:
         t_us = self.t_us
         p = self.p
+        if not self._said_ready and self.ready:
+            self._said_ready = True
+            log.info("%.3f s: Ready for takeoff!", self.t)    # PX4 prints it on its console, sends no STATUSTEXT
         if self.mode is Mode.OFFBOARD and not self.offboard.fresh(t_us, p["COM_OF_LOSS_T"]):
             act = p.get_int("COM_OBL_RC_ACT")
             new = {OBL_POSCTL: Mode.POSCTL, OBL_HOLD: Mode.AUTO_LOITER, OBL_LAND: Mode.AUTO_LAND}[act]
@@ -785,12 +805,18 @@ class Vehicle:
             if not self.contact:
                 self.has_flown = True
                 self.t_landed_us = None
+                self._landing_said = False
             elif self.has_flown:
                 if self.t_landed_us is None:
                     self.t_landed_us = t_us
+                # PX4's land detector: ground contact, maybe landed, landed (LNDMC_TRIG_TIME each)
+                on_ground_s = (t_us - self.t_landed_us) * 1e-6 - PX4_GROUND_CONTACT_S - 2.0 * p["LNDMC_TRIG_TIME"]
+                if on_ground_s >= 0.0 and not self._landing_said:
+                    self._landing_said = True
+                    self._say(SEV_INFO, "Landing detected")
                 lim = p["COM_DISARM_LAND"]
-                if lim >= 0 and (t_us - self.t_landed_us) * 1e-6 >= lim:
-                    self._disarm("Disarmed by auto disarm: landed")
+                if lim >= 0 and on_ground_s >= lim:
+                    self._disarm("Disarmed by landing")
             else:
                 lim = p["COM_DISARM_PRFLT"]
                 if lim >= 0 and (t_us - self.t_armed_us) * 1e-6 >= lim:
@@ -900,7 +926,7 @@ class Vehicle:
                 else self.nav_target.pos
             self.nav_target = Target(here, np.full(3, math.nan), float(self.s[PSI]), lim, False) \
                 if not self.contact else Target(np.array([self.pos[0], self.pos[1], math.nan]),
-                                                np.array([math.nan, math.nan, -p["MPC_LAND_SPEED"]]),
+                                                np.array([math.nan, math.nan, -land_speed(self.pos[2], p)]),
                                                 float(self.s[PSI]), lim, False)
 
     def set_home(self, here: bool, lat: float = math.nan, lon: float = math.nan, alt: float = math.nan) -> None:
@@ -978,7 +1004,7 @@ class Vehicle:
         the vehicle or asks to climb (PX4's MulticopterPositionControl.cpp).
         Hold (and POSCTL without sticks): the hold position.  Takeoff: the
         takeoff position, climbing at MPC_TKO_SPEED.  Land: the hold x, y,
-        descending at MPC_LAND_SPEED."""
+        descending at PX4's land speed (navigator.land_speed: MPC_LAND_ALT1/ALT2/ALT3)."""
         p = self.p
         nan = math.nan
         auto = self.speed_limits(self.cruise_speed())
@@ -1009,7 +1035,7 @@ class Vehicle:
         if self.mode is Mode.AUTO_LOITER and self.goto_speed is not None:
             auto = self.speed_limits(self.goto_speed)
         if self.mode is Mode.AUTO_LAND:
-            return (np.array([self.hold_pos[0], self.hold_pos[1], nan]), np.array([nan, nan, -p["MPC_LAND_SPEED"]]),
+            return (np.array([self.hold_pos[0], self.hold_pos[1], nan]), np.array([nan, nan, -land_speed(self.pos[2], p)]),
                     none, self.hold_yaw, auto, False)
         if self.mode is Mode.AUTO_TAKEOFF:
             return self.hold_pos, none, none, self.hold_yaw, (auto[0], p["MPC_TKO_SPEED"], auto[2]), True
@@ -1168,10 +1194,19 @@ class Vehicle:
 
     home_alt_amsl = 488.0
 
+    @property
+    def ready(self) -> bool:
+        """Past the boot's SIM_READY_T (PX4: EKF2 has converged, the health checks pass)."""
+        return self.t >= self.p["SIM_READY_T"]
+
     def _cmd_arm(self, what: float, force: bool) -> int:
         if what == 1.0:
             if self.armed:
                 return ACCEPTED
+            if not force and not self.ready:
+                # PX4's commander while its health checks fail (the first seconds after boot)
+                self._say(SEV_CRITICAL, "Arming denied: Resolve system health failures first")
+                return TEMPORARILY_REJECTED
             if not force and self.mode is Mode.OFFBOARD and not self.offboard.fresh(self.t_us, self.p["COM_OF_LOSS_T"]):
                 self._say(SEV_CRITICAL, "Arming denied: no offboard setpoints")
                 return TEMPORARILY_REJECTED
