@@ -80,9 +80,10 @@ def build_parser() -> argparse.ArgumentParser:
     study_cli.add_commands(sub)
     from . import params_cli
     params_cli.add_commands(sub)
-    from . import bench, sweep
+    from . import bench, sweep, tune
     bench.add_commands(sub)
     sweep.add_commands(sub)
+    tune.add_commands(sub)
 
     from . import relay
     r = sub.add_parser("relay", allow_abbrev=False,

@@ -338,15 +338,17 @@ class Progress:
     """A progress bar with an ETA on stderr (one line now and then when
     stderr is not a terminal)."""
 
-    def __init__(self, total: int, already: int = 0, stream=None, enabled: bool = True):
+    def __init__(self, total: int, already: int = 0, stream=None, enabled: bool = True, name: str = "sweep",
+                 unit: str = "flights"):
         self.total, self.done, self.already = total, 0, already
+        self.name, self.unit = name, unit
         self.stream = stream if stream is not None else sys.stderr
         self.enabled = enabled and total > 0
         self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
         self.t0 = time.monotonic()
         self._last = -1.0
         if self.enabled and already:
-            print(f"sweep: resuming: {already} flights already in the table, {total} to fly", file=self.stream)
+            print(f"{name}: resuming: {already} {unit} already in the table, {total} to fly", file=self.stream)
 
     def line(self) -> str:
         el = time.monotonic() - self.t0
@@ -354,7 +356,8 @@ class Progress:
         eta = el / self.done * (self.total - self.done) if self.done else math.nan
         bar = "#" * int(round(30 * frac))
         eta_s = f"ETA {eta:5.0f} s" if math.isfinite(eta) else "ETA    ? s"
-        return f"sweep [{bar:<30}] {self.done}/{self.total} flights {100 * frac:3.0f}%  {el:5.0f} s  {eta_s}"
+        return (f"{self.name} [{bar:<30}] {self.done}/{self.total} {self.unit} {100 * frac:3.0f}%  {el:5.0f} s  "
+                f"{eta_s}")
 
     def update(self, n: int) -> None:
         self.done += n
@@ -422,23 +425,33 @@ def _tasks(sets, todo, engine: str, chunk: int, workers: int) -> list[dict]:
     return tasks
 
 
-def _run_local(tasks, workers: int, on_rows) -> None:
-    if workers <= 1 or len(tasks) <= 1:
+def _run_local(tasks, workers: int, on_rows, fn=None, pool=None) -> None:
+    """Each task through fn (fly_task) on `workers` processes, on_rows(its
+    rows) as each finishes.  pool: a ProcessPoolExecutor to use (and keep
+    open) instead of one for this call (mavctl.tune runs many in a row)."""
+    fn = fn or fly_task
+    if pool is None and (workers <= 1 or len(tasks) <= 1):
         for t in tasks:
-            on_rows(fly_task(t))
+            on_rows(fn(t))
         return
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-    ex = ProcessPoolExecutor(max_workers=workers)
+    ex = pool or ProcessPoolExecutor(max_workers=workers)
+    pending = set()
     try:
-        pending = {ex.submit(fly_task, t) for t in tasks}
+        pending = {ex.submit(fn, t) for t in tasks}
         while pending:
             done, pending = wait(pending, return_when=FIRST_COMPLETED)
             for f in done:
                 on_rows(f.result())
     except BaseException:
-        ex.shutdown(wait=False, cancel_futures=True)
+        if pool is None:
+            ex.shutdown(wait=False, cancel_futures=True)
+        else:
+            for f in pending:
+                f.cancel()
         raise
-    ex.shutdown(wait=True)
+    if pool is None:
+        ex.shutdown(wait=True)
 
 
 def _distributed():
@@ -450,20 +463,24 @@ def _distributed():
     return dask.distributed
 
 
-def _run_dask(tasks, address: str, on_rows) -> None:
+def _run_dask(tasks, address: str, on_rows, fn=None, client=None) -> None:
+    """As _run_local on a Dask cluster; client: one to use (and keep open)."""
     dd = _distributed()
-    Client, as_completed = dd.Client, dd.as_completed
-    client = Client(address, timeout="30s")
+    fn = fn or fly_task
+    own = client is None
+    if own:
+        client = dd.Client(address, timeout="30s")
     futures = []
     try:
-        futures = [client.submit(fly_task, t, pure=False) for t in tasks]
-        for fut in as_completed(futures):
+        futures = [client.submit(fn, t, pure=False) for t in tasks]
+        for fut in dd.as_completed(futures):
             on_rows(fut.result())
     except BaseException:
         client.cancel(futures)
         raise
     finally:
-        client.close()
+        if own:
+            client.close()
 
 
 def dask_workers(address: str) -> int:
