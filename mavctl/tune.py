@@ -872,7 +872,8 @@ def run(params: str, gains: str, seeds, holdout, budget: int = 200, objective: s
         best_over = gain_overrides(space, dict(bt.params), hand_values)
         best_cand = cand_of(bt.number, best_over)
         names = [w.name for w in world_list]
-        fl.fly(tuner.jobs("hand", {}, holdout) + (tuner.jobs(best_cand, best_over, holdout) or []))
+        fl.fly(tuner.jobs("hand", {}, holdout) + ((tuner.jobs(best_cand, best_over, holdout) or [])
+                                                  if best_cand != "hand" else []))
         norm_h = normalizer(fl.rows, names, trajs, holdout, metrics)
         hand_h = score(fl.rows, "hand", norm_h, names, trajs, holdout, metrics)
         tuned_h = score(fl.rows, best_cand, norm_h, names, trajs, holdout, metrics)
