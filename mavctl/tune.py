@@ -51,9 +51,9 @@ The user-facing page is docs/tuning.md; this is how it works.
   comment with the command, seeds and objective), report.md and
   convergence.png.
 - Exit status: 0 when the tuned file did not diverge on any held-out flight,
-  in any world, and its held-out J is at most 1 (no worse than the hand
-  gains by the objective); 1 otherwise (the file is still written, and its
-  comment and the report say it lost); 2 for bad input.
+  in any world, and its held-out J is at most the hand gains' (1, or the
+  penalty where the hand gains diverged); 1 otherwise (the file is still
+  written, and its comment and the report say it lost); 2 for bad input.
 """
 
 from __future__ import annotations
@@ -185,10 +185,10 @@ def parse_gains(text: str, hand_values: dict, span: float | None = None) -> list
         for g in groups:
             idx = None if g is None else tuple(letters.index(c) for c in g)
             name = key if g is None or len(groups) == 1 and g == letters else f"{key}[{g}]"
-            if name in seen or (key in seen) or any(s.startswith(key + "[") and idx is not None and
-                                                      set(idx) & set(_axes_of(s, letters)) for s in seen):
-                raise TuneError(f"--gains {item!r}: {name} is named twice")
-            seen.add(name)
+            covered = {(key, i) for i in (idx if idx is not None else (None,))}
+            if covered & seen:
+                raise TuneError(f"--gains {item!r}: {key} is named twice (an axis in two values)")
+            seen |= covered
             v = hand_values[key]
             hand = float(np.mean(np.asarray(v, float)[list(idx)])) if idx is not None else float(v)
             a, b = lo, hi
@@ -209,11 +209,6 @@ def parse_gains(text: str, hand_values: dict, span: float | None = None) -> list
             log = (not integer) and a > 0 and b / a >= 20.0
             gains.append(Gain(key, idx, name, float(a), float(b), log, integer, hand))
     return gains
-
-
-def _axes_of(name: str, letters: str) -> tuple:
-    g = name.split("[", 1)[1].rstrip("]")
-    return tuple(letters.index(c) for c in g)
 
 
 def seeds_text(seeds) -> str:
@@ -604,8 +599,7 @@ def make_sampler(kind: str, seed: int, generation: int, index: int):
             import cmaes  # noqa: F401
         except ImportError:
             raise TuneError("--sampler cmaes needs the cmaes package: pip install cmaes") from None
-        return optuna.samplers.CmaEsSampler(seed=s, popsize=max(2, generation), n_startup_trials=0,
-                                            warn_independent_sampling=False)
+        return optuna.samplers.CmaEsSampler(seed=s, popsize=max(2, generation), n_startup_trials=0)
     return optuna.samplers.TPESampler(seed=s, n_startup_trials=generation, multivariate=True, constant_liar=True)
 
 
@@ -891,14 +885,16 @@ def run(params: str, gains: str, seeds, holdout, budget: int = 200, objective: s
     bar.close()
     n_ref = sum(1 for t in trials if t.value >= REFUSED_J)
     n_div = sum(1 for t in trials if PENALTY <= t.value < REFUSED_J)
-    ok = tuned_h.status == "ok" and tuned_h.J <= 1.0 + 1e-12
+    ok = tuned_h.status == "ok" and tuned_h.J <= hand_h.J + 1e-12
     if tuned_h.status != "ok":
         verdict = (f"REJECTED: the tuned gains diverged on {tuned_h.diverged} of {tuned_h.flights} held-out flights "
                    f"({tuned_h.detail})")
     elif not ok:
-        verdict = f"REJECTED: the tuned gains are worse than the hand gains on the held-out seeds (J = {tuned_h.J:.3f})"
+        verdict = (f"REJECTED: the tuned gains are worse than the hand gains on the held-out seeds (J = {tuned_h.J:.3f}, "
+                   f"the hand gains {hand_h.J:.3f})")
     else:
-        verdict = f"accepted: held-out J = {tuned_h.J:.3f} (the hand gains: 1), no held-out flight diverged"
+        verdict = (f"accepted: held-out J = {tuned_h.J:.3f} (the hand gains: {hand_h.J:.3f}), no held-out flight of "
+                   "the tuned gains diverged")
     best = {"number": bt.number, "J": bt.value, "values": dict(bt.params), "overrides": best_over,
             "hand_train_J": hand_train.J}
     tuned_path = write_tuned(out, params, best_over, command, seeds, holdout, metrics, trajs, controller, duration,
@@ -940,7 +936,7 @@ def importance(study) -> dict:
     warnings.filterwarnings("ignore", message="PedAnovaImportanceEvaluator computes")
     try:
         return dict(optuna.importance.get_param_importances(
-            study, target=lambda t: t.value if t.value is not None and t.value < PENALTY else PENALTY))
+            study, evaluator=optuna.importance.PedAnovaImportanceEvaluator(), target=lambda t: t.value if t.value is not None and t.value < PENALTY else PENALTY))
     except (RuntimeError, ValueError, ZeroDivisionError):
         return {}
 
@@ -1067,7 +1063,8 @@ def report_markdown(res: TuneResult, tuner: Tuner, command: str, space, hand_h: 
         hw, tw = res.worlds_holdout[w.name]
         L += [f"### World `{w.name}` ({what})", "", holdout_table(tuner.flights.rows, "hand", best_cand, w.name,
                                                                    tuner.trajs, tuner.holdout), "",
-              f"J in this world alone: tuned {tw.J:.4f} (hand 1).", ""]
+              f"J in this world alone: tuned {tw.J:.4f}, hand {hw.J:.4f}"
+              f"{' (the hand gains diverged: penalty)' if hw.status != 'ok' else ''}.", ""]
     L += ["## Convergence", "", "![convergence](convergence.png)", "",
           "Each candidate's training J, the best so far, diverged candidates (penalty) and refused ones on the top "
           "line.", "",
@@ -1104,7 +1101,8 @@ def _cmd(args) -> int:
     print(f"held-out seeds (the tables per world are in {res.report_path}):")
     for w in res.worlds_holdout:
         hw, tw = res.worlds_holdout[w]
-        print(f"  world {w}: J tuned {tw.J:.4f} (hand 1){'; DIVERGED ' + str(tw.diverged) if tw.diverged else ''}")
+        print(f"  world {w}: J tuned {tw.J:.4f}, hand {hw.J:.4f}; diverged: tuned {tw.diverged}/{tw.flights}, "
+              f"hand {hw.diverged}/{hw.flights}")
     print(f"best trial {res.best['number']}: training J {res.best['J']:.4f} (biased low), held-out J "
           f"{res.tuned_holdout.J:.4f}; {res.trials} trials, {res.refused} refused, {res.diverged} diverged; "
           f"{res.flown} flights flown now in {res.wall_s:.0f} s on {res.workers} workers")
