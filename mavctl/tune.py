@@ -36,7 +36,9 @@ The user-facing page is docs/tuning.md; this is how it works.
   for `--generation` candidates at a time (flown together: the batch's cost
   per vehicle falls with its size), its first candidate the hand gains.
   The sampler of generation g is seeded with (--seed, g), so a run, and an
-  interrupted run resumed, give the same trials.
+  interrupted run resumed, give the same trials (on the same number of
+  workers: the batches are cut per worker, and a batch of another size may
+  differ in the last bit).
 - DIR holds tune.json (the arguments; another tune in DIR is refused),
   trials.journal (Optuna's journal: every trial asked and told) and
   flights.csv (every flight flown, appended as tasks finish).  A rerun with

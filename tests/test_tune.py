@@ -117,9 +117,20 @@ def test_a_tune_writes_a_file_that_extends_the_base_and_passes_the_params_check(
     assert set(res.worlds_holdout) == {"base", "light", "noisy"}
 
 
-def test_a_tune_that_is_stopped_resumes_and_flies_nothing_twice(base, tmp_path):
+@pytest.fixture(scope="module")
+def whole(base, tmp_path_factory):
+    """A tiny tune, uninterrupted, on one process."""
+    out = tmp_path_factory.mktemp("whole")
+    return _tiny(base, out), out
+
+
+def _journal(out: Path) -> list:
+    return [(t.params, t.value) for t in tune.open_study(out / "trials.journal", "tpe", 0, 2, None).trials]
+
+
+def test_a_tune_that_is_stopped_resumes_and_flies_nothing_twice(base, whole, tmp_path):
     # given an uninterrupted tune, and the same tune stopped after its third chunk of flights
-    whole = _tiny(base, tmp_path / "whole")
+    whole, whole_out = whole
     chunks = []
 
     def stop(fl):
@@ -135,16 +146,27 @@ def test_a_tune_that_is_stopped_resumes_and_flies_nothing_twice(base, tmp_path):
     # then it flies only what was missing, and its trials and flights are the uninterrupted run's
     rows = _rows(tmp_path / "part" / "flights.csv")
     keys = [(r["cand"], r["world"], r["trajectory"], r["seed"]) for r in rows]
-    assert len(keys) == len(set(keys)) == len(_rows(tmp_path / "whole" / "flights.csv"))
+    assert len(keys) == len(set(keys)) == len(_rows(whole_out / "flights.csv"))
     assert res.flown == len(rows) - kept
     assert res.best == whole.best
-    journal = [tune.open_study(tmp_path / d / "trials.journal", "tpe", 0, 2, None).trials for d in ("whole", "part")]
+    journal = [tune.open_study(d / "trials.journal", "tpe", 0, 2, None).trials for d in (whole_out, tmp_path / "part")]
     assert [(t.params, t.value) for t in journal[0]] == [(t.params, t.value) for t in journal[1]]
     # and a larger budget continues the finished search, keeping its trials
     more = _tiny(base, tmp_path / "part", budget=6)
     again = tune.open_study(tmp_path / "part" / "trials.journal", "tpe", 0, 2, None).trials
     assert more.trials == len(again) == 6 and [t.params for t in again[:4]] == [t.params for t in journal[1]]
     assert more.flown >= 1
+
+
+def test_the_same_tune_on_a_local_dask_cluster_gives_the_same_trials(base, whole, tmp_path):
+    distributed = pytest.importorskip("dask.distributed", reason="dask[distributed] is not installed")
+    whole, whole_out = whole
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cl:
+        res = _tiny(base, tmp_path, workers=None, scheduler=cl.scheduler_address)
+    # the batches are cut per worker, so the flights may differ in the last bit (a batch of 1 against one of 2)
+    assert res.workers == 2 and res.best["values"] == whole.best["values"]
+    a, b = _journal(tmp_path), _journal(whole_out)
+    assert [p for p, _ in a] == [p for p, _ in b] and [v for _, v in a] == pytest.approx([v for _, v in b], rel=1e-12)
 
 
 def test_a_candidate_the_params_check_refuses_is_never_flown(base, tmp_path):
