@@ -26,7 +26,7 @@ The user-facing page is docs/tuning.md; this is how it works.
   every trajectory and world.  Its objective J (score): for each world,
   trajectory, axis and metric of `--objective` (settled max, RMS or IAE), the
   mean over the seeds divided by the hand gains' on the same seeds; those
-  ratios averaged over the worlds; then half their mean plus half their
+  ratios averaged over the worlds (by their weights); then half their mean plus half their
   largest over (trajectory, axis, metric).  J = 1 is the hand gains; below 1
   is better, and the worst axis counts.  A candidate with any diverged flight
   (the simulation blew up, or the true settled error passed guard.max_error:
@@ -253,6 +253,7 @@ def gain_overrides(gains: list[Gain], values: dict, hand_values: dict) -> dict:
 class World:
     name: str
     overrides: dict             # "section.key" -> a value, or {"scale": x}: x times the base file's value
+    weight: float = 1.0         # its share of the objective's average; 0: flown only to fail what diverges there
 
 
 def read_worlds(path) -> list[World]:
@@ -265,7 +266,10 @@ def read_worlds(path) -> list[World]:
 
     (or dotted keys, `plant.mass_scale = 0.88`).  Only the world's sections
     (WORLD_SECTIONS, and of [scenario] the disturbances and the delay): a
-    world changes what is flown, not the controller."""
+    world changes what is flown, not the controller.  `weight = w` (default
+    1, the base file's world has 1) is the world's share of the objective's
+    average; a world of weight 0 is flown only so that a candidate that
+    diverges there fails."""
     import tomllib
     from .params import SPECS
     try:
@@ -285,6 +289,13 @@ def read_worlds(path) -> list[World]:
         if name == BASE_WORLD:
             raise TuneError(f"--worlds {path}: {BASE_WORLD!r} is the base file's own world; give another name")
         flat: dict = {}
+        body = dict(body)
+        weight = body.pop("weight", 1.0)
+        if not isinstance(weight, (int, float)) or isinstance(weight, bool) or not (math.isfinite(weight)
+                                                                                    and weight >= 0):
+            raise TuneError(f"--worlds {path}: [{name}] weight must be a number >= 0, got {weight!r}")
+        if not body:
+            raise TuneError(f"--worlds {path}: {name!r} sets no world key")
         for k, v in body.items():
             if isinstance(v, dict) and set(v) != {"scale"}:
                 flat.update({f"{k}.{k2}": v2 for k2, v2 in v.items()})
@@ -306,7 +317,7 @@ def read_worlds(path) -> list[World]:
                     raise TuneError(f"--worlds {path}: [{name}] {k}: scale must be a number >= 0, got {s!r}")
                 if SPECS[k].kind not in ("float", "vec3"):
                     raise TuneError(f"--worlds {path}: [{name}] {k}: a {SPECS[k].kind} cannot be scaled")
-        worlds.append(World(name, flat))
+        worlds.append(World(name, flat, float(weight)))
     return worlds
 
 
@@ -551,17 +562,24 @@ def means_of(rows: dict, cand: str, worlds, trajs, seeds, metrics) -> tuple[dict
     return means, n, bad, detail
 
 
-def score(rows: dict, cand: str, norm: dict, worlds, trajs, seeds, metrics) -> Score:
+def score(rows: dict, cand: str, norm: dict, worlds, trajs, seeds, metrics, weights: dict | None = None) -> Score:
     """J of a flown candidate (the module's docstring): the ratios to the
-    hand gains' means `norm`, averaged over worlds, half mean half worst."""
+    hand gains' means `norm`, averaged over worlds (by `weights`, name ->
+    weight, default 1 each), half mean half worst."""
     means, n, bad, detail = means_of(rows, cand, worlds, trajs, seeds, metrics)
+    if n == 0:                          # refused: nothing was flown
+        return Score(REFUSED_J, "refused", 0, 0, "refused by the params check", means)
     if bad:
         return Score(PENALTY * (1.0 + bad / n), "diverged", n, bad, detail, means)
+    wt = np.array([(weights or {}).get(w, 1.0) for w in worlds], float)
+    if wt.sum() <= 0:
+        wt = np.ones(len(worlds))
     ratios = []
     for tr in trajs:
         for m in metrics:
             for a in AXES:
-                ratios.append(float(np.mean([means[(w, tr, m, a)] / norm[(w, tr, m, a)] for w in worlds])))
+                r = np.array([means[(w, tr, m, a)] / norm[(w, tr, m, a)] for w in worlds])
+                ratios.append(float(np.sum(wt * r) / np.sum(wt)))
     J = 0.5 * (float(np.mean(ratios)) + float(np.max(ratios)))
     return Score(J, "ok", n, 0, "", means)
 
@@ -667,6 +685,10 @@ class Tuner:
     flights: Flights
     refused: dict = field(default_factory=dict)     # cand -> the check's reason
 
+    @property
+    def weights(self) -> dict:
+        return {w.name: w.weight for w in self.worlds}
+
     def raw(self, overrides: dict, world: World) -> dict:
         return with_overrides(self.base_raw, {**overrides, **world_values(world, self.hand_values)})
 
@@ -696,7 +718,7 @@ class Tuner:
                 pr.total = max(pr.done, pr.total - len(self.trajs) * len(seeds) * len(worlds or self.worlds))
         self.flights.fly(jobs)
         names = [w.name for w in (worlds or self.worlds)]
-        return [score(self.flights.rows, cand, norm, names, self.trajs, seeds, self.metrics) if good
+        return [score(self.flights.rows, cand, norm, names, self.trajs, seeds, self.metrics, self.weights) if good
                 else Score(REFUSED_J, "refused", detail=self.refused[cand]) for (cand, _), good in zip(cands, ok)]
 
 
@@ -837,7 +859,7 @@ def run(params: str, gains: str, seeds, holdout, budget: int = 200, objective: s
             raise TuneError(f"{params}: {tuner.refused['hand']}")
         fl.fly(hand_jobs)
         norm = normalizer(fl.rows, [w.name for w in world_list], trajs, seeds, metrics)
-        hand_train = score(fl.rows, "hand", norm, [w.name for w in world_list], trajs, seeds, metrics)
+        hand_train = score(fl.rows, "hand", norm, [w.name for w in world_list], trajs, seeds, metrics, tuner.weights)
         hand_ref = tuner.jobs("hand-values", gain_overrides(space, first, hand_values), seeds)
         if hand_ref is None:
             raise TuneError(f"--gains: the hand values as searched are refused: {tuner.refused['hand-values']}")
@@ -871,8 +893,8 @@ def run(params: str, gains: str, seeds, holdout, budget: int = 200, objective: s
         fl.fly(tuner.jobs("hand", {}, holdout) + ((tuner.jobs(best_cand, best_over, holdout) or [])
                                                   if best_cand != "hand" else []))
         norm_h = normalizer(fl.rows, names, trajs, holdout, metrics)
-        hand_h = score(fl.rows, "hand", norm_h, names, trajs, holdout, metrics)
-        tuned_h = score(fl.rows, best_cand, norm_h, names, trajs, holdout, metrics)
+        hand_h = score(fl.rows, "hand", norm_h, names, trajs, holdout, metrics, tuner.weights)
+        tuned_h = score(fl.rows, best_cand, norm_h, names, trajs, holdout, metrics, tuner.weights)
         per_world = {w: (score(fl.rows, "hand", norm_h, [w], trajs, holdout, metrics),
                          score(fl.rows, best_cand, norm_h, [w], trajs, holdout, metrics)) for w in names}
         sens = sensitivity(tuner, space, best_cand, dict(bt.params), norm, seeds) if bt.value < PENALTY else []
@@ -888,7 +910,9 @@ def run(params: str, gains: str, seeds, holdout, budget: int = 200, objective: s
     n_ref = sum(1 for t in trials if t.value >= REFUSED_J)
     n_div = sum(1 for t in trials if PENALTY <= t.value < REFUSED_J)
     ok = tuned_h.status == "ok" and tuned_h.J <= hand_h.J + 1e-12
-    if tuned_h.status != "ok":
+    if tuned_h.status == "refused":
+        verdict = "REJECTED: every candidate was refused by the params check"
+    elif tuned_h.status != "ok":
         verdict = (f"REJECTED: the tuned gains diverged on {tuned_h.diverged} of {tuned_h.flights} held-out flights "
                    f"({tuned_h.detail})")
     elif not ok:
@@ -1040,7 +1064,7 @@ def report_markdown(res: TuneResult, tuner: Tuner, command: str, space, hand_h: 
          "## The objective", "",
          f"J: for each world, trajectory, axis and metric ({', '.join(tuner.metrics)}; settled, after "
          "scenario.settle), the candidate's mean over the seeds divided by the hand gains' mean on the same "
-         "seeds; averaged over the worlds; J is half the mean plus half the largest of those ratios. J = 1 is "
+         "seeds; averaged over the worlds (by their weights); J is half the mean plus half the largest of those ratios. J = 1 is "
          f"the hand gains, lower is better. A candidate with a diverged flight scores {PENALTY:g} x (1 + the "
          f"share diverged); one the params check refuses is not flown and scores {REFUSED_J:g}.", "",
          "| | J |", "|---|---|",
@@ -1063,7 +1087,9 @@ def report_markdown(res: TuneResult, tuner: Tuner, command: str, space, hand_h: 
         what = "the base file's world" if w.name == BASE_WORLD else \
             ", ".join(f"{k} = {v}" for k, v in world_values(w, tuner.hand_values).items())
         hw, tw = res.worlds_holdout[w.name]
-        L += [f"### World `{w.name}` ({what})", "", holdout_table(tuner.flights.rows, "hand", best_cand, w.name,
+        role = "" if w.weight == 1.0 else (f"; weight {w.weight:g}" if w.weight else
+                                            "; weight 0: a divergence here fails a candidate, its errors do not count")
+        L += [f"### World `{w.name}` ({what}{role})", "", holdout_table(tuner.flights.rows, "hand", best_cand, w.name,
                                                                    tuner.trajs, tuner.holdout), "",
               f"J in this world alone: tuned {tw.J:.4f}, hand {hw.J:.4f}"
               f"{' (the hand gains diverged: penalty)' if hw.status != 'ok' else ''}.", ""]

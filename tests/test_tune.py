@@ -183,10 +183,24 @@ def test_a_candidate_the_params_check_refuses_is_never_flown(base, tmp_path):
 
 def test_worlds_are_overrides_of_world_keys_a_scale_of_the_base_value_or_a_value(tmp_path):
     w = tmp_path / "w.toml"
-    w.write_text('[a]\nplant.mass_scale = { scale = 0.8 }\n"sensors.gps_noise" = 0.04\n')
-    (world,) = tune.read_worlds(w)
-    vals = tune.world_values(world, params.load(SITL).values)
-    assert vals == {"plant.mass_scale": pytest.approx(0.88), "sensors.gps_noise": 0.04}
+    w.write_text('[a]\nplant.mass_scale = { scale = 0.8 }\n"sensors.gps_noise" = 0.04\n\n'
+                 '[b]\nweight = 0\n"scenario.dist_pos" = 0.2\n')
+    a, b = tune.read_worlds(w)
+    vals = tune.world_values(a, params.load(SITL).values)
+    assert vals == {"plant.mass_scale": pytest.approx(0.88), "sensors.gps_noise": 0.04} and a.weight == 1.0
+    assert b.weight == 0.0 and b.overrides == {"scenario.dist_pos": 0.2}
+
+
+def test_a_world_of_weight_0_fails_what_diverges_there_but_its_errors_do_not_count():
+    row = {f"{m}_{a}": 1.0 for m in tune.OBJECTIVES for a in tune.AXES}
+    rows = {("c", "base", "infinity", 1): {**row, "diverged": False, "seed": 1, "detail": ""},
+            ("c", "guard", "infinity", 1): {**{k: 5.0 for k in row}, "diverged": False, "seed": 1, "detail": ""}}
+    norm = {(w, "infinity", m, a): 1.0 for w in ("base", "guard") for m in ("max",) for a in tune.AXES}
+    args = (["base", "guard"], ["infinity"], [1], ["max"])
+    assert tune.score(rows, "c", norm, *args, weights={"guard": 0.0}).J == 1.0
+    assert tune.score(rows, "c", norm, *args).J == 3.0
+    rows[("c", "guard", "infinity", 1)]["diverged"] = True
+    assert tune.score(rows, "c", norm, *args, weights={"guard": 0.0}).status == "diverged"
 
 
 # ------------------------------------------------------------ bad input
