@@ -1014,7 +1014,7 @@ def convergence_plot(trials, path: Path) -> None:
         ax.plot(n[div], np.full(div.sum(), top), "x", color="tab:red", ms=4, label="diverged (penalty)")
     if ref.any():
         ax.plot(n[ref], np.full(ref.sum(), top), "|", color="gray", ms=6, label="refused by the params check")
-    ax.axhline(1.0, color="k", lw=0.8, ls="--", label="the hand gains (J = 1)")
+    ax.axhline(1.0, color="k", lw=0.8, ls="--", label="J = 1: the hand gains' errors")
     ax.set_xlabel("trial")
     ax.set_ylabel("training objective J (lower is better)")
     ax.set_title("mavctl tune: convergence (training seeds; biased low)", fontsize=9)
