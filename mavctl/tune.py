@@ -805,6 +805,8 @@ def run(params: str, gains: str, seeds, holdout, budget: int = 200, objective: s
         raise TuneError(f"--generation {generation!r}: candidates per generation, at least 1")
     if sampler not in ("tpe", "cmaes"):
         raise TuneError(f"--sampler {sampler!r}: choose tpe or cmaes")
+    if workers is not None and not (isinstance(workers, int) and workers >= 1):
+        raise TuneError(f"--workers {workers!r}: a number of processes, at least 1")
     if span is not None and not (math.isfinite(span) and span > 1.0):
         raise TuneError(f"--span {span!r}: a factor above 1")
     if duration is None:
@@ -948,7 +950,7 @@ def sensitivity(tuner: Tuner, space: list, best_cand: str, best_values: dict, no
             v = dict(best_values)
             v[g.name] = (min(max(v[g.name] + (2 if sign == "+" else -2), g.lo), g.hi) if g.integer
                          else min(max(v[g.name] * f, g.lo), g.hi))
-            cands.append((f"s{sign}{g.name}", gain_overrides(space, v, tuner.hand_values)))
+            cands.append((f"s{sign}{g.name}@{best_cand}", gain_overrides(space, v, tuner.hand_values)))
     sc = tuner.evaluate(cands, norm, seeds, world)
     j0 = sc[0].J
     return [(g.name, sc[1 + 2 * i].J, j0, sc[2 + 2 * i].J, sc[1 + 2 * i].status, sc[2 + 2 * i].status)
@@ -1111,7 +1113,8 @@ def report_markdown(res: TuneResult, tuner: Tuner, command: str, space, hand_h: 
         L += [f"| {k} | {v:.3f} |" for k, v in sorted(res.importance.items(), key=lambda kv: -kv[1])]
         L.append("")
     L += ["## Files", "", "- `tuned.toml`: extends the base file with the tuned keys; its comment gives the command.",
-          "- `flights.csv`: every flight flown (cand `hand`, `tNNNN` a trial, `s-`/`s+` the sensitivity).",
+          "- `flights.csv`: every flight flown (cand `hand`, `tNNNN` a trial, `s-GAIN@tNNNN`/`s+GAIN@tNNNN` the "
+          "sensitivity around that trial).",
           "- `trials.journal`: Optuna's journal of the trials; `tune.json`: the arguments.", ""]
     return "\n".join(L)
 

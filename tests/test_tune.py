@@ -44,18 +44,21 @@ def _tiny(base, out, **kw):
 
 
 # ------------------------------------------------------------ the search
-def test_the_search_finds_a_planted_optimum_of_a_pure_objective(tmp_path):
+@pytest.mark.parametrize("sampler", ["tpe", "cmaes"])
+def test_the_search_finds_a_planted_optimum_of_a_pure_objective(sampler, tmp_path):
     # given two gains and an objective whose minimum is known: K = 3.3 (linear range), L = 40 (log range)
     hand = params.load(SITL).values
     space = tune.parse_gains("position.K[y],position_dob.L[x]=1:200", hand)
     assert [(g.name, g.log) for g in space] == [("position.K[y]", True), ("position_dob.L[x]", True)]
-    study = tune.open_study(tmp_path / "j.journal", "tpe", 0, 8, {"position.K[y]": 2.6, "position_dob.L[x]": 15.0})
+    if sampler == "cmaes":
+        pytest.importorskip("cmaes")
+    study = tune.open_study(tmp_path / "j.journal", sampler, 0, 8, {"position.K[y]": 2.6, "position_dob.L[x]": 15.0})
 
     def f(v):
         return (math.log(v["position.K[y]"] / 3.3)) ** 2 + (math.log(v["position_dob.L[x]"] / 40.0)) ** 2
 
     # when searched through the same code as a tune, 8 at a time
-    tune.search(study, space, lambda cands: [f(v) for _, v in cands], budget=80, generation=8)
+    tune.search(study, space, lambda cands: [f(v) for _, v in cands], budget=80, generation=8, sampler_kind=sampler)
     # then the best is within 10 % of the planted optimum on both, and the hand values were the first trial
     best = study.best_params
     assert abs(best["position.K[y]"] / 3.3 - 1) < 0.10 and abs(best["position_dob.L[x]"] / 40.0 - 1) < 0.10
@@ -218,6 +221,7 @@ def test_a_world_of_weight_0_fails_what_diverges_there_but_its_errors_do_not_cou
     (["--gains", "position.K", "--objective", "mean"], "--objective 'mean'"),
     (["--gains", "position.K", "--worlds", "{link}"], "the in-process world has no link"),
     (["--gains", "position.K", "--budget", "0"], "--budget"),
+    (["--gains", "position.K", "--workers", "0"], "--workers 0"),
 ])
 def test_bad_input_is_one_line_and_exit_status_2(argv, says, tmp_path, capsys):
     link = tmp_path / "link.toml"
