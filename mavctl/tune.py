@@ -30,8 +30,10 @@ The user-facing page is docs/tuning.md; this is how it works.
   largest over (trajectory, axis, metric).  J = 1 is the hand gains; below 1
   is better, and the worst axis counts.  A candidate with any diverged flight
   (the simulation blew up, or the true settled error passed guard.max_error:
-  mavctl.study.summarize) is a failure: J = PENALTY + PENALTY x the share of
-  its flights that diverged, whatever its errors were.
+  mavctl.study.summarize) is a failure: J = PENALTY x (1 + the share of its
+  flights that diverged), plus at most 0.02 from the errors of the flights
+  that did not (so that among failures the search still leans toward the
+  better ones); never a figure that merely happens to be large.
 - The optimiser is Optuna's TPE (or its CMA-ES, `--sampler cmaes`), asked
   for `--generation` candidates at a time (flown together: the batch's cost
   per vehicle falls with its size), its first candidate the hand gains.
@@ -215,7 +217,7 @@ def parse_gains(text: str, hand_values: dict, span: float | None = None) -> list
 
 def seeds_text(seeds) -> str:
     """[1, 2, 3, 7] -> "1-3, 7"."""
-    s = sorted(set(int(x) for x in seeds))
+    s = sorted({int(x) for x in seeds})
     parts, i = [], 0
     while i < len(s):
         j = i
@@ -271,6 +273,7 @@ def read_worlds(path) -> list[World]:
     average; a world of weight 0 is flown only so that a candidate that
     diverges there fails."""
     import tomllib
+
     from .params import SPECS
     try:
         raw = tomllib.loads(Path(path).read_text())
@@ -475,7 +478,11 @@ class Flights:
     def close(self) -> None:
         self.fh.close()
         if self.pool is not None:
+            procs = list(getattr(self.pool, "_processes", {}).values())
             self.pool.shutdown(wait=False, cancel_futures=True)
+            for pr in procs:                # a chunk in flight when stopped is flown again on resume
+                if pr.is_alive():
+                    pr.terminate()
         if self.client is not None:
             self.client.close()
 
@@ -569,8 +576,6 @@ def score(rows: dict, cand: str, norm: dict, worlds, trajs, seeds, metrics, weig
     means, n, bad, detail = means_of(rows, cand, worlds, trajs, seeds, metrics)
     if n == 0:                          # refused: nothing was flown
         return Score(REFUSED_J, "refused", 0, 0, "refused by the params check", means)
-    if bad:
-        return Score(PENALTY * (1.0 + bad / n), "diverged", n, bad, detail, means)
     wt = np.array([(weights or {}).get(w, 1.0) for w in worlds], float)
     if wt.sum() <= 0:
         wt = np.ones(len(worlds))
@@ -579,8 +584,15 @@ def score(rows: dict, cand: str, norm: dict, worlds, trajs, seeds, metrics, weig
         for m in metrics:
             for a in AXES:
                 r = np.array([means[(w, tr, m, a)] / norm[(w, tr, m, a)] for w in worlds])
-                ratios.append(float(np.sum(wt * r) / np.sum(wt)))
-    J = 0.5 * (float(np.mean(ratios)) + float(np.max(ratios)))
+                use = np.isfinite(r) & (wt > 0)     # a world and trajectory where every flight diverged: none
+                ratios.append(float(np.sum(wt[use] * r[use]) / np.sum(wt[use])) if use.any() else math.nan)
+    ratios = np.array(ratios)
+    ok = np.isfinite(ratios)
+    J = 0.5 * (float(np.mean(ratios[ok])) + float(np.max(ratios[ok]))) if ok.any() else math.nan
+    if bad:
+        # a failure: the penalty by the share diverged; the errors of the rest only break ties (at most 0.02)
+        tie = min(J, 2.0) if math.isfinite(J) else 2.0
+        return Score(PENALTY * (1.0 + bad / n) + tie / 100.0, "diverged", n, bad, detail, means)
     return Score(J, "ok", n, 0, "", means)
 
 
@@ -915,11 +927,11 @@ def run(params: str, gains: str, seeds, holdout, budget: int = 200, objective: s
     if tuned_h.status == "refused":
         verdict = "REJECTED: every candidate was refused by the params check"
     elif tuned_h.status != "ok":
-        verdict = (f"REJECTED: the tuned gains diverged on {tuned_h.diverged} of {tuned_h.flights} held-out flights "
-                   f"({tuned_h.detail})")
+        verdict = (f"REJECTED: the tuned gains diverged on {tuned_h.diverged} of {tuned_h.flights} held-out "
+                   f"flights ({tuned_h.detail})")
     elif not ok:
-        verdict = (f"REJECTED: the tuned gains are worse than the hand gains on the held-out seeds (J = {tuned_h.J:.3f}, "
-                   f"the hand gains {hand_h.J:.3f})")
+        verdict = (f"REJECTED: the tuned gains are worse than the hand gains on the held-out seeds "
+                   f"(J = {tuned_h.J:.3f}, the hand gains {hand_h.J:.3f})")
     else:
         verdict = (f"accepted: held-out J = {tuned_h.J:.3f} (the hand gains: {hand_h.J:.3f}), no held-out flight of "
                    "the tuned gains diverged")
@@ -964,7 +976,8 @@ def importance(study) -> dict:
     warnings.filterwarnings("ignore", message="PedAnovaImportanceEvaluator computes")
     try:
         return dict(optuna.importance.get_param_importances(
-            study, evaluator=optuna.importance.PedAnovaImportanceEvaluator(), target=lambda t: t.value if t.value is not None and t.value < PENALTY else PENALTY))
+            study, evaluator=optuna.importance.PedAnovaImportanceEvaluator(),
+            target=lambda t: t.value if t.value is not None and t.value < PENALTY else PENALTY))
     except (RuntimeError, ValueError, ZeroDivisionError):
         return {}
 
@@ -984,7 +997,7 @@ def write_tuned(out: Path, base: str, overrides: dict, command: str, seeds, hold
         f"Written by `mavctl tune` (trial {bt.number}); {verdict}.",
         f"Command: {command or '(mavctl.tune.run)'}",
         f"Trained on seeds {seeds_text(seeds)}, held out {seeds_text(holdout)}; {controller}, "
-        f"{', '.join(trajs)}, {duration:g} s; worlds: {'the base file and ' + str(worlds) if worlds else 'the base file'}.",
+        f"{', '.join(trajs)}, {duration:g} s; worlds: the base file's" + (f" and {worlds}" if worlds else "") + ".",
         f"Objective ({', '.join(metrics)}; 1 = the hand gains): training {bt.value:.4f} (biased low), "
         f"held-out {tuned_h.J:.4f}.",
     ])
@@ -1066,9 +1079,10 @@ def report_markdown(res: TuneResult, tuner: Tuner, command: str, space, hand_h: 
          "## The objective", "",
          f"J: for each world, trajectory, axis and metric ({', '.join(tuner.metrics)}; settled, after "
          "scenario.settle), the candidate's mean over the seeds divided by the hand gains' mean on the same "
-         "seeds; averaged over the worlds (by their weights); J is half the mean plus half the largest of those ratios. J = 1 is "
-         f"the hand gains, lower is better. A candidate with a diverged flight scores {PENALTY:g} x (1 + the "
-         f"share diverged); one the params check refuses is not flown and scores {REFUSED_J:g}.", "",
+         "seeds; averaged over the worlds (by their weights); J is half the mean plus half the largest of "
+         f"those ratios. J = 1 is the hand gains, lower is better. A candidate with a diverged flight scores "
+         f"{PENALTY:g} x (1 + the share diverged), plus at most 0.02 from its other flights' errors (a "
+         f"tie-break); one the params check refuses is not flown and scores {REFUSED_J:g}.", "",
          "| | J |", "|---|---|",
          f"| hand gains, training seeds | {res.best['hand_train_J']:.4f} |",
          f"| best trial ({res.best['number']}), training seeds (biased low) | {res.best['J']:.4f} |",
@@ -1121,6 +1135,11 @@ def report_markdown(res: TuneResult, tuner: Tuner, command: str, space, hand_h: 
 
 # ------------------------------------------------------------ the command
 def _cmd(args) -> int:
+    import signal
+
+    def stop(signum, frame):            # a kill stops as Ctrl-C does: the workers too, the tables kept
+        raise KeyboardInterrupt
+    signal.signal(signal.SIGTERM, stop)
     seeds = _seeds(args.seeds, "--seeds")
     holdout = _seeds(args.holdout, "--holdout")
     command = "mavctl " + shlex.join(sys.argv[1:]) if sys.argv[1:2] == ["tune"] else \

@@ -16,7 +16,7 @@ import pytest
 
 optuna = pytest.importorskip("optuna")
 
-from mavctl import cli, params, tune  # noqa: E402
+from mavctl import cli, params, tune
 
 ROOT = Path(__file__).resolve().parents[1]
 SITL = ROOT / "params" / "sitl.toml"
@@ -37,8 +37,8 @@ def _rows(path: Path) -> list[dict]:
 
 
 def _tiny(base, out, **kw):
-    args = dict(params=str(base), gains="position.K[xy,z]=1.5:4", seeds=[1], holdout=[2], budget=4,
-                trajectory="infinity", duration=3.0, generation=2, workers=1, out=out, progress=False)
+    args = {"params": str(base), "gains": "position.K[xy,z]=1.5:4", "seeds": [1], "holdout": [2], "budget": 4,
+            "trajectory": "infinity", "duration": 3.0, "generation": 2, "workers": 1, "out": out, "progress": False}
     args.update(kw)
     return tune.run(**args)
 
