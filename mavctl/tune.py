@@ -1039,6 +1039,12 @@ def convergence_plot(trials, path: Path) -> None:
     plt.close(fig)
 
 
+def _value_text(v) -> str:
+    if isinstance(v, list):
+        return "[" + ", ".join(_value_text(x) for x in v) + "]"
+    return f"{v:.4g}" if isinstance(v, float) else str(v)
+
+
 def _fmt(x) -> str:
     return "-" if not (isinstance(x, float) and math.isfinite(x)) else f"{x:.4f}"
 
@@ -1101,7 +1107,7 @@ def report_markdown(res: TuneResult, tuner: Tuner, command: str, space, hand_h: 
           "diverge), and the diverged count.", ""]
     for w in tuner.worlds:
         what = "the base file's world" if w.name == BASE_WORLD else \
-            ", ".join(f"{k} = {v}" for k, v in world_values(w, tuner.hand_values).items())
+            ", ".join(f"{k} = {_value_text(v)}" for k, v in world_values(w, tuner.hand_values).items())
         hw, tw = res.worlds_holdout[w.name]
         role = "" if w.weight == 1.0 else (f"; weight {w.weight:g}" if w.weight else
                                             "; weight 0: a divergence here fails a candidate, its errors do not count")
