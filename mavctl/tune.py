@@ -49,7 +49,7 @@ The user-facing page is docs/tuning.md; this is how it works.
   larger --budget continues a finished search.
 - After the search: the best trial by training J is flown on the held-out
   seeds beside the hand gains, in every world; a one-at-a-time sensitivity
-  (each gain x0.8 and x1.2 around the best, training seeds, the base world)
+  (each gain x0.8 and x1.2 around the best, scored as the search scores)
   and Optuna's PED-ANOVA importance say which gains mattered.  DIR gets
   tuned.toml (extends the base by a relative path, only the tuned keys, a
   comment with the command, seeds and objective), report.md and
@@ -858,7 +858,7 @@ def run(params: str, gains: str, seeds, holdout, budget: int = 200, objective: s
     have = len(read_flights(out / "flights.csv"))
     # what is left to fly, as far as it is known now (a refused candidate takes its share off)
     todo = (max(0, budget - told) + 1) * per_cand + 2 * len(world_list) * len(trajs) * len(holdout) \
-        + 2 * len(space) * len(trajs) * len(seeds)
+        + 2 * len(space) * per_cand
     bar = _bar(max(0, todo - (have if told == 0 else 0)), progress)
     if have and progress:
         print(f"tune: resuming: {have} flights and {told} trials already in {out}", file=sys.stderr)
@@ -953,9 +953,8 @@ def _trial_cand(number: int) -> str:
 
 def sensitivity(tuner: Tuner, space: list, best_cand: str, best_values: dict, norm: dict, seeds) -> list:
     """One gain at a time x0.8 and x1.2 around the best (clipped to its
-    range; an integer +-2), on the training seeds in the base world: each
-    (gain, J at -, J at the best, J at +)."""
-    world = [tuner.worlds[0]]
+    range; an integer +-2), scored as the search scores (the training seeds,
+    every world): each (gain, J at -, J at the best, J at +, statuses)."""
     cands = [(best_cand, gain_overrides(space, best_values, tuner.hand_values))]
     for g in space:
         for sign, f in (("-", 0.8), ("+", 1.2)):
@@ -963,7 +962,7 @@ def sensitivity(tuner: Tuner, space: list, best_cand: str, best_values: dict, no
             v[g.name] = (min(max(v[g.name] + (2 if sign == "+" else -2), g.lo), g.hi) if g.integer
                          else min(max(v[g.name] * f, g.lo), g.hi))
             cands.append((f"s{sign}{g.name}@{best_cand}", gain_overrides(space, v, tuner.hand_values)))
-    sc = tuner.evaluate(cands, norm, seeds, world)
+    sc = tuner.evaluate(cands, norm, seeds)
     j0 = sc[0].J
     return [(g.name, sc[1 + 2 * i].J, j0, sc[2 + 2 * i].J, sc[1 + 2 * i].status, sc[2 + 2 * i].status)
             for i, g in enumerate(space)]
@@ -1120,8 +1119,9 @@ def report_markdown(res: TuneResult, tuner: Tuner, command: str, space, hand_h: 
           "line.", "",
           "## Which gains mattered", ""]
     if res.sensitivity:
-        L += ["One at a time around the best (training seeds, the base world): J with the gain x0.8 and x1.2 "
-              "(clipped to its range; an integer -2 and +2).", "",
+        L += ["One at a time around the best, scored as the search scores (training seeds, every world): J with "
+              "the gain x0.8 and x1.2 (clipped to its range; an integer -2 and +2). A J above 10 is a candidate "
+              "that diverged somewhere.", "",
               "| gain | J at x0.8 | J at the best | J at x1.2 |", "|---|---|---|---|"]
         for name, jm, j0, jp, sm, sp in res.sensitivity:
             L.append(f"| {name} | {jm:.4f}{' (' + sm + ')' if sm != 'ok' else ''} | {j0:.4f} | "
