@@ -935,6 +935,8 @@ def run(params: str, gains: str, seeds, holdout, budget: int = 200, objective: s
     else:
         verdict = (f"accepted: held-out J = {tuned_h.J:.3f} (the hand gains: {hand_h.J:.3f}), no held-out flight of "
                    "the tuned gains diverged")
+    if best_cand == "hand":
+        verdict += "; no candidate beat the hand gains on the training seeds, so tuned.toml repeats them"
     best = {"number": bt.number, "J": bt.value, "values": dict(bt.params), "overrides": best_over,
             "hand_train_J": hand_train.J}
     tuned_path = write_tuned(out, params, best_over, command, seeds, holdout, metrics, trajs, controller, duration,
