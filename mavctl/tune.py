@@ -923,6 +923,22 @@ def run(params: str, gains: str, seeds, holdout, budget: int = 200, objective: s
     bar.close()
     n_ref = sum(1 for t in trials if t.value >= REFUSED_J)
     n_div = sum(1 for t in trials if PENALTY <= t.value < REFUSED_J)
+    ok, verdict = judge(hand_h, tuned_h, best_cand == "hand")
+    best = {"number": bt.number, "J": bt.value, "values": dict(bt.params), "overrides": best_over,
+            "hand_train_J": hand_train.J}
+    tuned_path = write_tuned(out, params, best_over, command, seeds, holdout, metrics, trajs, controller, duration,
+                             worlds, bt, tuned_h, verdict)
+    best["cand"] = best_cand
+    res = TuneResult(out, tuned_path, out / "report.md", best, hand_h, tuned_h, per_world, len(trials), n_ref, n_div,
+                     fl.flown, time.monotonic() - t0, n_workers, ok, verdict, sens, imp)
+    convergence_plot(trials, out / "convergence.png")
+    res.report_path.write_text(report_markdown(res, tuner, command, space, hand_h, tuned_h))
+    return res
+
+
+def judge(hand_h: Score, tuned_h: Score, is_hand: bool = False) -> tuple[bool, str]:
+    """The held-out verdict: accepted when the tuned gains did not diverge on
+    any held-out flight and their J is at most the hand gains'."""
     ok = tuned_h.status == "ok" and tuned_h.J <= hand_h.J + 1e-12
     if tuned_h.status == "refused":
         verdict = "REJECTED: every candidate was refused by the params check"
@@ -935,18 +951,9 @@ def run(params: str, gains: str, seeds, holdout, budget: int = 200, objective: s
     else:
         verdict = (f"accepted: held-out J = {tuned_h.J:.3f} (the hand gains: {hand_h.J:.3f}), no held-out flight of "
                    "the tuned gains diverged")
-    if best_cand == "hand":
+    if is_hand:
         verdict += "; no candidate beat the hand gains on the training seeds, so tuned.toml repeats them"
-    best = {"number": bt.number, "J": bt.value, "values": dict(bt.params), "overrides": best_over,
-            "hand_train_J": hand_train.J}
-    tuned_path = write_tuned(out, params, best_over, command, seeds, holdout, metrics, trajs, controller, duration,
-                             worlds, bt, tuned_h, verdict)
-    best["cand"] = best_cand
-    res = TuneResult(out, tuned_path, out / "report.md", best, hand_h, tuned_h, per_world, len(trials), n_ref, n_div,
-                     fl.flown, time.monotonic() - t0, n_workers, ok, verdict, sens, imp)
-    convergence_plot(trials, out / "convergence.png")
-    res.report_path.write_text(report_markdown(res, tuner, command, space, hand_h, tuned_h))
-    return res
+    return ok, verdict
 
 
 def _trial_cand(number: int) -> str:

@@ -235,3 +235,15 @@ def test_bad_input_is_one_line_and_exit_status_2(argv, says, tmp_path, capsys):
     err = capsys.readouterr().err
     assert len(err.strip().splitlines()) == 1 and says in err, err
     assert not (tmp_path / "out" / "flights.csv").exists()
+
+
+def test_a_tuned_file_that_diverges_on_a_held_out_seed_is_never_accepted():
+    hand = tune.Score(1.0, "ok", 40, 0)
+    ok, verdict = tune.judge(hand, tune.Score(0.97, "ok", 40, 0))
+    assert ok and verdict.startswith("accepted")
+    ok, verdict = tune.judge(hand, tune.Score(10.25, "diverged", 40, 1, "noisy, infinity, seed 23: ..."))
+    assert not ok and verdict.startswith("REJECTED: the tuned gains diverged on 1 of 40")
+    ok, verdict = tune.judge(hand, tune.Score(1.01, "ok", 40, 0))
+    assert not ok and "worse than the hand gains" in verdict
+    # where the hand gains diverge (the penalty) and the tuned ones do not, the tuned ones win
+    assert tune.judge(tune.Score(10.5, "diverged", 40, 2), tune.Score(1.04, "ok", 40, 0))[0]
