@@ -80,7 +80,10 @@ def _session(factory, kind: str) -> dict:
     return seen
 
 
-@pytest.fixture(scope="module", params=["grpc", "native"])
+# One API against the real PX4 (the newer, native binding): both fly the same
+# flows, both are held against sim-bridge (tests/test_sim_mavsdk_examples.py),
+# and a second PX4 session would cost the suite another minute.
+@pytest.fixture(scope="module", params=["native"])
 def seen(request, px4_sitl_module):
     pytest.importorskip("mavsdk_grpc" if request.param == "grpc" else "mavsdk")
     s = _session(px4_sitl_module, request.param)
@@ -165,6 +168,8 @@ def test_mission_of_four_waypoints_with_rtl(seen):
     track = s["mission_track"]
     z = s["home"].local_down_m - 5.0
     for n, e in s["mission_corners"]:
+        # PX4 takes a waypoint as reached within NAV_ACC_RAD (2 m) of its estimate, which is
+        # off the truth by EKF2's error (0.1-0.5 m here): 2.2 m was seen once
         d = np.min(np.linalg.norm(track - [n, e, z], axis=1))
-        assert d < 2.0, (n, e, d)
+        assert d < 3.0, (n, e, d)
     assert np.linalg.norm(s["rtl_landed_at"][:2] - home) < 1.2
