@@ -24,25 +24,11 @@ import signal
 import sys
 import time
 
-from .fly_cli import UsageError, seconds
+from .fly_cli import UsageError, integer, number, seconds
 
 
-def _instance(text: str) -> int:
-    import argparse
-    if not text.isdigit() or not 0 <= int(text) <= 255:
-        raise argparse.ArgumentTypeError(f"{text!r}: a PX4 instance number is 0..255")
-    return int(text)
-
-
-def _speed(text: str) -> float:
-    import argparse
-    try:
-        x = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: not a number") from None
-    if not 0.01 <= x <= 100.0:
-        raise argparse.ArgumentTypeError(f"{text!r}: a speed factor is 0.01..100")
-    return x
+_instance = integer(0, 255, "a PX4 instance number (0..255)")
+_speed = number(0.01, 100.0)          # PX4_SIM_SPEED_FACTOR
 
 
 def _port(text: str) -> int:

@@ -198,7 +198,7 @@ def fly_task(task: dict) -> list[dict]:
 
 
 # ------------------------------------------------------------ the table
-def _csv_value(v) -> str:
+def csv_value(v) -> str:
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, float):
@@ -241,7 +241,7 @@ def _write_csv(path: Path, columns, rows) -> None:
         w = csv.writer(f)
         w.writerow(columns)
         for r in rows:
-            w.writerow([_csv_value(r.get(c, "")) for c in columns])
+            w.writerow([csv_value(r.get(c, "")) for c in columns])
     os.replace(tmp, path)
 
 
@@ -546,7 +546,7 @@ def run(base: str, grid: dict, fixed: dict | None = None, seeds=(1,), controller
         buf = io.StringIO()
         w = csv.writer(buf)
         for r in rows:
-            w.writerow([_csv_value(r.get(c, "")) for c in FLIGHT_COLUMNS])
+            w.writerow([csv_value(r.get(c, "")) for c in FLIGHT_COLUMNS])
         fh.write(buf.getvalue())
         fh.flush()
         new_rows.extend(rows)
@@ -567,7 +567,7 @@ def run(base: str, grid: dict, fixed: dict | None = None, seeds=(1,), controller
     bar.close()
 
     # the final tables: the rows in (setting, seed) order, whichever worker flew them
-    rows = sorted(have + [_parse_row({k: _csv_value(v) for k, v in r.items()}) for r in new_rows],
+    rows = sorted(have + [_parse_row({k: csv_value(v) for k, v in r.items()}) for r in new_rows],
                   key=lambda r: (r["setting"], r["seed"]))
     wanted = set(seeds)
     rows_now = [r for r in rows if r["seed"] in wanted]

@@ -79,6 +79,7 @@ from pathlib import Path
 import numpy as np
 
 from .fly_cli import UsageError
+from .sweep import csv_value
 
 OBJECTIVES = ("max", "rms", "iae")
 AXES = "xyz"
@@ -426,14 +427,6 @@ def fly_task(task: dict) -> list[dict]:
 
 
 # ------------------------------------------------------------ the flights table
-def _csv_value(v) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, float):
-        return repr(v)
-    return str(v)
-
-
 def read_flights(path: Path) -> dict:
     """flights.csv -> {(cand, world, trajectory, seed): row}; a torn line
     (an interrupted write) is left out."""
@@ -470,7 +463,7 @@ class Flights:
             w = csv.writer(f)
             w.writerow(FLIGHT_COLUMNS)
             for r in self.rows.values():
-                w.writerow([_csv_value(r[c]) for c in FLIGHT_COLUMNS])
+                w.writerow([csv_value(r[c]) for c in FLIGHT_COLUMNS])
         self.fh = open(path, "a", newline="")
         self.pool = self.client = None
         self.on_chunk = None                # a test's hook: called after each chunk is written
@@ -516,7 +509,7 @@ class Flights:
                 row = {"cand": cand, "world": world, **{k: v for k, v in r.items() if k != "setting"},
                        "trajectory": traj}
                 self.rows[(cand, world, traj, int(r["seed"]))] = row
-                w.writerow([_csv_value(row[c]) for c in FLIGHT_COLUMNS])
+                w.writerow([csv_value(row[c]) for c in FLIGHT_COLUMNS])
             self.fh.write(buf.getvalue())
             self.fh.flush()
             self.flown += len(rows)
