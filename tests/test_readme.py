@@ -43,13 +43,11 @@ MAX_LINES = 250
 # Pages other helpers are writing at the same time (issue 26): they may not
 # exist in this tree yet, so the link check tolerates exactly these three.
 # Remove a name once its page has landed.
-OTHERS_PAGES = {"docs/tuning.md", "docs/px4-fidelity.md"}
+OTHERS_PAGES: set = set()
 
 # Commands the README shows whose code is being written elsewhere (issue 26).
 # Each must still fail to parse here; when it parses, remove its entry.
-PENDING_COMMANDS = {
-    ("tune",): "the gain search, `mavctl tune` (docs/tuning.md)",
-}
+PENDING_COMMANDS: dict = {}
 # Options of existing commands, likewise: the command is parsed without the
 # option (and its value), and must not yet parse with it.
 PENDING_OPTIONS: dict = {}
