@@ -40,12 +40,11 @@ ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
 MAX_LINES = 250
 
-# Pages other helpers are writing at the same time (issue 26): they may not
-# exist in this tree yet, so the link check tolerates exactly these three.
-# Remove a name once its page has landed.
+# Pages being written elsewhere, which the link check tolerates missing (none
+# now); remove a name once its page has landed.
 OTHERS_PAGES: set = set()
 
-# Commands the README shows whose code is being written elsewhere (issue 26).
+# Commands the README shows whose code is being written elsewhere (none now).
 # Each must still fail to parse here; when it parses, remove its entry.
 PENDING_COMMANDS: dict = {}
 # Options of existing commands, likewise: the command is parsed without the
