@@ -264,6 +264,16 @@ FILE_DECLS: tuple[Spec, ...] = (
          desc="px4 estimator: correlation time of that wander", vehicle="SIM_EST_WANDER_T"),
     Spec("sensors.est_lag", "SNS_EST_LAG", "s", "float", lo=0.0, hi=0.1, default=0.0,
          desc="px4 estimator: lag the output predictor leaves in the current estimate", vehicle="SIM_EST_LAG"),
+    Spec("sensors.est_z_scale", "SNS_EST_ZSC", "", "float", lo=0.0, hi=20.0, default=1.0,
+         desc="px4 estimator: the wander's std on z as a multiple of est_pos_wander (EKF2's height wanders more)",
+         vehicle="SIM_EST_Z_SCALE"),
+    Spec("sensors.est_z_tau_scale", "SNS_EST_ZTSC", "", "float", lo=0.01, hi=100.0, default=1.0,
+         desc="px4 estimator: the wander's correlation time (and its est_smooth) on z as a multiple of "
+              "est_wander_tau",
+         vehicle="SIM_EST_Z_TAU_SC"),
+    Spec("sensors.est_smooth", "SNS_EST_SMOOTH", "s", "float", lo=0.0, hi=10.0, default=0.0,
+         desc="px4 estimator: time constant of a low-pass on the wander (its spectrum falls as f^-4 "
+              "above it, as EKF2's error does; 0: a plain Gauss-Markov wander)", vehicle="SIM_EST_SMOOTH"),
     # link: the vehicle's MAVLink link, both directions (sim-bridge)
     Spec("link.latency", "LNK_LATENCY", "s", "float", lo=0.0, hi=1.0, default=0.0,
          desc="one-way latency of each direction", vehicle="SIM_LINK_LAT"),

@@ -516,7 +516,7 @@ class Vehicle:
         for name in ("SIM_GPS_DLY_MODE", "SIM_DIST_ATT", "SIM_GPS_NOISE", "SIM_GPS_VNOISE", "SIM_INNER_DIV",
                      "SIM_GPS_DROP", "SIM_VEL_NOISE", "SIM_VEL_BIAS", "SIM_VEL_BIAS_T", "SIM_ATT_NOISE",
                      "SIM_RATE_NOISE", "SIM_ACC_NOISE", "SIM_EST_P_NOISE", "SIM_EST_P_WANDER", "SIM_EST_WANDER_T",
-                     "SIM_EST_LAG"):
+                     "SIM_EST_LAG", "SIM_EST_Z_SCALE", "SIM_EST_Z_TAU_SC", "SIM_EST_SMOOTH"):
             self._param_changed(name, self.p[name])
 
     def _param_changed(self, name: str, value: float) -> None:
@@ -536,6 +536,7 @@ class Vehicle:
             e = self.estimate
             e.noise, e.wander, e.tau, e.lag = (p["SIM_EST_P_NOISE"], p["SIM_EST_P_WANDER"], p["SIM_EST_WANDER_T"],
                                                p["SIM_EST_LAG"])
+            e.z_scale, e.tau_z_scale, e.smooth = p["SIM_EST_Z_SCALE"], p["SIM_EST_Z_TAU_SC"], p["SIM_EST_SMOOTH"]
         elif name.startswith("SIM_DIST"):
             w.set_disturbance(p["SIM_DIST_ATT"], p["SIM_DIST_POS"])
         elif name == "SIM_GPS_NOISE":
@@ -1047,7 +1048,8 @@ class Vehicle:
         acceleration setpoints: PX4's PositionControl
         (mavctl.control.px4.Px4PositionControl: P on position, PID on
         velocity, tilt and thrust limits, eq. 4) at 100 Hz, on the true state
-        (PX4's own estimator is taken as perfect).  On the ground it idles,
+        (PX4's own estimator is taken as perfect), or in the px4 estimator
+        mode on the estimate LOCAL_POSITION_NED carries, as PX4 flies.  On the ground it idles,
         its integrator at rest, until the setpoint asks to leave it (PX4's
         takeoff handling, without its thrust ramp).  A setpoint it cannot
         fly (an axis with nothing set) gets PX4's failsafe setpoint: stop
@@ -1063,7 +1065,12 @@ class Vehicle:
             self._traj_yaw = float(self.s[PSI])
         self._pc_last_us = t_us
         pos_sp, vel_sp, acc_sp, yaw_sp, lim, climb = self._position_setpoint(dt)
-        pos, vel = self.pos, self.vel
+        if self.estimator is EstimatorKind.PX4:
+            # PX4's mc_pos_control flies on EKF2's estimate (vehicle_local_position), what
+            # LOCAL_POSITION_NED and ODOMETRY carry: its errors are in the true track
+            pos, vel = self.position_estimate(), self.velocity_estimate()
+        else:
+            pos, vel = self.pos, self.vel
         if self.mode in AUTO_MODES and np.all(np.isfinite(pos_sp[:2])):
             # PX4's auto modes fly a smooth trajectory to the target, not a position step
             if fresh or self.smoother.p is None or (self.contact and not climb):

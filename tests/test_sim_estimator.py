@@ -56,6 +56,56 @@ def test_position_estimate_noise_wander_and_lag():
     assert e.measure(1.0, (9.0, 9.0, 9.0), (0, 0, 0)) is e.measure(1.0, (9.0, 9.0, 9.0), (0, 0, 0))  # one per time
 
 
+def test_the_estimates_z_wander_and_low_pass():
+    """est_z_scale, est_z_tau_scale and est_smooth (PositionEstimate): z
+    wanders more and slower, the low-pass keeps the wander's std and takes
+    away its fast part; with their defaults the draws are the old ones."""
+    def run(seed, n=60000, **kw):
+        e = PositionEstimate(np.random.default_rng(seed), **kw)
+        return np.array([e.measure(k / 30.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)) for k in range(n)])
+    old = PositionEstimate(np.random.default_rng(5), noise=0.01, wander=0.1, tau_s=5.0)
+    new = PositionEstimate(np.random.default_rng(5), noise=0.01, wander=0.1, tau_s=5.0, z_scale=1.0,
+                           tau_z_scale=1.0, smooth_s=0.0)
+    for k in range(50):
+        np.testing.assert_array_equal(old.measure(k * 0.1, (0, 0, 0), (0, 0, 0)), new.measure(k * 0.1, (0, 0, 0), (0, 0, 0)))
+    e = run(3, wander=0.1, tau_s=2.0, z_scale=2.0, tau_z_scale=3.0)       # 2000 s: 1000 and 333 correlation times
+    assert e[:, 0].std() == pytest.approx(0.1, rel=0.1) and e[:, 2].std() == pytest.approx(0.2, rel=0.15)
+    ac = [np.corrcoef(e[:-30, k], e[30:, k])[0, 1] for k in (0, 2)]        # 1 s apart
+    assert ac[0] == pytest.approx(math.exp(-1 / 2.0), abs=0.05) and ac[1] == pytest.approx(math.exp(-1 / 6.0), abs=0.05)
+    sm = run(3, wander=0.1, tau_s=2.0, smooth_s=1.0)
+    assert sm[:, 0].std() == pytest.approx(0.1, rel=0.1)                  # the std is the wander's
+    d_plain, d_smooth = np.diff(e[:, 0]).std(), np.diff(sm[:, 0]).std()
+    assert d_smooth < 0.2 * d_plain                                      # no jump per sample
+
+
+def test_px4_sih_estimate_has_ekf2s_statistics():
+    """params/px4_sih.toml's estimate, simulated in process (LOCAL_POSITION_NED's
+    30 Hz, 40 flights of 40 s), has the statistics its comments give for the
+    fitted model (RMS, std about the flight's mean, the 1/e time of the
+    autocorrelation, the share of the variance below 0.1 Hz), and they are
+    within 25 % of EKF2's own on the real PX4 (x and y against the mean of
+    the two: one horizontal figure stands for both)."""
+    from mavctl import params as mparams
+    from mavctl.sim_to_real import simulated_estimate_stats
+    v = mparams.load(str(ROOT / "params" / "px4_sih.toml")).values
+    assert v["sensors.estimator"] == "px4"
+    got = simulated_estimate_stats(*(v[f"sensors.{k}"] for k in ("est_pos_noise", "est_pos_wander", "est_wander_tau",
+                                                                 "est_smooth", "est_z_scale", "est_z_tau_scale")),
+                                   windows=40, seed=1)
+    h = lambda v: float(np.mean(v[:2]))
+    # the fitted model's figures (params/px4_sih.toml), within 20 %
+    for name, v, want in (("RMS", got["rms"], (0.144, 0.268)), ("std", got["std"], (0.129, 0.218)),
+                          ("1/e time", got["tau_s"], (3.4, 5.0)), ("below 0.1 Hz", got["split"][:, 0], (0.75, 0.87))):
+        assert h(v) == pytest.approx(want[0], rel=0.2), (name, "horizontal")
+        assert float(v[2]) == pytest.approx(want[1], rel=0.2), (name, "z")
+    # EKF2's on the real PX4 (the 18 flights; x / y / z)
+    ekf = {"rms": (0.159, 0.118, 0.252), "std": (0.149, 0.111, 0.240), "tau_s": (3.96, 3.00, 5.48)}
+    for k, want in ekf.items():
+        assert h(got[k]) == pytest.approx(np.mean(want[:2]), rel=0.25), (k, "horizontal")
+        assert float(got[k][2]) == pytest.approx(want[2], rel=0.25), (k, "z")
+    assert got["split"][:, 2].max() < 0.01                               # little above 1 Hz, as EKF2's
+
+
 # ---------------------------------------------------------------- the client's decoders
 def test_gps_raw_int_round_trip_and_the_sources():
     home = codec.Home(S.HOME_LAT_DEG, S.HOME_LON_DEG, 488.0, np.zeros(3))

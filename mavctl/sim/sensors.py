@@ -357,7 +357,15 @@ class PositionEstimate:
       vehicle's acceleration hardly changes);
     - b: the slow wander of a GPS-aided estimate, a first-order Gauss-Markov
       process with stationary std `wander` and correlation time `tau_s`
-      (b_k+1 = a b_k + sqrt(1 - a^2) wander w, a = exp(-dt / tau));
+      (g_k+1 = a g_k + sqrt(1 - a^2) wander w, a = exp(-dt / tau)); on z
+      its std is z_scale times wander and its time tau_z_scale times tau_s
+      (EKF2's height wanders more, and slower, than its horizontal
+      position: params/px4_sih.toml); tau_z_scale scales z's smoothing too;
+    - smooth_s > 0: b is g through a first-order low-pass of that time
+      constant (g driven harder so that b's stationary std stays `wander`),
+      so the spectrum falls as f^-4 above 1 / (2 pi smooth_s), as EKF2's
+      error does (it is the integral of velocity errors, not a jump per
+      sample); 0: b = g;
     - n: white noise, std `noise` per axis.
     One reading per time, so every message of one instant carries the same
     one; pure (the generator is passed in)."""
@@ -365,11 +373,39 @@ class PositionEstimate:
     LAG_MAX_S = 0.1
 
     def __init__(self, rng: np.random.Generator, noise: float = 0.0, wander: float = 0.0,
-                 tau_s: float = 10.0, lag_s: float = 0.0):
+                 tau_s: float = 10.0, lag_s: float = 0.0, z_scale: float = 1.0, tau_z_scale: float = 1.0,
+                 smooth_s: float = 0.0):
         self.rng, self.noise, self.wander, self.tau, self.lag = rng, noise, wander, tau_s, lag_s
-        self.b = rng.normal(0.0, wander, 3) if wander > 0.0 else np.zeros(3)
+        self.z_scale, self.tau_z_scale, self.smooth = z_scale, tau_z_scale, smooth_s
+        self.g = rng.normal(0.0, 1.0, 3) * self._sigma_g() if wander > 0.0 else np.zeros(3)
+        self.b = self._b0()
         self.t: float | None = None
         self._last = None
+
+    def _taus(self) -> np.ndarray:
+        return np.array([self.tau, self.tau, self.tau * self.tau_z_scale])
+
+    def _sigmas(self) -> np.ndarray:
+        """b's stationary std per axis."""
+        return self.wander * np.array([1.0, 1.0, self.z_scale])
+
+    def _smooths(self) -> np.ndarray:
+        s = max(self.smooth, 0.0)
+        return np.array([s, s, s * self.tau_z_scale])
+
+    def _sigma_g(self) -> np.ndarray:
+        """g's stationary std per axis: through the low-pass, var b = var g tau / (tau + smooth)."""
+        return self._sigmas() * np.sqrt((self._taus() + self._smooths()) / self._taus())
+
+    def _b0(self) -> np.ndarray:
+        """b at the start: g itself, or with smoothing b's stationary draw
+        given g (cov(b, g) = var b, so b = c g + the rest, c = tau / (tau + smooth))."""
+        if self.smooth <= 0.0 or self.wander <= 0.0:
+            return self.g.copy()
+        taus = self._taus()
+        c = taus / (taus + self._smooths())
+        rest = np.sqrt(np.maximum(self._sigmas() ** 2 * (1.0 - c), 0.0))
+        return c * self.g + rest * self.rng.normal(0.0, 1.0, 3)
 
     def measure(self, t: float, pos, vel, acc=(0.0, 0.0, 0.0)) -> np.ndarray:
         if self.t == t and self._last is not None:
@@ -378,10 +414,15 @@ class PositionEstimate:
         p = np.asarray(pos, dtype=float) - lag * np.asarray(vel, dtype=float) \
             + 0.5 * lag * lag * np.asarray(acc, dtype=float)          # p(t - lag), second order
         if self.wander > 0.0 and self.t is not None and t > self.t:
-            a = math.exp(-(t - self.t) / self.tau)
-            self.b = a * self.b + math.sqrt(1.0 - a * a) * self.wander * self.rng.normal(0.0, 1.0, 3)
+            dt = t - self.t
+            a = np.exp(-dt / self._taus())
+            self.g = a * self.g + np.sqrt(1.0 - a * a) * self._sigma_g() * self.rng.normal(0.0, 1.0, 3)
+            if self.smooth > 0.0:
+                self.b = self.b + (1.0 - np.exp(-dt / self._smooths())) * (self.g - self.b)
+            else:
+                self.b = self.g
         elif self.wander <= 0.0:
-            self.b = np.zeros(3)
+            self.g = self.b = np.zeros(3)
         self.t = t
         p = p + self.b
         if self.noise > 0.0:
