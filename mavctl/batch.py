@@ -283,15 +283,18 @@ class BatchVelocitySensor:
     Gauss-Markov bias; the bias's initial draw is made here, as the sensor
     makes it when the world is built."""
 
-    def __init__(self, rngs, noise, bias, bias_tau):
+    def __init__(self, rngs, noise, bias, bias_tau, bias_z=None):
         self.noise, self.bias_std = _col(noise), _col(bias)
+        # the bias's std per axis: bias_z times it on z (VelocitySensor)
+        zs = _col([1.0] * len(rngs) if bias_z is None else bias_z)
+        self.axis_scale = np.vstack([np.ones_like(zs), np.ones_like(zs), zs])
         self.has_n, self.has_b = self.noise > 0.0, self.bias_std > 0.0
         self.tau = _col(bias_tau)
         N = len(rngs)
         self.b = np.zeros((3, N))
         for v, rng in enumerate(rngs):
             if self.has_b[v]:
-                self.b[:, v] = rng.normal(0.0, self.bias_std[v], 3)
+                self.b[:, v] = rng.normal(0.0, self.bias_std[v], 3) * self.axis_scale[:, v]
         self._first = _NormalBlocks(rngs, 3 * self.has_n, block=1)          # the first reading: no bias step
         self.z = _NormalBlocks(rngs, 3 * self.has_b + 3 * self.has_n)
         self._taus, self._tau_idx = np.unique(self.tau, return_inverse=True)
@@ -317,7 +320,7 @@ class BatchVelocitySensor:
             a_u = [math.exp(-(t - self.t) / tau) for tau in self._taus]
             a = np.array(a_u)[self._tau_idx]
             q = np.array([math.sqrt(1.0 - x * x) for x in a_u])[self._tau_idx]
-            self.b = np.where(self.has_b, a * self.b + (q * self.bias_std) * zb, self.b)
+            self.b = np.where(self.has_b, a * self.b + (q * self.bias_std) * zb * self.axis_scale, self.b)
         self.t = t
         v = np.where(self.has_n, vel + self.b + (0.0 + self.noise * zn), vel + self.b)
         self._last = v
@@ -671,7 +674,8 @@ def fly_batch(params_list, seeds, controller: str = "c4", trajectory: str | Refe
         gps.reset(0.0)
         plans.append(plan_gps(gps, h_us, n_phys, n_sub))
     vel_sensor = BatchVelocitySensor([r["velocity"] for r in rngs], [s.vel_noise for s in sens],
-                                     [s.vel_bias for s in sens], [s.vel_bias_tau for s in sens])
+                                     [s.vel_bias for s in sens], [s.vel_bias_tau for s in sens],
+                                     [s.vel_bias_z for s in sens])
     att_sensor = BatchAttitudeSensor([r["attitude"] for r in rngs], [s.att_noise for s in sens],
                                      [s.rate_noise for s in sens])
 

@@ -242,6 +242,8 @@ FILE_DECLS: tuple[Spec, ...] = (
          desc="std of the velocity's slowly wandering bias", vehicle="SIM_VEL_BIAS"),
     Spec("sensors.vel_bias_tau", "SNS_VEL_BIAS_T", "s", "float", lo=0.1, hi=3600.0, default=30.0,
          desc="correlation time of that bias", vehicle="SIM_VEL_BIAS_T"),
+    Spec("sensors.vel_bias_z", "SNS_VEL_BIAS_Z", "", "float", lo=0.0, hi=20.0, default=1.0,
+         desc="the velocity bias's std on z as a multiple of vel_bias", vehicle="SIM_VEL_BIAS_Z"),
     Spec("sensors.att_noise", "SNS_ATT_NOISE", "rad", "float", lo=0.0, hi=0.5, default=0.0,
          desc="attitude noise std", vehicle="SIM_ATT_NOISE"),
     Spec("sensors.rate_noise", "SNS_RATE_NOISE", "rad/s", "float", lo=0.0, hi=5.0, default=0.0,

@@ -290,6 +290,7 @@ def _build(f: dict, path: str) -> Params:
         gps_vel_noise=f["sensors.gps_vel_noise"],
         delay_kind=DelayKind.from_label(scn.delay_model), delay_min=scn.delay_min, delay_max=scn.delay_max,
         vel_noise=f["sensors.vel_noise"], vel_bias=f["sensors.vel_bias"], vel_bias_tau=f["sensors.vel_bias_tau"],
+        vel_bias_z=f["sensors.vel_bias_z"],
         att_noise=f["sensors.att_noise"], rate_noise=f["sensors.rate_noise"], acc_noise=f["sensors.acc_noise"])
     link = LinkConfig(f["link.latency"], f["link.jitter"])
     guard = GuardConfig(*(f[f"guard.{k}"] for k in ("max_error", "max_tilt", "max_innovation", "persist", "grace")))

@@ -133,7 +133,23 @@ def settled_truth(csv_path: Path, settle_s: float) -> dict:
     return tr.summary()
 
 
-def real_flights(real_dir: Path, controller: str, trajectory: str) -> list:
+def error_correlation(csv_path: Path, settle_s: float) -> np.ndarray:
+    """Per axis, over the settled trajectory: the correlation of the
+    tracking error against the estimate (x_hat - x_ref) with the
+    estimator's error about its mean (x - x_hat).  Independent of each other
+    they would add in quadrature in the true error; on the real PX4 they
+    are 0.6-0.9 correlated (docs/sim-to-real.md)."""
+    a = _read_csv(Path(csv_path))
+    m = (a["phase"] == 4) & (a["t"] >= settle_s)
+    out = []
+    for c in AXES:
+        e, d = a[f"{c}_hat"][m] - a[f"{c}_ref"][m], a[c][m] - a[f"{c}_hat"][m]
+        ok = np.isfinite(e) & np.isfinite(d)
+        out.append(float(np.corrcoef(e[ok], d[ok] - d[ok].mean())[0, 1]) if ok.sum() > 10 else math.nan)
+    return np.array(out)
+
+
+def real_flights(real_dir: Path, controller: str, trajectory: str, settle_s: float = 5.0) -> list:
     """flight.json's truth_link.settled of every completed flight of a
     `mavctl px4 table` directory."""
     out = []
@@ -144,7 +160,8 @@ def real_flights(real_dir: Path, controller: str, trajectory: str) -> list:
         info = json.loads(f.read_text())
         s = ((info.get("truth_link") or {}).get("settled")) or {}
         if s.get("samples"):
-            out.append({"flight": d.name, "ending": info.get("ending", {}).get("reason"), **s})
+            corr = error_correlation(d / "flight.csv", settle_s).tolist() if (d / "flight.csv").exists() else None
+            out.append({"flight": d.name, "ending": info.get("ending", {}).get("reason"), "corr": corr, **s})
     return out
 
 
@@ -158,7 +175,8 @@ def fly_sim(params: str, controller: str, trajectory: str, seed: int, duration: 
                          settle=settle_s)
         (d / "done").write_text(res.ending.reason + "\n")
     s = settled_truth(d / "flight.csv", settle_s)
-    return {"flight": d.name, "ending": (d / "done").read_text().strip(), **s}
+    return {"flight": d.name, "ending": (d / "done").read_text().strip(),
+            "corr": error_correlation(d / "flight.csv", settle_s).tolist(), **s}
 
 
 def _mean(rows, part, stat):
@@ -175,7 +193,7 @@ def build(real_dir: Path, params: str, out: Path, controllers=CONTROLLERS, traje
     rows = []
     for c in controllers:
         for tr in trajectories:
-            real = real_flights(real_dir, c, tr)
+            real = real_flights(real_dir, c, tr, settle_s)
             sim = [r for r, j in zip(sims, jobs) if j[:2] == (c, tr)]
             row = {"controller": c, "trajectory": tr, "real_flights": len(real), "sim_flights": len(sim),
                    "sim_endings": [r["ending"] for r in sim]}
@@ -187,6 +205,9 @@ def build(real_dir: Path, params: str, out: Path, controllers=CONTROLLERS, traje
             row["sim_ekf_rms"] = _mean(sim, "estimator", "std").tolist()
             row["real_est_rms"] = _mean(real, "estimate", "rms").tolist()
             row["sim_est_rms"] = _mean(sim, "estimate", "rms").tolist()
+            for side, fl in (("real", real), ("sim", sim)):
+                cs = [f["corr"] for f in fl if f.get("corr")]
+                row[f"{side}_corr"] = np.mean(cs, axis=0).tolist() if cs else [math.nan] * 3
             rows.append(row)
     doc = {"params": params, "real": str(real_dir), "seeds": list(seeds), "duration_s": duration,
            "settle_s": settle_s, "rows": rows, "sim": sims}
@@ -201,14 +222,16 @@ def _f(v, d=3):
 
 def markdown(rows) -> str:
     lines = ["| controller | trajectory | real RMS x / y / z (m) | sim RMS | ratio sim/real | "
-             "real max | sim max | ratio | EKF std real / sim |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "real max | sim max | ratio | estimator std real ; sim | est. RMS real ; sim | corr real ; sim |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         ok = all(abs(x - 1.0) <= 0.25 for x in r["ratio_rms"])
         lines.append(f"| {r['controller']} | {r['trajectory']} | {_f(r['real_rms'])} | {_f(r['sim_rms'])} | "
                      f"{'**' if not ok else ''}{_f(r['ratio_rms'], 2)}{'**' if not ok else ''} | "
                      f"{_f(r['real_max'], 2)} | {_f(r['sim_max'], 2)} | {_f(r['ratio_max'], 2)} | "
-                     f"{_f(r['real_ekf_rms'], 2)} ; {_f(r['sim_ekf_rms'], 2)} |")
+                     f"{_f(r['real_ekf_rms'], 2)} ; {_f(r['sim_ekf_rms'], 2)} | "
+                     f"{_f(r['real_est_rms'], 2)} ; {_f(r['sim_est_rms'], 2)} | "
+                     f"{_f(r['real_corr'], 2)} ; {_f(r['sim_corr'], 2)} |")
     return "\n".join(lines)
 
 

@@ -516,7 +516,7 @@ class Vehicle:
         for name in ("SIM_GPS_DLY_MODE", "SIM_DIST_ATT", "SIM_GPS_NOISE", "SIM_GPS_VNOISE", "SIM_INNER_DIV",
                      "SIM_GPS_DROP", "SIM_VEL_NOISE", "SIM_VEL_BIAS", "SIM_VEL_BIAS_T", "SIM_ATT_NOISE",
                      "SIM_RATE_NOISE", "SIM_ACC_NOISE", "SIM_EST_P_NOISE", "SIM_EST_P_WANDER", "SIM_EST_WANDER_T",
-                     "SIM_EST_LAG", "SIM_EST_Z_SCALE", "SIM_EST_Z_TAU_SC", "SIM_EST_SMOOTH"):
+                     "SIM_EST_LAG", "SIM_EST_Z_SCALE", "SIM_EST_Z_TAU_SC", "SIM_EST_SMOOTH", "SIM_VEL_BIAS_Z"):
             self._param_changed(name, self.p[name])
 
     def _param_changed(self, name: str, value: float) -> None:
@@ -549,6 +549,8 @@ class Vehicle:
             w.vel_sensor.noise = value
         elif name == "SIM_VEL_BIAS":
             w.vel_sensor.bias_std = value
+        elif name == "SIM_VEL_BIAS_Z":
+            w.vel_sensor.bias_z = value
         elif name == "SIM_VEL_BIAS_T":
             w.vel_sensor.tau = value
         elif name == "SIM_ATT_NOISE":

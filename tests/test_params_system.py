@@ -211,10 +211,10 @@ def test_the_vehicle_table_and_the_file_schema_come_from_the_declaration():
     assert [d.name for d in simparams.DEFS][:len(paramdecl.VEHICLE_ORDER)] == list(paramdecl.VEHICLE_ORDER)
     # a mirrored key is declared once: the vehicle's unit, range, default and meaning are the file's
     mirrored = [d for d in simparams.DEFS if d.key]
-    # 16, the px4 estimator mode's nine (SIM_EST_*, EKF2_GPS_DELAY), and the NFTSMC inner loop's five
+    # 17 (SIM_VEL_BIAS_Z with them), the px4 estimator mode's nine (SIM_EST_*, EKF2_GPS_DELAY), and the NFTSMC inner loop's five
     # vec3 (SIM_ATT_LAM/K/ETA, SIM_ADOB_L, SIM_ACF_OMEGA: _R/_P/_Y each), three SIM_ACF_* numbers and
     # [autopilot]'s eleven MPC_* and its inner_loop (SIM_INNER_LOOP)
-    assert len(mirrored) == 25 + 15 + 3 + 11 + 1
+    assert len(mirrored) == 26 + 15 + 3 + 11 + 1
     for d in mirrored:
         s = SPECS[d.key]
         assert d.unit == s.unit and d.desc.startswith(s.desc)

@@ -250,12 +250,13 @@ class Normals:
 
 class VelocitySensor:
     """v_meas = v + b + n: n white (std `noise`), b a first-order Gauss-Markov
-    bias with stationary std `bias` and correlation time `bias_tau_s`."""
+    bias with stationary std `bias` (bias_z times that on z) and correlation
+    time `bias_tau_s`."""
 
     def __init__(self, rng: np.random.Generator, noise: float = 0.0, bias: float = 0.0,
-                 bias_tau_s: float = 30.0):
-        self.rng, self.noise, self.bias_std, self.tau = rng, noise, bias, bias_tau_s
-        self._b = rng.normal(0.0, bias, 3).tolist() if bias > 0.0 else [0.0] * 3
+                 bias_tau_s: float = 30.0, bias_z: float = 1.0):
+        self.rng, self.noise, self.bias_std, self.tau, self.bias_z = rng, noise, bias, bias_tau_s, bias_z
+        self._b = (rng.normal(0.0, bias, 3) * [1.0, 1.0, bias_z]).tolist() if bias > 0.0 else [0.0] * 3
         self._z = Normals(rng)                 # every later draw
         self.t: float | None = None
         self._last = None
@@ -272,7 +273,7 @@ class VelocitySensor:
             a = math.exp(-(t - self.t) / self.tau)
             q = math.sqrt(1.0 - a * a) * self.bias_std
             z0, z1, z2 = self._z.take3()
-            b = self._b = [a * b[0] + q * z0, a * b[1] + q * z1, a * b[2] + q * z2]
+            b = self._b = [a * b[0] + q * z0, a * b[1] + q * z1, a * b[2] + q * self.bias_z * z2]
         self.t = t
         if self.noise > 0.0:
             n = self.noise

@@ -48,6 +48,7 @@ class SensorConfig:
     vel_noise: float = 0.0             # m/s, white
     vel_bias: float = 0.0              # m/s, stationary std of the wandering bias
     vel_bias_tau: float = 30.0         # s, its correlation time
+    vel_bias_z: float = 1.0            # the bias's std on z as a multiple of vel_bias
     att_noise: float = 0.0             # rad
     rate_noise: float = 0.0            # rad/s
     acc_noise: float = 0.0             # m/s^2, the accelerometer's white noise
@@ -94,7 +95,7 @@ class World:
                               sensors.gps_vel_noise, self.rng["gps_vel"])
         self.gps.reset(0.0)
         self.vel_sensor = VelocitySensor(self.rng["velocity"], sensors.vel_noise, sensors.vel_bias,
-                                         sensors.vel_bias_tau)
+                                         sensors.vel_bias_tau, sensors.vel_bias_z)
         self.att_sensor = AttitudeSensor(self.rng["attitude"], sensors.att_noise, sensors.rate_noise)
         self.accelerometer = Accelerometer(self.rng["imu"], sensors.acc_noise)
         self.ground = bool(ground)
