@@ -336,3 +336,27 @@ def test_position_source_errors_are_one_line(tmp_path):
     print(r.stderr)
     assert r.returncode == 2 and "Traceback" not in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1 and "no parameter EKF2_GPS_DELAY" in r.stderr
+
+
+def test_the_velocity_bias_on_z_is_its_own_multiple_and_the_batch_draws_the_same():
+    """sensors.vel_bias_z (VelocitySensor, BatchVelocitySensor): z's bias has
+    bias_z times the std; at 1 the draws are the old ones; the batched
+    sensor gives what the sensor gives, vehicle by vehicle."""
+    from mavctl.batch import BatchVelocitySensor
+    from mavctl.sim.sensors import VelocitySensor
+    zero = np.zeros(3)
+    old = VelocitySensor(np.random.default_rng(4), 0.01, 0.2, 3.0)
+    one = VelocitySensor(np.random.default_rng(4), 0.01, 0.2, 3.0, 1.0)
+    for k in range(100):
+        np.testing.assert_array_equal(old.measure(k * 0.01, zero), one.measure(k * 0.01, zero))
+    s = VelocitySensor(np.random.default_rng(5), 0.0, 0.2, 1.0, 0.5)
+    b = np.array([s.measure(k * 0.05, zero) for k in range(40000)])      # 2000 s, 2000 correlation times
+    assert b[:, 0].std() == pytest.approx(0.2, rel=0.1) and b[:, 2].std() == pytest.approx(0.1, rel=0.1)
+    rngs = [np.random.default_rng(6), np.random.default_rng(7)]
+    batch = BatchVelocitySensor(rngs, [0.01, 0.01], [0.2, 0.2], [3.0, 3.0], [0.5, 1.0])
+    one = [VelocitySensor(np.random.default_rng(6), 0.01, 0.2, 3.0, 0.5),
+           VelocitySensor(np.random.default_rng(7), 0.01, 0.2, 3.0, 1.0)]
+    for k in range(50):
+        got = batch.measure(k * 0.01, np.zeros((3, 2)))
+        for v in range(2):
+            np.testing.assert_allclose(got[:, v], one[v].measure(k * 0.01, zero), rtol=1e-12, atol=1e-15)
