@@ -208,6 +208,8 @@ def build(real_dir: Path, params: str, out: Path, controllers=CONTROLLERS, traje
             for side, fl in (("real", real), ("sim", sim)):
                 cs = [f["corr"] for f in fl if f.get("corr")]
                 row[f"{side}_corr"] = np.mean(cs, axis=0).tolist() if cs else [math.nan] * 3
+                v = [f["true"]["rms"] for f in fl if f.get("samples")]
+                row[f"{side}_rms_range"] = [np.min(v, axis=0).tolist(), np.max(v, axis=0).tolist()] if v else None
             rows.append(row)
     doc = {"params": params, "real": str(real_dir), "seeds": list(seeds), "duration_s": duration,
            "settle_s": settle_s, "rows": rows, "sim": sims}
@@ -232,6 +234,13 @@ def markdown(rows) -> str:
                      f"{_f(r['real_ekf_rms'], 2)} ; {_f(r['sim_ekf_rms'], 2)} | "
                      f"{_f(r['real_est_rms'], 2)} ; {_f(r['sim_est_rms'], 2)} | "
                      f"{_f(r['real_corr'], 2)} ; {_f(r['sim_corr'], 2)} |")
+    lines += ["", "Per flight, true settled RMS x / y / z (m), lowest and highest:", "",
+              "| controller | trajectory | real flights | sim flights |", "|---|---|---|---|"]
+    for r in rows:
+        rr, sr = r.get("real_rms_range"), r.get("sim_rms_range")
+        span = lambda q: f"{_f(q[0], 2)} to {_f(q[1], 2)}" if q else "-"
+        lines.append(f"| {r['controller']} | {r['trajectory']} | {span(rr)} ({r['real_flights']}) | "
+                     f"{span(sr)} ({r['sim_flights']}) |")
     return "\n".join(lines)
 
 

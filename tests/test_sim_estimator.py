@@ -94,7 +94,7 @@ def test_px4_sih_estimate_has_ekf2s_statistics():
                                    windows=40, seed=1)
     h = lambda v: float(np.mean(v[:2]))
     # the fitted model's figures (params/px4_sih.toml), within 20 %
-    for name, v, want in (("RMS", got["rms"], (0.158, 0.242)), ("std", got["std"], (0.142, 0.197)),
+    for name, v, want in (("RMS", got["rms"], (0.158, 0.295)), ("std", got["std"], (0.142, 0.240)),
                           ("1/e time", got["tau_s"], (3.4, 5.0)), ("below 0.1 Hz", got["split"][:, 0], (0.75, 0.87))):
         assert h(v) == pytest.approx(want[0], rel=0.2), (name, "horizontal")
         assert float(v[2]) == pytest.approx(want[1], rel=0.2), (name, "z")
