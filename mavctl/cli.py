@@ -86,6 +86,8 @@ def build_parser() -> argparse.ArgumentParser:
     tune.add_commands(sub)
     from . import px4_cli
     px4_cli.add_commands(sub)
+    from . import conformance
+    conformance.add_commands(sub)
 
     from . import relay
     r = sub.add_parser("relay", allow_abbrev=False,
@@ -121,7 +123,8 @@ def _input_errors() -> tuple:
 
 def _run_failures() -> tuple:
     """A run that was set up correctly but did not succeed (exit status 1)."""
-    return _loaded("compare:CompareError", "mavlink_compare:OverMavlinkError", "px4sitl:Px4SitlError")
+    return _loaded("compare:CompareError", "mavlink_compare:OverMavlinkError", "px4sitl:Px4SitlError",
+                   "conformance:ConformanceError")
 
 
 def main(argv=None) -> int:

@@ -817,6 +817,10 @@ class Vehicle:
                 lim = p["COM_DISARM_LAND"]
                 if lim >= 0 and on_ground_s >= lim:
                     self._disarm("Disarmed by landing")
+                    if self.mode in (Mode.AUTO_LAND, Mode.AUTO_RTL, Mode.AUTO_MISSION):
+                        # PX4 (measured on SIH by mavctl conformance): once disarmed after an
+                        # autonomous landing its heartbeat shows Hold (AUTO.LOITER) within 0.05 s
+                        self._enter(Mode.AUTO_LOITER)
             else:
                 lim = p["COM_DISARM_PRFLT"]
                 if lim >= 0 and (t_us - self.t_armed_us) * 1e-6 >= lim:
