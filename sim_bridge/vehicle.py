@@ -452,6 +452,9 @@ class Vehicle:
         self.m, self.g = self.veh.mass_kg, self.veh.gravity_m_s2
         self.armed = False
         self.mode = Mode.AUTO_LOITER
+        # PX4's commander (UserModeIntention): the mode a disarm returns to, the last one the user
+        # chose that neither prevents arming (Land, RTL) nor is a takeoff
+        self.mode_after_disarm = Mode.AUTO_LOITER
         self.failsafe: str | None = None
         self.has_flown = False
         self.t_armed_us = 0
@@ -795,7 +798,9 @@ class Vehicle:
         if not self._said_ready and self.ready:
             self._said_ready = True
             log.info("%.3f s: Ready for takeoff!", self.t)    # PX4 prints it on its console, sends no STATUSTEXT
-        if self.mode is Mode.OFFBOARD and not self.offboard.fresh(t_us, p["COM_OF_LOSS_T"]):
+        # PX4's failsafes act on an armed vehicle only: disarmed, its heartbeat shows the user's
+        # Offboard even without setpoints (measured on SIH after an offboard-loss landing)
+        if self.mode is Mode.OFFBOARD and self.armed and not self.offboard.fresh(t_us, p["COM_OF_LOSS_T"]):
             act = p.get_int("COM_OBL_RC_ACT")
             new = {OBL_POSCTL: Mode.POSCTL, OBL_HOLD: Mode.AUTO_LOITER, OBL_LAND: Mode.AUTO_LAND}[act]
             self.failsafe = "offboard lost"
@@ -817,10 +822,6 @@ class Vehicle:
                 lim = p["COM_DISARM_LAND"]
                 if lim >= 0 and on_ground_s >= lim:
                     self._disarm("Disarmed by landing")
-                    if self.mode in (Mode.AUTO_LAND, Mode.AUTO_RTL, Mode.AUTO_MISSION):
-                        # PX4 (measured on SIH by mavctl conformance): once disarmed after an
-                        # autonomous landing its heartbeat shows Hold (AUTO.LOITER) within 0.05 s
-                        self._enter(Mode.AUTO_LOITER)
             else:
                 lim = p["COM_DISARM_PRFLT"]
                 if lim >= 0 and (t_us - self.t_armed_us) * 1e-6 >= lim:
@@ -829,6 +830,7 @@ class Vehicle:
             # PX4 (src/modules/navigator/takeoff.cpp): the takeoff done, Hold
             # keeps the takeoff setpoint (not the position where it was judged done)
             self._enter(Mode.AUTO_LOITER, keep_setpoint=True)
+            self.mode_after_disarm = Mode.AUTO_LOITER       # PX4's navigator asks for Hold: a mode change
             self._say(SEV_INFO, "Takeoff complete, holding")
         self._manual_loss()
         self._navigate()
@@ -916,6 +918,7 @@ class Vehicle:
         if out.set_home is not None:
             self.set_home(*out.set_home)
         if out.then == "rtl":
+            self.mode_after_disarm = Mode.AUTO_LOITER       # PX4: "Mission finished, loitering", then RTL
             self._say(SEV_INFO, "Mission: return to launch")
             self._enter(Mode.AUTO_RTL)
             self._navigate()
@@ -1264,6 +1267,11 @@ class Vehicle:
         self.world.idle()
         self.failsafe = None
         self._say(SEV_INFO, why)
+        if self.mode is not self.mode_after_disarm:
+            # PX4 (UserModeIntention::onDisarm): back to the mode the user last chose that
+            # allows arming; measured on SIH: Land -> Hold, and Offboard after an offboard-loss
+            # failsafe and a Land, within 0.05 s of the disarm
+            self._enter(self.mode_after_disarm)
 
     def _cmd_set_mode(self, base: float, main: float, sub: float) -> int:
         if not int(base) & 1:
@@ -1292,6 +1300,8 @@ class Vehicle:
         if mode is Mode.AUTO_TAKEOFF and self.takeoff_alt <= 0.0:
             self.takeoff_alt = self.p["MIS_TAKEOFF_ALT"]
         self.failsafe = None
+        if mode not in (Mode.AUTO_LAND, Mode.AUTO_RTL, Mode.AUTO_TAKEOFF):
+            self.mode_after_disarm = mode
         if mode is not self.mode:
             self._enter(mode)
         return ACCEPTED

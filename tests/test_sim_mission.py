@@ -199,7 +199,8 @@ def test_four_waypoints_with_rtl_in_process(params):
             assert abs(-p[2] - 4.0) <= 0.8 + 0.05                       # NAV_MC_ALT_RAD
     t = {s: tt for s, tt, _ in reached}
     assert t[2] == t[3] or t[3] > t[2]                                   # the DO item at once
-    assert not v.armed and v.mode is Mode.AUTO_RTL
+    # disarmed after the RTL's landing, PX4 shows Hold (UserModeIntention; measured by mavctl conformance)
+    assert not v.armed and v.mode is Mode.AUTO_LOITER
     assert np.linalg.norm(frames.flip(v.pos)[:2]) < 1.0 and v.contact
     assert v.mrun.cruise == 3.0                                           # set by item 2
     assert any("(4 m above destination)" in t for _, t in v.events)
