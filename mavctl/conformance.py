@@ -48,7 +48,25 @@ CMD_NAMES = {400: "ARM_DISARM", 22: "NAV_TAKEOFF", 21: "NAV_LAND", 20: "NAV_RTL"
 
 # Differences measured and explained in docs/conformance.md: (scenario, item) -> why.  An outcome
 # listed here does not make the run fail; it is still shown as it was measured.
-KNOWN: dict[tuple[str, str], str] = {}
+_TAKEOFF = ("PX4 leaves the ground 3.4 s after ARM (COM_SPOOLUP_TIME 1 s at idle, then MPC_TKO_RAMP_T 3 s "
+            "ramping the climb speed up to MPC_TKO_SPEED: its TakeoffHandling); sim-bridge climbs at once")
+_NO_STREAM = "sim-bridge does not send it (PX4's onboard link streams it by default; nothing of ours reads it)"
+KNOWN: dict[tuple[str, str], str] = {
+    ("takeoff_land", "takeoff: ACK to 2 m (80 % of 2.5), s"): _TAKEOFF,
+    ("offboard", "climb: ARM to 1.8 m (90 % of 2), s"): _TAKEOFF + " (offboard too)",
+    ("mission", "ARM to last waypoint, s"): _TAKEOFF + "; PX4's legs also start slower",
+    ("params", "integer PARAM encoding (AUTOPILOT_VERSION)"):
+        "sim-bridge advertises PARAM_ENCODE_C_CAST and casts integers; PX4 advertises neither and sends "
+        "them bytewise (the values are the same once decoded as advertised)",
+    ("params", "MPC_THR_HOVER"): "sim-bridge has no such PARAM (its position controller knows the mass)",
+    ("params", "NAV_DLL_ACT"): "sim-bridge has no data-link-loss failsafe, hence no NAV_DLL_ACT",
+    ("streams", "default LOCAL_POSITION_NED, msg/s"):
+        "params/px4_sih.toml still flies the paper's estimator, whose LOCAL_POSITION_NED is the 10 Hz GPS "
+        "samples; sim-bridge's px4 estimator (--estimator px4) sends it at 30 Hz as PX4 (issue 25 item 3)",
+    ("streams", "default BATTERY_STATUS, msg/s"): _NO_STREAM,
+    ("streams", "default VFR_HUD, msg/s"): _NO_STREAM,
+    ("streams", "default ALTITUDE, msg/s"): _NO_STREAM,
+}
 
 
 class ConformanceError(RuntimeError):
@@ -327,14 +345,14 @@ class Client:
                 self.rec.mode_times[:] = [(round(self.now(), 2), self.mode)]
         self.z_ground = self.pos[2]
 
-    def takeoff(self, timeout_s: float = 20.0, alt_m: float = 2.5) -> tuple[str, str, float | None]:
-        """ARM, NAV_TAKEOFF to MIS_TAKEOFF_ALT; (arm result, takeoff result, s from the
-        takeoff's ACK until 90 % of alt_m)."""
+    def takeoff(self, timeout_s: float = 20.0, alt_m: float = 2.0) -> tuple[str, str, float | None]:
+        """ARM, NAV_TAKEOFF to MIS_TAKEOFF_ALT (2.5 m); (arm result, takeoff result, s from the
+        takeoff's ACK until alt_m: 80 %, since PX4's estimate levels off at 2.3 m)."""
         self.ready_on_ground()
         a = self.arm()
         r = self.command(22, 0, 0, 0, math.nan, math.nan, math.nan, math.nan)
         t0 = self.now()
-        ok = self.wait(lambda: self.alt() >= 0.9 * alt_m, timeout_s)
+        ok = self.wait(lambda: self.alt() >= alt_m, timeout_s)
         return a, r, (self.now() - t0) if ok else None
 
     def wait_disarmed(self, timeout_s: float) -> tuple[float | None, float | None]:
@@ -393,7 +411,7 @@ def sc_takeoff_land(c: Client, rec: Record) -> None:
     """ARM, NAV_TAKEOFF (MIS_TAKEOFF_ALT), DISARM in the air (denied), NAV_LAND."""
     a, r, t_alt = c.takeoff()
     rec.items["ARM"], rec.items["NAV_TAKEOFF"] = a, r
-    rec.timings["takeoff: ACK to 90 % of 2.5 m"] = _r(t_alt)
+    rec.timings["takeoff: ACK to 2 m (80 % of 2.5)"] = _r(t_alt)
     c.wait(lambda: c.mode != "AUTO.TAKEOFF", 10.0)
     rec.items["mode after takeoff"] = c.mode
     c.sleep(1.0)
@@ -421,7 +439,7 @@ def sc_offboard(c: Client, rec: Record) -> None:
     rec.items["ARM"] = c.arm()
     t0 = c.now()
     ok = c.wait(lambda: c.alt() >= 1.8, 15.0)
-    rec.timings["climb: ARM to 90 % of 2 m"] = _r(c.now() - t0) if ok else None
+    rec.timings["climb: ARM to 1.8 m (90 % of 2)"] = _r(c.now() - t0) if ok else None
     c.sleep(3.0)
     dx = (c.pos[0] - x0, c.pos[1] - y0, c.alt() - 2.0)
     rec.info["hold error after 3 s (N, E, up), m"] = [round(v, 2) for v in dx]
@@ -591,7 +609,7 @@ def sc_streams(c: Client, rec: Record) -> None:
     for k in STREAMS:
         rec.rates[f"default {k}"] = _r(base.get(k, 0.0), 1)
     rec.info["types only on this vehicle (default)"] = sorted(base)
-    rec.rates["default total, msg/s"] = _r(sum(base.values()), 0)
+    rec.rates["default total"] = _r(sum(base.values()), 0)
     rec.items["SET_MESSAGE_INTERVAL LOCAL_POSITION_NED 100000 us"] = c.command(511, 32, 100000)
     rec.items["SET_MESSAGE_INTERVAL ATTITUDE 20000 us"] = c.command(511, 30, 20000)
     rec.items["SET_MESSAGE_INTERVAL HEARTBEAT -1"] = c.command(511, 0, -1)
@@ -654,11 +672,18 @@ def _listen(speed: float, name: str):
     return conn, port
 
 
-def run_px4(px4_dir, speed: float, names, workdir: Path, instance: int | None = None) -> dict:
-    """A fresh PX4 SITL (SIH), talked to from its boot: our socket is its offboard link's partner."""
+def run_px4(px4_dir, speed: float, names, workdir: Path, instance: int | None = None, px4=None) -> dict:
+    """A fresh PX4 SITL (SIH), talked to from its boot: our socket is its offboard link's partner.
+    px4: a Px4Sitl not started yet, made with client_port=None and speed_factor=speed (a test's
+    fixture gives one); else one is made on a free instance among 20-29."""
     from .px4sitl import Px4Sitl, Px4SitlError
-    n = _free_instance() if instance is None else instance
-    px4 = Px4Sitl(px4_dir, workdir=workdir, instance=n, speed_factor=speed, client_port=None)
+    if px4 is None:
+        n = _free_instance() if instance is None else instance
+        px4 = Px4Sitl(px4_dir, workdir=workdir, instance=n, speed_factor=speed, client_port=None)
+    else:
+        n = px4.instance
+        if px4.running or px4._want_client_port is not None or px4.speed_factor != float(speed):
+            raise ConformanceError("run_px4: give a PX4 not started, with client_port=None and this speed")
     conn, _port = _listen(speed, "px4")
     addr = ("127.0.0.1", px4.ports.offboard_px4)            # we talk first: PX4 streams to us
     conn.clients.add(addr)
@@ -811,8 +836,8 @@ def write(out: Path, rows, px4: dict, sim: dict, meta: dict) -> None:
     (out / "conformance.md").write_text("\n".join(lines) + "\n")
 
 
-def conform(px4_dir, speed: float, names, out: Path) -> tuple[list, dict, dict]:
-    """Both vehicles side by side; the rows of the diff (and writes out/)."""
+def conform(px4_dir, speed: float, names, out: Path, px4=None) -> tuple[list, dict, dict]:
+    """Both vehicles side by side; the rows of the diff (and writes out/).  px4: see run_px4."""
     from .px4sitl import check_build_dir
     build = check_build_dir(px4_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -823,7 +848,7 @@ def conform(px4_dir, speed: float, names, out: Path) -> tuple[list, dict, dict]:
             res[key] = fn()
         except Exception as e:          # noqa: BLE001
             res[key] = e
-    tp = threading.Thread(target=go, args=("px4", lambda: run_px4(build, speed, names, out / "px4")))
+    tp = threading.Thread(target=go, args=("px4", lambda: run_px4(build, speed, names, out / "px4", px4=px4)))
     ts = threading.Thread(target=go, args=("sim", lambda: run_sim(speed, names, out / "sim-bridge.log")))
     tp.start()
     ts.start()

@@ -699,7 +699,9 @@ class Vehicle:
         self.world.command(U)
 
     def landed_state(self) -> int:
-        if self.contact:
+        # PX4 says ON_GROUND once its land detector has said "Landing detected", not at touchdown
+        # (measured on SIH by mavctl conformance: NAV_LAND's ACK to ON_GROUND 8-10 s from 2.5 m)
+        if self.contact and (not self.armed or not self.has_flown or self._landing_said):
             return LANDED_ON_GROUND
         if self.mode is Mode.AUTO_TAKEOFF:
             return LANDED_TAKEOFF

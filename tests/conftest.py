@@ -25,6 +25,7 @@ REALTIME_MODULES = {
     "test_px4_sitl",             # the real PX4 (px4): start, stop, its speed factor against the wall clock
     "test_px4_mavsdk_examples",  # MAVSDK's examples against the real PX4 (px4), PX4_SIM_SPEED_FACTOR 3
     "test_px4_fly",              # mavctl fly against the real PX4 (px4), PX4_SIM_SPEED_FACTOR 3
+    "test_conformance",          # the same scenarios on the real PX4 (px4) and sim-bridge, speed 5 both
 }
 
 
