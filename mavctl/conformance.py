@@ -55,6 +55,12 @@ KNOWN: dict[tuple[str, str], str] = {
     ("takeoff_land", "takeoff: ACK to 2 m (80 % of 2.5), s"): _TAKEOFF,
     ("offboard", "climb: ARM to 1.8 m (90 % of 2), s"): _TAKEOFF + " (offboard too)",
     ("mission", "ARM to last waypoint, s"): _TAKEOFF + "; PX4's legs also start slower",
+    ("takeoff_land", "land: ACK to ON_GROUND, s"):
+        "PX4's own landing time varies from run to run (6.9-10.1 s over 5 runs at speed 4-5); sim-bridge's "
+        "10.4 s is at the top of that spread: it lands from 2.56 m (PX4's estimate 2.1-2.4 m) and touches "
+        "down 5.7-6.0 s after the ACK (PX4's estimate 4.1-4.7 s), then its land detector takes 4.3 s",
+    ("takeoff_land", "land: ACK to disarmed, s"):
+        "the same spread: PX4 9.3-12.5 s over 5 runs, sim-bridge 12.4 s",
     ("params", "integer PARAM encoding (AUTOPILOT_VERSION)"):
         "sim-bridge advertises PARAM_ENCODE_C_CAST and casts integers; PX4 advertises neither and sends "
         "them bytewise (the values are the same once decoded as advertised)",
