@@ -48,19 +48,19 @@ CMD_NAMES = {400: "ARM_DISARM", 22: "NAV_TAKEOFF", 21: "NAV_LAND", 20: "NAV_RTL"
 
 # Differences measured and explained in docs/conformance.md: (scenario, item) -> why.  An outcome
 # listed here does not make the run fail; it is still shown as it was measured.
-_TAKEOFF = ("PX4 leaves the ground 3.4 s after ARM (COM_SPOOLUP_TIME 1 s at idle, then MPC_TKO_RAMP_T 3 s "
-            "ramping the climb speed up to MPC_TKO_SPEED: its TakeoffHandling); sim-bridge climbs at once")
+_RTL_LANDING = ("PX4's landing after the RTL is bimodal: from 'RTL: land at destination' to 'Landing detected' "
+                "took 17.0-17.6 s in 3 runs and 8.4 s in 1 (last waypoint to disarmed 16.3-29.8 s over 6 runs at "
+                "speed 4-5, mean 24); sim-bridge's 24.6-24.9 s is at the mean")
 _NO_STREAM = "sim-bridge does not send it (PX4's onboard link streams it by default; nothing of ours reads it)"
 KNOWN: dict[tuple[str, str], str] = {
-    ("takeoff_land", "takeoff: ACK to 2 m (80 % of 2.5), s"): _TAKEOFF,
-    ("offboard", "climb: ARM to 1.8 m (90 % of 2), s"): _TAKEOFF + " (offboard too)",
-    ("mission", "ARM to last waypoint, s"): _TAKEOFF + "; PX4's legs also start slower",
     ("takeoff_land", "land: ACK to ON_GROUND, s"):
         "PX4's own landing time varies from run to run (6.9-10.1 s over 5 runs at speed 4-5); sim-bridge's "
         "10.4 s is at the top of that spread: it lands from 2.56 m (PX4's estimate 2.1-2.4 m) and touches "
         "down 5.7-6.0 s after the ACK (PX4's estimate 4.1-4.7 s), then its land detector takes 4.3 s",
     ("takeoff_land", "land: ACK to disarmed, s"):
         "the same spread: PX4 9.3-12.5 s over 5 runs, sim-bridge 12.4 s",
+    ("mission", "last waypoint to ON_GROUND, s"): _RTL_LANDING,
+    ("mission", "last waypoint to disarmed, s"): _RTL_LANDING,
     ("params", "integer PARAM encoding (AUTOPILOT_VERSION)"):
         "sim-bridge advertises PARAM_ENCODE_C_CAST and casts integers; PX4 advertises neither and sends "
         "them bytewise (the values are the same once decoded as advertised)",
@@ -548,6 +548,7 @@ def sc_mission(c: Client, rec: Record) -> None:
 
 PARAM_NAMES = ("MPC_XY_VEL_MAX", "MPC_XY_CRUISE", "MPC_Z_VEL_MAX_UP", "MPC_Z_VEL_MAX_DN", "MPC_TKO_SPEED",
                "MPC_LAND_SPEED", "MPC_LAND_ALT1", "MPC_LAND_ALT2", "MPC_Z_V_AUTO_DN", "MPC_THR_HOVER",
+               "MPC_TKO_RAMP_T", "COM_SPOOLUP_TIME",
                "COM_OF_LOSS_T", "COM_OBL_RC_ACT", "COM_DISARM_LAND", "COM_DISARM_PRFLT",
                "NAV_ACC_RAD", "NAV_DLL_ACT", "NAV_RCL_ACT", "MIS_TAKEOFF_ALT",
                "RTL_RETURN_ALT", "RTL_DESCEND_ALT", "RTL_LAND_DELAY", "RTL_CONE_ANG", "RTL_MIN_DIST")
@@ -735,6 +736,8 @@ def run_sim(speed: float, names, log_path: Path | None = None, params_file: str 
     # PX4's SITL startup (ROMFS init.d-posix/rcS) sets COM_OF_LOSS_T to 1 s x PX4_SIM_SPEED_FACTOR (and the
     # data-link and RC loss times alike): give sim-bridge the same, so both run the same parameters
     extra = ["--speed", f"{speed:g}"] + (["--param", f"COM_OF_LOSS_T={speed * 1.0:g}"] if speed != 1.0 else [])
+    # PX4's takeoff handling with PX4 main's defaults (sim-bridge's PARAMs default to 0: docs/conformance.md)
+    extra += ["--param", "COM_SPOOLUP_TIME=1", "--param", "MPC_TKO_RAMP_T=3"]
     argv = command(params_file, port, lockstep=False, extra=extra, ready_after=None)
     out = open(log_path, "w") if log_path else subprocess.DEVNULL
     proc = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT)

@@ -369,6 +369,16 @@ VEHICLE_DECLS: tuple[Spec, ...] = (
     vehicle_param("MPC_LAND_SPEED", "float", 0.7, 0.1, 3.0, "m/s",
                   "landing descent speed below MPC_LAND_ALT2 (navigator.land_speed)"),
     vehicle_param("MPC_TKO_SPEED", "float", 1.5, 0.1, 5.0, "m/s", "climb speed in takeoff mode"),
+    # PX4's takeoff handling (mc_pos_control's TakeoffHandling): after arming the motors idle for
+    # COM_SPOOLUP_TIME; then the climb speed ramps over MPC_TKO_RAMP_T from the one that asks for zero
+    # thrust (-g / MPC_Z_VEL_P_ACC) up to the mode's.  PX4 main's defaults are 1 s and 3 s (read from
+    # the PX4 of ../shared/px4-sih), and with them PX4 leaves the ground 3.4 s after ARM (mavctl
+    # conformance).  Here they default to 0 (a takeoff at once, as sim-bridge always flew) until the
+    # flights and tests that assume it are re-measured; `mavctl conformance` sets PX4's values.
+    vehicle_param("COM_SPOOLUP_TIME", "float", 0.0, 0.0, 30.0, "s",
+                  "after arming, the motors idle this long before a takeoff may begin (PX4: 1)"),
+    vehicle_param("MPC_TKO_RAMP_T", "float", 0.0, 0.0, 10.0, "s",
+                  "takeoff: the climb-speed limit ramps up from zero thrust over this time (0: at once; PX4: 3)"),
     # 4: 250 Hz, the rate of PX4's attitude loop.  1 (the physics rate) costs
     # about 3 s more wall time per 60 s lockstep flight (13.1 s against 9.9 s).
     vehicle_param("SIM_INNER_DIV", "int", 4, 1, 100, "",

@@ -485,6 +485,7 @@ class Vehicle:
         self._pc_vel_dot = np.zeros(3)
         self._traj_yaw = 0.0                    # offboard: the yaw setpoint (paper psi)
         self._pc_warned_us = -(1 << 62)
+        self._tko_us: int | None = None         # when the takeoff ramp began (PX4's TakeoffHandling)
         self.last_fix = None                    # the newest GPS sample released (GLOBAL_POSITION_INT)
         # the local origin (lat, lon, alt AMSL) and the first home: the params file's [home]
         vals = getattr(params, "values", {}) or {}
@@ -1051,6 +1052,26 @@ class Vehicle:
         goto_up = self.mode is Mode.AUTO_LOITER and self._goto and self.hold_pos[2] > self.pos[2] + 0.5
         return self.hold_pos, none, none, self.hold_yaw, auto, goto_up
 
+    def _takeoff_handling(self, lim, t_us: int):
+        """PX4's TakeoffHandling (src/modules/mc_pos_control/Takeoff): on the ground, the
+        motors idle for COM_SPOOLUP_TIME after arming (None: idle); then, from the first
+        request to climb, the upward speed limit ramps over MPC_TKO_RAMP_T from -g /
+        MPC_Z_VEL_P_ACC (the velocity that asks for zero thrust) up to the mode's limit.
+        Returns the limits (horizontal, up, down) to fly with."""
+        p = self.p
+        if self.contact and (t_us - self.t_armed_us) * 1e-6 < p["COM_SPOOLUP_TIME"]:
+            return None
+        if self._tko_us is None:
+            if not self.contact:
+                return lim                              # in the air already: no takeoff
+            self._tko_us = t_us
+        ramp_t = p["MPC_TKO_RAMP_T"]
+        f = (t_us - self._tko_us) * 1e-6 / ramp_t if ramp_t > 0.0 else 1.0
+        if f >= 1.0:
+            return lim
+        v0 = -self.g / max(self.pos_ctrl.gains.z_vel_p, 0.01)
+        return (lim[0], min(lim[1], v0 + (lim[1] - v0) * f), lim[2])
+
     def _position_control(self):
         """Hold, takeoff, land and offboard position / velocity /
         acceleration setpoints: PX4's PositionControl
@@ -1082,8 +1103,10 @@ class Vehicle:
                                                                        self.p["MPC_JERK_AUTO"])
         else:
             self.smoother.p = None
-        if self.contact and not climb:
-            self.pos_ctrl.reset()                       # landed: idle, nothing to wind up
+        lim = self._takeoff_handling(lim, t_us) if climb else lim
+        if (self.contact and not climb) or lim is None:
+            self._tko_us = None if not climb else self._tko_us
+            self.pos_ctrl.reset()                       # landed (or spooling up): idle, nothing to wind up
             self._pc_vel_prev = vel.copy()
             return np.array([0.0, 0.0, yaw_sp]), 0.0
         if dt > 0.0:
@@ -1228,6 +1251,7 @@ class Vehicle:
                 return TEMPORARILY_REJECTED
             self.armed = True
             self.t_armed_us = self.t_us
+            self._tko_us = None
             self.has_flown = not self.contact
             self.t_landed_us = None
             self.inner.reset(self.t, self.angles, self.euler_rates)

@@ -278,3 +278,28 @@ def test_the_position_controller_takes_px4s_names_units_and_the_airframes_values
     with pytest.raises(ParamRefused):
         v.p.set("MPC_TILTMAX_AIR", 0.6)                    # radians: below PX4's 20 deg
     assert Vehicle(x500, ParamTable({"MPC_XY_P": 0.5}), 1).pos_ctrl.gains.xy_p == 0.5
+
+
+def test_px4_takeoff_handling_spools_up_then_ramps_the_climb():
+    """COM_SPOOLUP_TIME and MPC_TKO_RAMP_T at PX4's defaults (1 s, 3 s): on the ground for the
+    spool-up, then the climb-speed limit ramps from zero thrust; PX4 SIH leaves the ground 3.4 s
+    after ARM and reaches 2 m 7.2-9.1 s after NAV_TAKEOFF (docs/conformance.md).  At 0 (the
+    default here) the takeoff begins at once."""
+    sih = mparams.load("params/px4_sih.toml")
+
+    def liftoff(**over):
+        v = make(sih, MIS_TAKEOFF_ALT=2.5, **over)
+        assert v.command(400, [1, 0, 0, 0, 0, 0, 0]) == ACCEPTED
+        assert v.command(22, [0, 0, 0, math.nan, math.nan, math.nan, math.nan]) == ACCEPTED
+        t_off = t_2m = None
+        for _ in range(120):
+            run(v, 0.1)
+            t_off = t_off if t_off is not None or v.contact else v.t
+            if t_2m is None and v.pos[2] >= 2.0:
+                t_2m = v.t
+        return t_off, t_2m
+
+    off, two = liftoff(COM_SPOOLUP_TIME=1.0, MPC_TKO_RAMP_T=3.0)
+    assert 2.5 <= off <= 4.0 and 6.0 <= two <= 10.0, (off, two)
+    off0, two0 = liftoff()
+    assert off0 <= 0.5 and two0 <= 4.0, (off0, two0)
