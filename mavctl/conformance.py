@@ -51,6 +51,9 @@ CMD_NAMES = {400: "ARM_DISARM", 22: "NAV_TAKEOFF", 21: "NAV_LAND", 20: "NAV_RTL"
 _RTL_LANDING = ("PX4's landing after the RTL is bimodal: from 'RTL: land at destination' to 'Landing detected' "
                 "took 17.0-17.6 s in 3 runs and 8.4 s in 1 (last waypoint to disarmed 16.3-29.8 s over 6 runs at "
                 "speed 4-5, mean 24); sim-bridge's 24.6-24.9 s is at the mean")
+_RTL_NEAR = ("from 5 m away PX4 begins its descent before it is home ('RTL: land at destination' 3.2-5.3 s "
+             "after the ACK) and lands 1.3-2.0 m from home; sim-bridge flies home first (7.0-12.5 s) and lands "
+             "there: ACK to disarmed 17.6-19.6 s on PX4, 23.0-29.2 s on sim-bridge over 3 runs")
 _NO_STREAM = "sim-bridge does not send it (PX4's onboard link streams it by default; nothing of ours reads it)"
 KNOWN: dict[tuple[str, str], str] = {
     ("takeoff_land", "land: ACK to ON_GROUND, s"):
@@ -61,6 +64,8 @@ KNOWN: dict[tuple[str, str], str] = {
         "the same spread: PX4 9.3-12.5 s over 5 runs, sim-bridge 12.4 s",
     ("mission", "last waypoint to ON_GROUND, s"): _RTL_LANDING,
     ("mission", "last waypoint to disarmed, s"): _RTL_LANDING,
+    ("rtl", "RTL: ACK to ON_GROUND, s"): _RTL_NEAR,
+    ("rtl", "RTL: ACK to disarmed, s"): _RTL_NEAR,
     ("params", "integer PARAM encoding (AUTOPILOT_VERSION)"):
         "sim-bridge advertises PARAM_ENCODE_C_CAST and casts integers; PX4 advertises neither and sends "
         "them bytewise (the values are the same once decoded as advertised)",
