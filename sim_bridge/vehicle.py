@@ -452,6 +452,9 @@ class Vehicle:
         self.m, self.g = self.veh.mass_kg, self.veh.gravity_m_s2
         self.armed = False
         self.mode = Mode.AUTO_LOITER
+        # PX4's commander (UserModeIntention): the mode a disarm returns to, the last one the user
+        # chose that neither prevents arming (Land, RTL) nor is a takeoff
+        self.mode_after_disarm = Mode.AUTO_LOITER
         self.failsafe: str | None = None
         self.has_flown = False
         self.t_armed_us = 0
@@ -482,6 +485,7 @@ class Vehicle:
         self._pc_vel_dot = np.zeros(3)
         self._traj_yaw = 0.0                    # offboard: the yaw setpoint (paper psi)
         self._pc_warned_us = -(1 << 62)
+        self._tko_us: int | None = None         # when the takeoff ramp began (PX4's TakeoffHandling)
         self.last_fix = None                    # the newest GPS sample released (GLOBAL_POSITION_INT)
         # the local origin (lat, lon, alt AMSL) and the first home: the params file's [home]
         vals = getattr(params, "values", {}) or {}
@@ -699,7 +703,9 @@ class Vehicle:
         self.world.command(U)
 
     def landed_state(self) -> int:
-        if self.contact:
+        # PX4 says ON_GROUND once its land detector has said "Landing detected", not at touchdown
+        # (measured on SIH by mavctl conformance: NAV_LAND's ACK to ON_GROUND 8-10 s from 2.5 m)
+        if self.contact and (not self.armed or not self.has_flown or self._landing_said):
             return LANDED_ON_GROUND
         if self.mode is Mode.AUTO_TAKEOFF:
             return LANDED_TAKEOFF
@@ -798,7 +804,9 @@ class Vehicle:
         if not self._said_ready and self.ready:
             self._said_ready = True
             log.info("%.3f s: Ready for takeoff!", self.t)    # PX4 prints it on its console, sends no STATUSTEXT
-        if self.mode is Mode.OFFBOARD and not self.offboard.fresh(t_us, p["COM_OF_LOSS_T"]):
+        # PX4's failsafes act on an armed vehicle only: disarmed, its heartbeat shows the user's
+        # Offboard even without setpoints (measured on SIH after an offboard-loss landing)
+        if self.mode is Mode.OFFBOARD and self.armed and not self.offboard.fresh(t_us, p["COM_OF_LOSS_T"]):
             act = p.get_int("COM_OBL_RC_ACT")
             new = {OBL_POSCTL: Mode.POSCTL, OBL_HOLD: Mode.AUTO_LOITER, OBL_LAND: Mode.AUTO_LAND}[act]
             self.failsafe = "offboard lost"
@@ -828,6 +836,7 @@ class Vehicle:
             # PX4 (src/modules/navigator/takeoff.cpp): the takeoff done, Hold
             # keeps the takeoff setpoint (not the position where it was judged done)
             self._enter(Mode.AUTO_LOITER, keep_setpoint=True)
+            self.mode_after_disarm = Mode.AUTO_LOITER       # PX4's navigator asks for Hold: a mode change
             self._say(SEV_INFO, "Takeoff complete, holding")
         self._manual_loss()
         self._navigate()
@@ -915,6 +924,7 @@ class Vehicle:
         if out.set_home is not None:
             self.set_home(*out.set_home)
         if out.then == "rtl":
+            self.mode_after_disarm = Mode.AUTO_LOITER       # PX4: "Mission finished, loitering", then RTL
             self._say(SEV_INFO, "Mission: return to launch")
             self._enter(Mode.AUTO_RTL)
             self._navigate()
@@ -1045,6 +1055,26 @@ class Vehicle:
         goto_up = self.mode is Mode.AUTO_LOITER and self._goto and self.hold_pos[2] > self.pos[2] + 0.5
         return self.hold_pos, none, none, self.hold_yaw, auto, goto_up
 
+    def _takeoff_handling(self, lim, t_us: int):
+        """PX4's TakeoffHandling (src/modules/mc_pos_control/Takeoff): on the ground, the
+        motors idle for COM_SPOOLUP_TIME after arming (None: idle); then, from the first
+        request to climb, the upward speed limit ramps over MPC_TKO_RAMP_T from -g /
+        MPC_Z_VEL_P_ACC (the velocity that asks for zero thrust) up to the mode's limit.
+        Returns the limits (horizontal, up, down) to fly with."""
+        p = self.p
+        if self.contact and (t_us - self.t_armed_us) * 1e-6 < p["COM_SPOOLUP_TIME"]:
+            return None
+        if self._tko_us is None:
+            if not self.contact:
+                return lim                              # in the air already: no takeoff
+            self._tko_us = t_us
+        ramp_t = p["MPC_TKO_RAMP_T"]
+        f = (t_us - self._tko_us) * 1e-6 / ramp_t if ramp_t > 0.0 else 1.0
+        if f >= 1.0:
+            return lim
+        v0 = -self.g / max(self.pos_ctrl.gains.z_vel_p, 0.01)
+        return (lim[0], min(lim[1], v0 + (lim[1] - v0) * f), lim[2])
+
     def _position_control(self):
         """Hold, takeoff, land and offboard position / velocity /
         acceleration setpoints: PX4's PositionControl
@@ -1082,8 +1112,10 @@ class Vehicle:
                                                                        self.p["MPC_JERK_AUTO"])
         else:
             self.smoother.p = None
-        if self.contact and not climb:
-            self.pos_ctrl.reset()                       # landed: idle, nothing to wind up
+        lim = self._takeoff_handling(lim, t_us) if climb else lim
+        if (self.contact and not climb) or lim is None:
+            self._tko_us = None if not climb else self._tko_us
+            self.pos_ctrl.reset()                       # landed (or spooling up): idle, nothing to wind up
             self._pc_vel_prev = vel.copy()
             return np.array([0.0, 0.0, yaw_sp]), 0.0
         if dt > 0.0:
@@ -1228,6 +1260,7 @@ class Vehicle:
                 return TEMPORARILY_REJECTED
             self.armed = True
             self.t_armed_us = self.t_us
+            self._tko_us = None
             self.has_flown = not self.contact
             self.t_landed_us = None
             self.inner.reset(self.t, self.angles, self.euler_rates)
@@ -1269,6 +1302,11 @@ class Vehicle:
         self.world.idle()
         self.failsafe = None
         self._say(SEV_INFO, why)
+        if self.mode is not self.mode_after_disarm:
+            # PX4 (UserModeIntention::onDisarm): back to the mode the user last chose that
+            # allows arming; measured on SIH: Land -> Hold, and Offboard after an offboard-loss
+            # failsafe and a Land, within 0.05 s of the disarm
+            self._enter(self.mode_after_disarm)
 
     def _cmd_set_mode(self, base: float, main: float, sub: float) -> int:
         if not int(base) & 1:
@@ -1297,6 +1335,8 @@ class Vehicle:
         if mode is Mode.AUTO_TAKEOFF and self.takeoff_alt <= 0.0:
             self.takeoff_alt = self.p["MIS_TAKEOFF_ALT"]
         self.failsafe = None
+        if mode not in (Mode.AUTO_LAND, Mode.AUTO_RTL, Mode.AUTO_TAKEOFF):
+            self.mode_after_disarm = mode
         if mode is not self.mode:
             self._enter(mode)
         return ACCEPTED
