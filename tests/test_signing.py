@@ -392,7 +392,7 @@ def test_signed_flight_under_attack_flies_normally(keys, tmp_path):
     assert 0 < s.foreign <= len(to_client) and s.unsigned_rejected == 0 and s.unsigned_heartbeats == {}
     c = summary_counts(sim_log.read_text())
     assert (c["unsigned"], c["badsig"], c["replay"]) == (3 * PER_KIND, 3 * PER_KIND, 0), c["line"]
-    assert set(c["bad"].values()) == {0} and not c["armed"] and "AUTO.LAND" in c["line"]
+    assert set(c["bad"].values()) == {0} and not c["armed"] and "disarmed, AUTO.LOITER" in c["line"]   # Hold after a landing, as PX4
     # the vehicle's own heartbeats: one arm, one disarm, OFFBOARD -> Hold -> Land, nothing forged
     mlog = mavutil.mavlink_connection(str(tmp_path / "fly" / "flight.tlog"))
     states, ticks = [], 0

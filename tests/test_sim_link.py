@@ -120,6 +120,7 @@ def test_lockstep_falls_back_to_real_time_when_the_client_dies(peer):
     sp = peer.attitude_target(thrust=0.0)
     steps(peer, sp, 100)
     assert peer.command(176, 1, 6, 0).result == 0
+    assert peer.command(400, 1).result == 0        # PX4's offboard-loss failsafe acts only while armed
     txt = peer.recv_until(lambda m: m.get_type() == "STATUSTEXT" and "Failsafe" in m.text, timeout=5)
     assert "offboard" in txt.text
 
