@@ -72,8 +72,17 @@ KNOWN: dict[tuple[str, str], str] = {
     ("params", "MPC_THR_HOVER"): "sim-bridge has no such PARAM (its position controller knows the mass)",
     ("params", "NAV_DLL_ACT"): "sim-bridge has no data-link-loss failsafe, hence no NAV_DLL_ACT",
     ("streams", "default LOCAL_POSITION_NED, msg/s"):
-        "params/px4_sih.toml still flies the paper's estimator, whose LOCAL_POSITION_NED is the 10 Hz GPS "
-        "samples; sim-bridge's px4 estimator (--estimator px4) sends it at 30 Hz as PX4 (issue 25 item 3)",
+        "(before px4_sih.toml took the px4 estimator) the paper's estimator's LOCAL_POSITION_NED is the 10 Hz "
+        "GPS samples; the px4 estimator sends it at 30 Hz as PX4",
+    ("offboard", "climb: ARM to 1.8 m (90 % of 2), s"):
+        "judged on the truth, so it carries the estimator's height offset: both vehicles fly on their "
+        "estimates, and px4_sih.toml's calibrated estimate wanders by EKF2's 0.24 m (std, z) with a random "
+        "offset per seed, while SIH's noise is the same at every boot; with the paper's estimator "
+        "sim-bridge took 7.05 s against PX4's 6.55 s, with the calibrated one 9.2 s against 6.19 s",
+    ("mission", "ARM to last waypoint, s"):
+        "PX4 flies the mission's legs more slowly (docs/px4-fidelity.md: 27-29 s against 17 s from start to "
+        "the last waypoint); 21.4 s against 25.2 s before the estimate was calibrated, 17.7 s against 23.7 s "
+        "after (the vehicle now flies its estimate)",
     ("streams", "default BATTERY_STATUS, msg/s"): _NO_STREAM,
     ("streams", "default VFR_HUD, msg/s"): _NO_STREAM,
     ("streams", "default ALTITUDE, msg/s"): _NO_STREAM,

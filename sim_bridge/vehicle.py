@@ -693,6 +693,15 @@ class Vehicle:
     def velocity_estimate(self) -> np.ndarray:
         return self.world.velocity_estimate()
 
+    def nav_pos(self) -> np.ndarray:
+        """The position PX4's navigator and position control judge by: EKF2's
+        estimate in the px4 estimator mode (vehicle_local_position), the truth
+        in the paper's (whose LOCAL_POSITION_NED is the late GPS)."""
+        return self.position_estimate() if self.estimator is EstimatorKind.PX4 else self.pos
+
+    def nav_vel(self) -> np.ndarray:
+        return self.velocity_estimate() if self.estimator is EstimatorKind.PX4 else self.vel
+
     def position_estimate(self) -> np.ndarray:
         """The EKF-like current position (px4 estimator mode, paper frame):
         mavctl.sim.sensors.PositionEstimate on the truth of now."""
@@ -832,7 +841,7 @@ class Vehicle:
                 lim = p["COM_DISARM_PRFLT"]
                 if lim >= 0 and (t_us - self.t_armed_us) * 1e-6 >= lim:
                     self._disarm("Disarmed by auto disarm: no takeoff")
-        if self.mode is Mode.AUTO_TAKEOFF and self.armed and self.pos[2] >= self.takeoff_alt - 0.1:
+        if self.mode is Mode.AUTO_TAKEOFF and self.armed and self.nav_pos()[2] >= self.takeoff_alt - 0.1:
             # PX4 (src/modules/navigator/takeoff.cpp): the takeoff done, Hold
             # keeps the takeoff setpoint (not the position where it was judged done)
             self._enter(Mode.AUTO_LOITER, keep_setpoint=True)
@@ -901,8 +910,8 @@ class Vehicle:
         p, t_us = self.p, self.t_us
         lim = self.speed_limits(self.cruise_speed())
         if self.mode is Mode.AUTO_RTL:
-            self.nav_target = self.rtl.step(self.pos, self.contact, self.home, p, t_us, self.cruise_speed(), lim,
-                                            self.vel)
+            self.nav_target = self.rtl.step(self.nav_pos(), self.contact, self.home, p, t_us, self.cruise_speed(),
+                                            lim, self.nav_vel())
             for sev, text in self.rtl.said:
                 self._say(sev, text)
             self.rtl.said.clear()
@@ -912,7 +921,7 @@ class Vehicle:
             return
         items = self.missions.mission()
         was = self.mrun.phase
-        out = self.mrun.step(items, self.pos, float(self.s[PSI]), self.contact, self.home, self.origin, p, t_us, lim,
+        out = self.mrun.step(items, self.nav_pos(), float(self.s[PSI]), self.contact, self.home, self.origin, p, t_us, lim,
                              self.vel)
         for seq in out.reached:
             self.mission_out.append(("reached", seq))
@@ -1097,12 +1106,9 @@ class Vehicle:
             self._traj_yaw = float(self.s[PSI])
         self._pc_last_us = t_us
         pos_sp, vel_sp, acc_sp, yaw_sp, lim, climb = self._position_setpoint(dt)
-        if self.estimator is EstimatorKind.PX4:
-            # PX4's mc_pos_control flies on EKF2's estimate (vehicle_local_position), what
-            # LOCAL_POSITION_NED and ODOMETRY carry: its errors are in the true track
-            pos, vel = self.position_estimate(), self.velocity_estimate()
-        else:
-            pos, vel = self.pos, self.vel
+        # PX4's mc_pos_control flies on EKF2's estimate (vehicle_local_position), what
+        # LOCAL_POSITION_NED and ODOMETRY carry: its errors are in the true track
+        pos, vel = self.nav_pos(), self.nav_vel()
         if self.mode in AUTO_MODES and np.all(np.isfinite(pos_sp[:2])):
             # PX4's auto modes fly a smooth trajectory to the target, not a position step
             if fresh or self.smoother.p is None or (self.contact and not climb):
