@@ -46,7 +46,6 @@ class FlightSpec:
     controller: str
     trajectory: str
     n: int                  # 1.. within its controller and trajectory
-    extra: tuple = ()       # more `mavctl fly` arguments
 
     @property
     def name(self) -> str:
@@ -106,11 +105,14 @@ def fly_one(spec: FlightSpec, args, instance: int, out: Path) -> dict:
         cmd = [sys.executable, "-m", "mavctl", "fly", "--connect", px4.listen_url, "--truth", px4.truth_url,
                "--params", args.params, "--controller", controller, "--trajectory", spec.trajectory,
                "--duration", f"{args.duration:g}", "--position-source", source or "local",
-               "--out", str(d), "--force", "--no-report", *spec.extra]
+               "--out", str(d), "--force", "--no-report"]
         t0 = time.monotonic()
         with open(out / f"{spec.name}.log", "w") as logf:
-            rc = subprocess.run(cmd, stdout=logf, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                timeout=args.duration / args.speed * 3 + 180).returncode
+            try:
+                rc = subprocess.run(cmd, stdout=logf, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                    timeout=args.duration / args.speed * 3 + 180).returncode
+            except subprocess.TimeoutExpired:
+                rc = -1                          # its row says what flight.json holds, if anything
         wall = time.monotonic() - t0
     finally:
         px4.stop()
@@ -129,7 +131,8 @@ def _row(spec: FlightSpec, d: Path) -> dict:
     tl = (info.get("truth_link") or {}).get("settled") or {}
     loop = info.get("loop") or {}
     row.update(ending=info.get("ending", {}).get("reason", "?"), exit=info.get("exit_code", -1),
-               overrun_pct=loop.get("overrun_pct", math.nan), late_p99_ms=1e3 * loop.get("late_s", {}).get("p99", math.nan))
+               overrun_pct=loop.get("overrun_pct", math.nan),
+               late_p99_ms=1e3 * loop.get("late_s", {}).get("p99", math.nan))
     for part, stats in (("est", tl.get("estimate", {})), ("true", tl.get("true", {})),
                         ("ekf", tl.get("vehicle_estimator", {}))):
         for k in (("max", "rms") if part != "ekf" else ("rms", "std")):
