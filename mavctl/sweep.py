@@ -86,19 +86,24 @@ def _fmt(v) -> str:
     return json.dumps(v, separators=(",", ":")) if not isinstance(v, str) else v
 
 
+def read_toml(path, error, where: str, what: str = "file") -> dict:
+    """A TOML file as a dict; a missing, unreadable or invalid one raises
+    `error` with one line that starts with `where`."""
+    import tomllib
+    try:
+        return tomllib.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise error(f"{where}: no such {what}") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise error(f"{where}: cannot read: {e}") from None
+    except tomllib.TOMLDecodeError as e:
+        raise error(f"{where}: not valid TOML: {e}") from None
+
+
 def read_grid(path) -> tuple[dict, dict]:
     """GRID.toml -> (grid {key: [values]}, fixed {key: value})."""
-    import tomllib
-
     from .params import SPECS
-    try:
-        raw = tomllib.loads(Path(path).read_text())
-    except FileNotFoundError:
-        raise SweepError(f"{path}: no such grid file") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise SweepError(f"{path}: cannot read: {e}") from None
-    except tomllib.TOMLDecodeError as e:
-        raise SweepError(f"{path}: not valid TOML: {e}") from None
+    raw = read_toml(path, SweepError, f"{path}", "grid file")
     unknown = set(raw) - {"grid", "fixed"}
     if unknown:
         raise SweepError(f"{path}: unknown table(s) {', '.join(sorted(unknown))}; a grid file has [grid] and [fixed]")

@@ -273,17 +273,9 @@ def read_worlds(path) -> list[World]:
     1, the base file's world has 1) is the world's share of the objective's
     average; a world of weight 0 is flown only so that a candidate that
     diverges there fails."""
-    import tomllib
-
     from .params import SPECS
-    try:
-        raw = tomllib.loads(Path(path).read_text())
-    except FileNotFoundError:
-        raise TuneError(f"--worlds {path}: no such file") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise TuneError(f"--worlds {path}: cannot read: {e}") from None
-    except tomllib.TOMLDecodeError as e:
-        raise TuneError(f"--worlds {path}: not valid TOML: {e}") from None
+    from .sweep import read_toml
+    raw = read_toml(path, TuneError, f"--worlds {path}")
     if not raw:
         raise TuneError(f"--worlds {path}: no worlds (one table per world: [name] \"section.key\" = value)")
     worlds = []
